@@ -1,0 +1,1 @@
+"""The conformance suite, its runner, the reference implementations and the command line."""

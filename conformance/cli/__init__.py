@@ -1,0 +1,58 @@
+"""`tetra-conform`: one command fronting the grammar, the reference boards, the suite, the
+fuzzer and capture replay. Each subcommand lives in a module of its own beside this one.
+
+Exit codes everywhere: 0 good, 1 the thing checked has violations, 2 bad input, bad usage or an
+unreachable target. No traceback reaches the user: errors are caught here and printed as one line.
+"""
+from __future__ import annotations
+
+import sys
+
+import click
+
+from .common import CliError
+
+EXIT_USAGE = 2
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="tetra-conformance")
+def cli():
+    """Conformance and fuzz testing for the TETRA-DS V control protocol."""
+
+
+def _register():
+    from . import decode, spec_cmd  # noqa: F401  (each module adds its commands to `cli`)
+    for name in ("serve", "check", "faults", "fuzz", "captures", "clientcheck"):
+        try:
+            __import__(f"{__name__}.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__name__}.{name}":
+                raise
+
+
+def main(argv=None):
+    _register()
+    try:
+        rv = cli.main(args=argv, prog_name="tetra-conform", standalone_mode=False)
+        return rv if isinstance(rv, int) else 0
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.ClickException as exc:
+        exc.show()
+        return EXIT_USAGE
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        return 130
+    except CliError as exc:
+        click.echo(f"error: {exc}", err=True)
+        return exc.code
+    except KeyboardInterrupt:
+        click.echo("interrupted", err=True)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def run():  # console entry point
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""What every subcommand shares: the error type that becomes an exit code, option helpers."""
+from __future__ import annotations
+
+import click
+
+from spec import GrammarError, ProfileError, load_profile
+
+
+class CliError(Exception):
+    """A problem the user can fix; printed as `error: ...` with exit code `code`."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
+
+
+def profile_option(f):
+    return click.option("--profile", "profile_path", type=click.Path(dir_okay=False),
+                        help="Device profile (TOML) laid over the default one.")(f)
+
+
+def revision_option(f):
+    return click.option("--revision", default=None,
+                        help="Protocol revision (default: the profile's, else 'manual').")(f)
+
+
+def open_profile(path):
+    try:
+        return load_profile(path)
+    except ProfileError as exc:
+        raise CliError(str(exc)) from None
+
+
+def parse_hex(tokens) -> bytes:
+    """'02 43 47 03 07', '0243470307', '0x02,0x43', '[02] 43' all read as the same bytes."""
+    text = " ".join(tokens)
+    cleaned = text.replace(",", " ").replace("[", " ").replace("]", " ")
+    out = bytearray()
+    for i, tok in enumerate(cleaned.split()):
+        t = tok[2:] if tok.lower().startswith("0x") else tok
+        if len(t) % 2 or not t or any(ch not in "0123456789abcdefABCDEF" for ch in t):
+            raise CliError(f"hex token {i + 1} {tok!r} is not whole hex bytes")
+        out += bytes.fromhex(t)
+    if not out:
+        raise CliError("no bytes given")
+    return bytes(out)
+
+
+def grammar_errors(fn):
+    """Turn grammar/profile errors inside a command into CliError (exit 2)."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*a, **kw):
+        try:
+            return fn(*a, **kw)
+        except (GrammarError, ProfileError) as exc:
+            raise CliError(str(exc)) from None
+    return wrapper

@@ -1,0 +1,129 @@
+"""What a serial command declaration is: one row of PROTOCOL.md §4/§5 as data.
+
+A declaration names its code, board, request payload, response shape, source and revisions.
+Everything else (the reference boards' answers, conformance cases, fuzz inputs, `spec export`)
+reads these objects; nothing keeps a second table of commands.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Tuple
+
+from .fields import Field, Payload
+
+MANUAL = "manual"          # the vendor manual (seeds/), the base revision
+REV_240125 = "2024-01-25"  # the vendor's TCP/IP revision of 2024-01-25
+ALL_REVISIONS = (MANUAL, REV_240125)
+
+
+# --- response shapes ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FlagReply:
+    """A bare FLAG (§2.2): `02 30 03 33`. `ok` is the FLAG that means success."""
+    ok: int = 0x30
+    kind: str = "ascii"
+
+    def describe(self):
+        return {"kind": "flag", "ok_flag": f"0x{self.ok:02X}"}
+
+
+@dataclass(frozen=True)
+class AsciiReply:
+    """FLAG then an ASCII (or fixed-position) payload (AA, AC0, AC1, XL, PB, CS, CP)."""
+    payload: Payload
+    kind: str = "ascii"
+    ok: int = 0x30
+
+    @property
+    def fixed_len(self):
+        return self.payload.fixed_len
+
+    def describe(self):
+        out = {"kind": "flag+payload", "fields": self.payload.describe()}
+        if self.fixed_len is not None:
+            out["payload_bytes"] = self.fixed_len
+        return out
+
+
+@dataclass(frozen=True)
+class BinaryReply:
+    """Binary "HEX" words, counted by NUM (§2.3). `words` names D0, D1, ... in order.
+
+    `count` is how many words the reference board sends; where the sources disagree the
+    profile overrides it (`binary_words` in a profile). A reader decodes by NUM, whatever it is.
+    """
+    words: Tuple[Field, ...]
+    count: int
+    kind: str = "binary"
+    count_note: str = ""
+
+    def word(self, i: int) -> Field | None:
+        return self.words[i] if i < len(self.words) else None
+
+    def describe(self):
+        return {"kind": "binary", "words": self.count,
+                "fields": [w.describe() for w in self.words],
+                **({"count_note": self.count_note} if self.count_note else {})}
+
+
+@dataclass(frozen=True)
+class BVReply:
+    """16 bytes while running; only `02 32 03 31` with the E-stop engaged (§2.4)."""
+    fields: Tuple[Field, ...]
+    kind: str = "bv"
+    ok: int = 0x30
+
+    def describe(self):
+        return {"kind": "bv", "bytes": 16, "estop_reply": "02 32 03 31",
+                "fields": [f.describe() for f in self.fields]}
+
+
+Reply = FlagReply | AsciiReply | BinaryReply | BVReply
+
+
+@dataclass(frozen=True, repr=False)
+class SerialCommand:
+    code: str                 # 'PE', 'Pe', 'AC0': exactly the bytes after STX
+    board: str                # 'power' | 'drive'
+    title: str
+    section: str              # where PROTOCOL.md / the manual states it
+    source: str               # doc / ex / host / field, as PROTOCOL.md tags it
+    request: Payload
+    reply: Reply
+    revisions: Tuple[str, ...] = ALL_REVISIONS
+    extension: bool = False   # §4.2 vendor-host set: only when the profile enables it
+    motion: bool = False      # moves the robot: --no-motion skips it on hardware
+    binary_request: bool = False  # BV: a fixed-length binary frame, not ASCII
+    notes: str = ""
+    uncertain: bool = False
+    answers: bool = True      # every serial command answers (§1)
+
+    def __repr__(self):
+        return f"<{self.board} {self.code}>"
+
+    @property
+    def key(self) -> str:
+        return f"{self.board}.{self.code}"
+
+    def describe(self) -> dict:
+        out = {
+            "board": self.board, "code": self.code, "title": self.title,
+            "section": self.section, "source": self.source,
+            "revisions": list(self.revisions),
+            "request": {"encoding": "binary, 9 bytes" if self.binary_request else "ASCII",
+                        "fields": self.request.describe()},
+            "response": self.reply.describe(),
+        }
+        for flag in ("extension", "motion", "uncertain"):
+            if getattr(self, flag):
+                out[flag] = True
+        if self.notes:
+            out["notes"] = self.notes
+        return out
+
+
+def command(code, board, title, section, source, request=(), reply=FlagReply(), **kw):
+    """Declaration helper: `request` is a tuple of fields, made into a Payload here."""
+    return SerialCommand(code=code, board=board, title=title, section=section, source=source,
+                         request=Payload(*request), reply=reply, **kw)

@@ -1,0 +1,328 @@
+"""The TCP/IP module's grammar: PROTOCOL.md §6 (manual chapter 2 and the 2024-01-25 revision).
+
+    request   DS,LEN,MOD,CMD[,PARAM...],XX     LEN = fields in MOD + CMD + PARAMs
+    response  DS,LEN,CMD[,DATA...],XX          LEN = fields in CMD + DATA; floats with 3 decimals
+    NAK       the answer to a request whose start or end marker is wrong [host]
+    KILL      answers the unframed text ' MAPPING / NAV MODE EXIT ' [host]
+
+The message is comma-separated text, so construct would add nothing but cost here: the layout is
+the field list of each declaration, read and written by `TcpGrammar` alone.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+
+from .command import ALL_REVISIONS, MANUAL, REV_240125
+
+KILL_TEXT = " MAPPING / NAV MODE EXIT "
+NAK = b"NAK"
+NAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+INT_RE = re.compile(r"^-?\d+$")
+FLOAT_RE = re.compile(r"^-?\d+(\.\d+)?$")
+FLOAT3_RE = re.compile(r"^-?\d+\.\d{3}$")
+
+
+@dataclass(frozen=True)
+class TField:
+    name: str
+    type: str = "float"          # float | int | name
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    optional: bool = False       # may be left off the end (DOC's mode, added in 2024-01-25)
+    repeat: bool = False         # zero or more (MAPLIST's names)
+    note: str = ""
+
+    def describe(self):
+        out = {"name": self.name, "type": self.type}
+        for k in ("unit", "note"):
+            if getattr(self, k):
+                out[k] = getattr(self, k)
+        if self.lo is not None:
+            out["range"] = [self.lo, self.hi]
+        if self.optional:
+            out["optional"] = True
+        if self.repeat:
+            out["repeat"] = True
+        return out
+
+
+@dataclass(frozen=True)
+class TcpCommand:
+    code: str
+    mod: int                      # 1 read, 2 command
+    title: str
+    source: str
+    params: tuple = ()
+    data: tuple = ()              # response DATA fields
+    answers: str = "framed"       # framed | none | kill-text
+    data_by_param: tuple = ()     # ((param value, data fields), ...) where the answer depends on it
+    revisions: tuple = ALL_REVISIONS
+    motion: bool = False
+    section: str = "§6"
+    board: str = "tcp"
+
+    def data_for(self, params) -> tuple:
+        for value, fields in self.data_by_param:
+            if params and str(params[0]) == str(value):
+                return fields
+        return self.data
+
+    def describe(self) -> dict:
+        resp = {"kind": {"framed": "tcp", "none": "no answer", "kill-text": "unframed text"}[self.answers]}
+        if self.answers == "framed":
+            if self.data_by_param:
+                resp["variants"] = {str(v): [f.describe() for f in fs] for v, fs in self.data_by_param}
+            else:
+                resp["fields"] = [f.describe() for f in self.data]
+        if self.answers == "kill-text":
+            resp["text"] = KILL_TEXT
+        out = {"board": "tcp", "code": self.code, "mod": self.mod, "title": self.title,
+               "section": self.section, "source": self.source, "revisions": list(self.revisions),
+               "request": {"encoding": "comma-separated ASCII",
+                           "fields": [f.describe() for f in self.params]},
+               "response": resp}
+        if self.motion:
+            out["motion"] = True
+        return out
+
+
+def F(name, unit="", **kw):
+    return TField(name, "float", unit, **kw)
+
+
+def I(name, lo=None, hi=None, **kw):
+    return TField(name, "int", lo=lo, hi=hi, **kw)
+
+
+def N(name, **kw):
+    return TField(name, "name", **kw)
+
+
+POSE7 = (F("pos_x", "m"), F("pos_y", "m"), F("pos_z", "m"),
+         F("quat_x"), F("quat_y"), F("quat_z"), F("quat_w"))
+POSE6 = (F("pos_x", "m"), F("pos_y", "m"), F("quat_x"), F("quat_y"), F("quat_z"), F("quat_w"))
+STATUS5 = (I("battery", 0, 100, unit="%"), I("emg", 0, 1), I("bumper", 0, 255),
+           I("charging", 0, 12, note="1 driving, 3 on the charging station, 11/12 conveyor station"),
+           I("running", 0, 9, note="GoalStatus: 0 PENDING .. 9 LOST"))
+GOAL7 = tuple(TField(f"goal_{f.name}", "float", f.unit) for f in POSE7)
+BOTH = ALL_REVISIONS
+NEW = (REV_240125,)
+
+COMMANDS = (
+    TcpCommand("ODOM", 1, "Odometry", "doc, host", params=(I("what", 1, 2, note="1 odometry, 2 velocities"),),
+               data_by_param=((1, POSE7), (2, (F("linear_x", "m/s"), F("angular_z", "rad/s"))))),
+    TcpCommand("AMCL", 1, "Robot pose", "doc", data=POSE6),
+    TcpCommand("STATUS", 1, "Robot status", "doc, ex", data=STATUS5),
+    TcpCommand("MAPLIST", 1, "Map names", "doc", data=(N("map", repeat=True),)),
+    TcpCommand("LOCLIST", 1, "Location names", "doc", data=(N("location", repeat=True),)),
+    TcpCommand("DATA", 1, "Pose and status", "doc", data=POSE6 + STATUS5),
+    TcpCommand("GPIO", 1, "GPIO inputs and outputs", "doc, ex",
+               data=tuple(I(f"in{i}", 0, 1) for i in range(8)) + tuple(I(f"out{i}", 0, 1) for i in range(8))),
+    # The manual's DOC takes a marker ID; 2024-01-25 adds the mode (1 charging, 11 conveyor).
+    TcpCommand("DOC", 2, "Docking", "doc", params=(I("marker_id", 0, 999),), answers="none",
+               revisions=(MANUAL,), motion=True),
+    TcpCommand("DOC", 2, "Docking", "doc, rev240125", answers="none", revisions=NEW, motion=True,
+               params=(I("marker_id", 0, 999),
+                       I("mode", optional=True, note="1 charging station, 11 conveyor/work station",
+                         lo=1, hi=11))),
+    TcpCommand("SLAM", 2, "Start mapping", "doc", answers="none"),
+    TcpCommand("MSV", 2, "Save map", "doc", params=(N("map"),), answers="none"),
+    TcpCommand("KILL", 2, "End mapping / navigation", "doc, host", answers="kill-text"),
+    TcpCommand("NAV", 2, "Start navigation on a map", "doc", params=(N("map"),)),
+    TcpCommand("GO2", 2, "Go to coordinates", "doc", params=POSE6[:2] + POSE6[2:], motion=True),
+    TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL7, motion=True),
+    TcpCommand("GOCXL", 2, "Cancel the move", "doc"),
+    TcpCommand("LSV", 2, "Save current pose as a location", "doc", params=(N("location"),),
+               data=(N("location"),)),
+    TcpCommand("SPEED", 2, "Set maximum speed", "doc, ex", params=(F("max_speed", "m/s", lo=0.0, hi=2.0),),
+               data=(F("max_speed", "m/s"),)),
+    TcpCommand("OUT", 2, "Set all GPIO outputs", "doc", params=tuple(I(f"out{i}", 0, 1) for i in range(8))),
+    TcpCommand("SOUT", 2, "Set one GPIO output", "doc", params=(I("output", 0, 7), I("value", 0, 1)),
+               answers="none"),
+    TcpCommand("LDL", 2, "Delete a location", "rev240125, host", params=(N("location"),),
+               data=(N("location"),), revisions=NEW),
+    TcpCommand("MDL", 2, "Delete a map", "rev240125, host", params=(N("map"),), data=(N("map"),),
+               revisions=NEW),
+    TcpCommand("JOG", 2, "Constant-velocity drive", "rev240125", answers="none", revisions=NEW,
+               motion=True, params=(F("linear", "m/s", lo=-2.0, hi=2.0), F("angular", "rad/s", lo=-3.2, hi=3.2))),
+    TcpCommand("MM", 2, "Move a set distance", "rev240125", answers="none", revisions=NEW, motion=True,
+               params=(F("speed", "m/s", lo=0.0, hi=2.0), F("distance", "m", note="negative = reverse"))),
+)
+
+
+class TcpError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class TcpDecoded:
+    raw: bytes
+    kind: str            # request | response | nak | kill | invalid
+    command: str | None
+    mod: int | None
+    values: tuple
+    fields: dict
+    errors: tuple
+
+    @property
+    def ok(self):
+        return not self.errors
+
+    def to_json(self):
+        return {"command": self.command, "kind": self.kind, "mod": self.mod,
+                "values": list(self.values), "fields": self.fields, "errors": list(self.errors),
+                "text": self.raw.decode("latin-1")}
+
+
+def format_value(f: TField, v) -> str:
+    if f.type == "float":
+        return f"{float(v):.3f}"  # §6: responses print floats with exactly three decimals
+    return str(v)
+
+
+class TcpGrammar:
+    def __init__(self, revision: str = MANUAL, max_name_len: int = 64):
+        if revision not in ALL_REVISIONS:
+            raise TcpError(f"unknown revision {revision!r}; known: {', '.join(ALL_REVISIONS)}")
+        self.revision = revision
+        self.max_name_len = max_name_len
+        self.commands = {c.code: c for c in COMMANDS if revision in c.revisions}
+
+    def lookup(self, code):
+        cmd = self.commands.get(code)
+        if cmd is None:
+            raise TcpError(f"unknown TCP command {code!r} at revision {self.revision}")
+        return cmd
+
+    # --- splitting a byte stream into messages ------------------------------------------------
+
+    @staticmethod
+    def split(data: bytes) -> list[bytes]:
+        out, rest = [], data
+        while True:
+            end = rest.find(b",XX")
+            if end < 0:
+                return out
+            msg = rest[:end + 3].strip(b" \r\n\t")
+            out.append(msg)
+            rest = rest[end + 3:]
+
+    # --- parsing values -----------------------------------------------------------------------
+
+    def _value(self, f: TField, text: str, where: str, response: bool, errors: list):
+        if f.type == "name":
+            if not NAME_RE.match(text) or len(text) > self.max_name_len:
+                errors.append(f"{where} '{f.name}': {text!r} is not a plain name "
+                              f"(letters, digits, _ and -, at most {self.max_name_len})")
+            return text
+        if f.type == "int":
+            if not INT_RE.match(text):
+                errors.append(f"{where} '{f.name}': {text!r} is not a whole number")
+                return None
+            v = int(text)
+        else:
+            if not FLOAT_RE.match(text):
+                errors.append(f"{where} '{f.name}': {text!r} is not a number")
+                return None
+            if response and not FLOAT3_RE.match(text):
+                errors.append(f"{where} '{f.name}': {text!r} must be printed with exactly three "
+                              f"decimals (§6)")
+            v = float(text)
+        if f.lo is not None and not f.lo <= v <= f.hi:
+            errors.append(f"{where} '{f.name}': {v} is outside {f.lo}..{f.hi}")
+        return v
+
+    def _fields(self, spec, texts, where, response, errors):
+        values, fields = [], {}
+        repeat = spec and spec[-1].repeat
+        fixed = spec[:-1] if repeat else spec
+        required = [f for f in fixed if not f.optional]
+        if len(texts) < len(required) or (not repeat and len(texts) > len(fixed)):
+            n = f"{len(required)}" + (f"-{len(fixed)}" if len(required) != len(fixed) else "")
+            errors.append(f"{where}s: expected {n}{'+' if repeat else ''} value(s) "
+                          f"({', '.join(f.name for f in spec) or 'none'}), got {len(texts)}")
+        for i, t in enumerate(texts):
+            f = spec[i] if i < len(fixed) else (spec[-1] if repeat else None)
+            if f is None:
+                break
+            v = self._value(f, t, f"{where} {i + 1}", response, errors)
+            values.append(v)
+            if f.repeat:
+                fields.setdefault(f.name + "s", []).append(v)
+            else:
+                fields[f.name] = v
+        return tuple(values), fields
+
+    def decode(self, raw: bytes) -> TcpDecoded:
+        text = raw.decode("latin-1").strip()
+        if text == KILL_TEXT.strip():
+            return TcpDecoded(raw, "kill", "KILL", None, (), {}, ())
+        if text == "NAK":
+            return TcpDecoded(raw, "nak", None, None, (), {}, ())
+        parts = text.split(",")
+        if len(parts) < 3 or parts[0] != "DS" or parts[-1] != "XX":
+            return TcpDecoded(raw, "invalid", None, None, (), {},
+                              ("start marker must be 'DS' and end marker 'XX'",))
+        body = parts[1:-1]
+        errors = []
+        if not INT_RE.match(body[0]):
+            return TcpDecoded(raw, "invalid", None, None, (), {}, (f"field 2 (LEN): {body[0]!r} is not a number",))
+        length = int(body[0])
+        rest = body[1:]
+        if rest and INT_RE.match(rest[0]) and len(rest) >= 2 and rest[1] in self.commands:
+            kind, mod, code, vals = "request", int(rest[0]), rest[1], rest[2:]
+            want = 2 + len(vals)
+        else:
+            kind, mod, code, vals = "response", None, rest[0] if rest else "", rest[1:]
+            want = 1 + len(vals)
+        if length != want:
+            errors.append(f"field 2 (LEN): {length}, but the message carries {want} field(s) "
+                          f"after it (§6 LEN rule)")
+        cmd = self.commands.get(code)
+        if cmd is None:
+            errors.append(f"unknown command {code!r} at revision {self.revision}")
+            return TcpDecoded(raw, kind, code or None, mod, tuple(vals), {}, tuple(errors))
+        if kind == "request":
+            if mod != cmd.mod:
+                errors.append(f"field 3 (MOD): {code} is MOD {cmd.mod}, got {mod}")
+            values, fields = self._fields(cmd.params, vals, "param", False, errors)
+        else:
+            if cmd.answers != "framed":
+                errors.append(f"{code} does not answer with a framed message")
+            values, fields = self._fields(cmd.data, vals, "data", True, errors) if not cmd.data_by_param \
+                else self._variant(cmd, vals, errors)
+        return TcpDecoded(raw, kind, code, mod, values, fields, tuple(errors))
+
+    def _variant(self, cmd, vals, errors):
+        for _, spec in cmd.data_by_param:
+            if len(spec) == len(vals):
+                return self._fields(spec, vals, "data", True, errors)
+        sizes = " or ".join(str(len(s)) for _, s in cmd.data_by_param)
+        errors.append(f"data: {cmd.code} answers {sizes} value(s), got {len(vals)}")
+        return tuple(vals), {}
+
+    # --- building -----------------------------------------------------------------------------
+
+    def encode_request(self, code: str, params=()) -> bytes:
+        cmd = self.lookup(code)
+        params = [str(p) for p in params]
+        return ",".join(["DS", str(2 + len(params)), str(cmd.mod), code, *params, "XX"]).encode()
+
+    def encode_response(self, code: str, values=(), params=()) -> bytes:
+        cmd = self.lookup(code)
+        if cmd.answers == "kill-text":
+            return KILL_TEXT.encode()
+        spec = cmd.data_for(params)
+        out = []
+        for i, v in enumerate(values):
+            f = spec[i] if i < len(spec) else spec[-1]
+            out.append(format_value(f, v))
+        return ",".join(["DS", str(1 + len(out)), code, *out, "XX"]).encode()
+
+
+@lru_cache(maxsize=4)
+def tcp_grammar(revision: str = MANUAL) -> TcpGrammar:
+    return TcpGrammar(revision)
