@@ -1,0 +1,120 @@
+"""`serve` and `faults`: the reference boards and TCP module for integrators' own software.
+
+While a board serves, lines on its standard input trigger events without a restart:
+`estop on`, `estop off`, `bumper 3 on`, `charging 3`, `in 0x05` (power), `error left 7` (drive).
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+
+import click
+
+from . import cli
+from .common import CliError, open_profile, profile_option, revision_option
+from conformance.reference_impl.faults import FAULTS, FaultError, check_faults
+
+
+def fault_option(f):
+    return click.option("--fault", "faults", multiple=True, metavar="NAME",
+                        help="Misbehave on purpose (repeatable); `tetra-conform faults` lists them.")(f)
+
+
+@cli.command()
+@click.option("--json", "as_json", is_flag=True, help="A JSON list of {name, boards, description}.")
+def faults(as_json):
+    """List every fault of every board and of the TCP server."""
+    if as_json:
+        click.echo(json.dumps([{"name": f.name, "boards": list(f.boards), "description": f.description}
+                               for f in FAULTS], indent=1))
+        return 0
+    for f in FAULTS:
+        click.echo(f"{f.name:22} {','.join(f.boards):17} {f.description}")
+    return 0
+
+
+def _stop_on_sigterm(stop):
+    signal.signal(signal.SIGTERM, lambda *_: stop())
+
+
+def _read_events(server, out):
+    """Event lines from stdin, one per line; EOF just ends the reading."""
+    def loop():
+        for line in sys.stdin:
+            words = line.split()
+            if words:
+                server.post_event(words[0], *words[1:])
+    if sys.stdin is not None and not sys.stdin.closed:
+        threading.Thread(target=loop, daemon=True).start()
+
+
+@cli.command()
+@click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
+@click.option("--pty", "use_pty", is_flag=True, help="Serve on a new pseudo-terminal (the default).")
+@click.option("--port", "port", default=None,
+              help="Serial: a device or pyserial URL to serve on. TCP: the port (default 5100).")
+@click.option("--host", default="127.0.0.1", show_default=True, help="TCP: address to bind.")
+@click.option("--state", "state_dir", type=click.Path(file_okay=False),
+              help="Directory for persistent state (parameters, maps, locations).")
+@click.option("--line-rate", is_flag=True, help="Pace output at 115200 baud 8N1 byte time.")
+@click.option("--strict", is_flag=True, help="Check the client: report every frame it got wrong.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False),
+              help="With --strict: write the client report (JSON) here on exit.")
+@fault_option
+@profile_option
+@revision_option
+def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path, faults,
+          profile_path, revision):
+    """Serve a reference board on a pty (prints its path first) or the TCP module."""
+    profile = open_profile(profile_path)
+    try:
+        check_faults(faults, board)
+    except FaultError as exc:
+        raise CliError(str(exc)) from None
+    if board == "tcp":
+        from conformance.reference_impl.tcp_server import run_tcp_server
+        try:
+            tcp_port = int(port) if port else 5100
+        except ValueError:
+            raise CliError(f"--port {port!r}: a TCP port is a number") from None
+        return run_tcp_server(host, tcp_port, profile=profile, revision=revision,
+                              state_dir=state_dir, faults=faults, strict=strict,
+                              report_path=report_path)
+    from conformance.reference_impl.serial_server import SerialServer, make_board
+    try:
+        model = make_board(board, profile=profile, faults=faults, state_dir=state_dir,
+                           revision=revision, now=time.monotonic())
+    except RuntimeError as exc:
+        raise CliError(str(exc)) from None
+    checker = None
+    if strict:
+        from conformance.clientcheck import ClientChecker
+        checker = ClientChecker(board, model.grammar)
+    server = SerialServer(model, line_rate=line_rate,
+                          observer=checker.observe if checker else None)
+    _stop_on_sigterm(server.shutdown)
+    report = lambda msg: click.echo(f"event: {msg}", err=True)  # noqa: E731
+    try:
+        if port:
+            click.echo(f"serving {board} board on {port}", err=True)
+            _read_events(server, report)
+            server.serve_port(port, report)
+        else:
+            path = server.open_pty()
+            click.echo(path)
+            sys.stdout.flush()
+            _read_events(server, report)
+            server.serve_pty(report)
+    except KeyboardInterrupt:
+        pass
+    except (OSError, ValueError) as exc:
+        raise CliError(f"cannot serve on {port or 'a pty'}: {exc}") from None
+    finally:
+        if checker:
+            checker.finish(report_path)
+    if checker and checker.failed():
+        return 1
+    return 0

@@ -1,0 +1,179 @@
+"""Serve a board model on a pseudo-terminal or any pyserial port (the I/O edge; the model is
+sans-I/O). The server owns the clock (time.monotonic) and hands it to the model on every call.
+
+A pty is served with the server holding only the master side: when the host closes the slave,
+reads fail with EIO, which is how the server sees a reopen (the `hang-after-garbage` fault ends
+there, as a real board is reset by its host reopening the port and toggling DTR).
+"""
+from __future__ import annotations
+
+import errno
+import os
+import queue
+import select
+import threading
+import time
+import tty
+
+import serial
+
+from .drive_board import DriveBoard
+from .power_board import PowerBoard
+
+BAUD = 115200
+BYTE_TIME = 10 / BAUD  # 8N1: start + 8 data + stop bits
+
+
+def make_board(board: str, **kw):
+    cls = {"power": PowerBoard, "drive": DriveBoard}.get(board)
+    if cls is None:
+        raise ValueError(f"no serial board called {board!r}")
+    return cls(**kw)
+
+
+class SerialServer:
+    def __init__(self, model, line_rate: bool = False, clock=time.monotonic, observer=None):
+        self.model = model
+        self.line_rate = line_rate
+        self.clock = clock
+        self.observer = observer  # called with (time, direction, bytes) for every read and write
+        self.stop = threading.Event()
+        self._events: queue.Queue = queue.Queue()
+        self._wake_r, self._wake_w = os.pipe()
+        self.path: str | None = None
+        self.bytes_in = self.bytes_out = 0
+
+    # --- control from outside -------------------------------------------------------------------
+
+    def post_event(self, name: str, *args: str) -> None:
+        """Thread-safe: an E-stop, bumper or charging event for the running board."""
+        self._events.put((name, args))
+        os.write(self._wake_w, b"e")
+
+    def shutdown(self):
+        self.stop.set()
+        try:
+            os.write(self._wake_w, b"s")
+        except OSError:
+            pass
+
+    def _apply_events(self, report=None):
+        while not self._events.empty():
+            name, args = self._events.get()
+            try:
+                msg = self.model.event(name, *args)
+            except (ValueError, TypeError) as exc:
+                msg = f"error: {exc}"
+            if report:
+                report(msg)
+
+    # --- pty ------------------------------------------------------------------------------------
+
+    def open_pty(self) -> str:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        os.close(slave)  # hold only the master: the host's close shows up as EIO
+        self._master = master
+        return self.path
+
+    def serve_pty(self, report=None):
+        fd = self._master
+        connected = False
+        try:
+            while not self.stop.is_set():
+                timeout = self._timeout()
+                try:
+                    r, _, _ = select.select([fd, self._wake_r], [], [], timeout)
+                except InterruptedError:
+                    continue
+                if self._wake_r in r:
+                    os.read(self._wake_r, 64)
+                    self._apply_events(report)
+                if fd in r:
+                    try:
+                        data = os.read(fd, 4096)
+                    except OSError as exc:
+                        if exc.errno != errno.EIO:
+                            raise
+                        if connected:
+                            self.model.reopen(self.clock())
+                            connected = False
+                        self.stop.wait(0.005)  # no host has the port open
+                        continue
+                    connected = True
+                    self._received(data)
+                self._flush(lambda b: _write_all(fd, b))
+        finally:
+            os.close(fd)
+
+    # --- any pyserial port ------------------------------------------------------------------------
+
+    def serve_port(self, url: str, report=None):
+        port = serial.serial_for_url(url, baudrate=BAUD, timeout=0.005, write_timeout=2)
+        try:
+            while not self.stop.is_set():
+                self._apply_events(report)
+                port.timeout = min(0.005, self._timeout())
+                data = port.read(max(1, port.in_waiting))
+                if data:
+                    self._received(data)
+                self._flush(port.write)
+        finally:
+            port.close()
+
+    # --- shared -----------------------------------------------------------------------------------
+
+    def _timeout(self):
+        deadline = self.model.next_deadline()
+        if deadline is None:
+            return 0.05
+        return max(0.0, min(0.05, deadline - self.clock()))
+
+    def _received(self, data):
+        now = self.clock()
+        self.bytes_in += len(data)
+        if self.observer:
+            self.observer(now, "rx", data)
+        self.model.receive(data, now)
+
+    def _flush(self, write):
+        out = self.model.poll(self.clock())
+        if not out:
+            return
+        self.bytes_out += len(out)
+        if self.observer:
+            self.observer(self.clock(), "tx", out)
+        if not self.line_rate:
+            write(out)
+            return
+        # Pace at 115200 8N1: a byte leaves no sooner than its wire time allows.
+        start = self.clock()
+        for i in range(0, len(out), 4):
+            due = start + i * BYTE_TIME
+            while self.clock() < due:
+                pass
+            write(out[i:i + 4])
+
+
+def _write_all(fd, data):
+    while data:
+        try:
+            n = os.write(fd, data)
+        except BlockingIOError:
+            select.select([], [fd], [], 0.1)
+            continue
+        data = data[n:]
+
+
+def start_pty_board(board: str, *, line_rate=False, observer=None, clock=time.monotonic,
+                    **model_kw) -> SerialServer:
+    """Start a reference board on a new pty in a background thread; returns the server
+    (its `.path` is the port to open). Call `.shutdown()` when done."""
+    model_kw.setdefault("now", clock())
+    server = SerialServer(make_board(board, **model_kw), line_rate=line_rate, observer=observer,
+                          clock=clock)
+    server.open_pty()
+    server.thread = threading.Thread(target=server.serve_pty, daemon=True, name=f"{board}-board")
+    server.thread.start()
+    return server
