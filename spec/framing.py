@@ -145,3 +145,14 @@ def frame_ascii_reply_fast(flag: int, payload: bytes = b"") -> bytes:
 def frame_binary_reply_fast(data: bytes) -> bytes:
     n = len(data)
     return bytes((STX, n >> 8, n & 0xFF)) + data + bytes((ETX, lrc(data)))
+
+
+def fixed_ascii_reply_frame(payload_len: int) -> c.Struct:
+    """An ASCII reply whose payload has fixed positions (AA, PB, CS, CP): raw payload bytes may
+    be 0x03, so the length, not the first ETX, ends it (as for BV)."""
+    return c.Struct(
+        "stx" / c.Const(STX_B),
+        "body" / c.RawCopy(c.Struct("flag" / c.Byte, "payload" / c.Bytes(payload_len),
+                                    "etx" / c.Const(ETX_B))),
+        "lrc" / c.Checksum(c.Byte, lrc, c.this.body.data),
+    )

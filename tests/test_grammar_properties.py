@@ -7,7 +7,7 @@ from hypothesis import assume, given, strategies as st
 from spec import FramingError, StreamDecoder, serial_grammar
 from spec.command import AsciiReply, BinaryReply, BVReply
 from spec.fields import PayloadError
-from spec.framing import AsciiReplyFrame, BinaryReplyFrame, BVReplyFrame, BVRequestFrame, RequestFrame
+from spec.framing import fixed_ascii_reply_frame, AsciiReplyFrame, BinaryReplyFrame, BVReplyFrame, BVRequestFrame, RequestFrame
 from spec.strategies import replies, requests
 
 G = serial_grammar()
@@ -67,6 +67,8 @@ def test_reply_frames_parse_with_construct(ex):
         BinaryReplyFrame.parse(ex.raw)
     elif isinstance(shape, BVReply):
         BVReplyFrame.parse(ex.raw)
+    elif isinstance(shape, AsciiReply) and shape.fixed_len is not None:
+        fixed_ascii_reply_frame(shape.fixed_len).parse(ex.raw)
     else:
         AsciiReplyFrame.parse(ex.raw)
 
