@@ -98,6 +98,9 @@ class SerialCommand:
     notes: str = ""
     uncertain: bool = False
     answers: bool = True      # every serial command answers (§1)
+    # State the command needs to be carried out (§5): servo_on, servo_off, velocity_mode,
+    # position_mode. Without it the board answers 0x32 or, for velocity, OK and no motion.
+    requires: Tuple[str, ...] = ()
 
     def __repr__(self):
         return f"<{self.board} {self.code}>"
@@ -115,6 +118,8 @@ class SerialCommand:
                         "fields": self.request.describe()},
             "response": self.reply.describe(),
         }
+        if self.requires:
+            out["requires"] = list(self.requires)
         for flag in ("extension", "motion", "uncertain"):
             if getattr(self, flag):
                 out[flag] = True

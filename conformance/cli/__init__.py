@@ -52,6 +52,10 @@ def main(argv=None):
         return 130
     except BrokenPipeError:
         return 0
+    except Exception as exc:  # never a traceback for the user; say it is ours
+        click.echo(f"internal error (a bug in tetra-conformance, please report it): "
+                   f"{type(exc).__name__}: {exc}", err=True)
+        return 3
 
 
 def run():  # console entry point

@@ -28,7 +28,7 @@ FAULTS = (
     Fault("late-answer", SERIAL, "every answer comes 50 ms after the profile's response timeout"),
     Fault("split-answer", SERIAL + ("tcp",),
           "answers are written in three pieces with 80 ms gaps (longer than the inter-byte timeout)"),
-    Fault("num-mismatch", SERIAL, "binary replies carry a NUM two bytes larger than the data sent"),
+    Fault("num-mismatch", ("power",), "binary replies carry a NUM two bytes larger than the data sent"),
     Fault("stray-prefix", SERIAL, "two stray bytes (0xFF 0x00) are written before every reply"),
     Fault("hang-after-garbage", SERIAL,
           "after a garbage or over-long frame the board stops answering until the port is reopened"),

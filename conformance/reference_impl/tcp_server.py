@@ -161,8 +161,11 @@ def start_tcp_thread(host="127.0.0.1", port=0, **robot_kw):
     Returns (server, (host, port), stop) where stop() ends it."""
     import threading
     robot_kw.setdefault("now", time.monotonic())
+    quiet = robot_kw.pop("quiet", False)
     robot = TcpRobot(**robot_kw)
     server = TcpServer(robot)
+    if quiet:
+        server._log = lambda msg: None
     ready = threading.Event()
     box = {}
 
@@ -180,7 +183,10 @@ def start_tcp_thread(host="127.0.0.1", port=0, **robot_kw):
     ready.wait(5)
 
     def stop():
-        box["loop"].call_soon_threadsafe(box["loop"].stop)
+        try:
+            box["loop"].call_soon_threadsafe(box["loop"].stop)
+        except RuntimeError:  # already stopped
+            pass
         t.join(5)
 
     return server, box["addr"], stop

@@ -1,0 +1,51 @@
+"""A conformance case: a stable id, a title, the PROTOCOL.md section it checks, a level, and a
+check that runs against a Context and says what went wrong."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+PASS, FAIL, NONSTRICT, SKIPPED = "pass", "fail", "non-strict", "skipped"
+
+
+class CaseFailed(AssertionError):
+    pass
+
+
+class CaseSkipped(Exception):
+    pass
+
+
+def check(condition, detail: str):
+    if not condition:
+        raise CaseFailed(detail)
+
+
+@dataclass
+class Case:
+    id: str                  # e.g. DRV-BE-004; stable across runs
+    title: str
+    section: str             # PROTOCOL.md section
+    level: str               # MUST | SHOULD
+    board: str
+    run: Callable            # run(ctx) -> detail string on success; raises CaseFailed
+    motion: bool = False
+    revisions: tuple = ("manual", "2024-01-25")
+    needs_reference: str = ""  # non-empty: only the reference target can do this (the reason)
+    command: str | None = None
+
+
+@dataclass
+class Result:
+    case: Case
+    verdict: str
+    detail: str
+    exchanges: list = field(default_factory=list)
+    seconds: float = 0.0
+
+    def to_json(self):
+        c = self.case
+        return {"id": c.id, "title": c.title, "section": c.section, "level": c.level,
+                "board": c.board, "command": c.command, "motion": c.motion,
+                "revisions": list(c.revisions), "verdict": self.verdict, "detail": self.detail,
+                "seconds": round(self.seconds, 4), "frames": [e.to_json() for e in self.exchanges]}

@@ -1,0 +1,343 @@
+"""Serial conformance cases: generated from the grammar for every command the profile declares,
+plus behavioural cases written against PROTOCOL.md (framing, timing, state, E-stop, PF).
+
+Ids: PWR-/DRV- then the command code (or FRM, TIM, STA, EMG) and a number that never changes
+meaning: 001 valid request, 002 lowest values, 003 highest values, 004 out of range, 005 bad LRC,
+006 bad field syntax.
+"""
+from __future__ import annotations
+
+import time
+
+from spec.command import SerialCommand
+from spec.fields import Digit, Padded2, SignMag16
+
+from .case import Case, CaseSkipped, check
+from .context import Context
+
+PREFIX = {"power": "PWR", "drive": "DRV"}
+WIRE_MAX = {Digit: 9, Padded2: 99, SignMag16: 32767}
+
+
+def _values(ctx: Context, cmd: SerialCommand, pick: str):
+    """Values for every request field: 'mid', 'lo' or 'hi' of its range."""
+    vals = {}
+    for f in cmd.request.fields:
+        if f.table and f.key is None:
+            table = ctx.profile.table(cmd.board, f.table)
+            certain = [i for i, p in sorted(table.items()) if not p.uncertain] or sorted(table)
+            vals[f.name] = certain[-1] if pick == "hi" else certain[0]
+            continue
+        lo, hi = ctx.grammar.field_range(cmd, f, vals) or (0, 0)
+        if pick == "mid":
+            # a small, safe value: 0 where allowed (no motion), else the range's low end
+            vals[f.name] = 0 if lo <= 0 <= hi else int(lo)
+            if f.table:
+                p = ctx.profile.table(cmd.board, f.table).get(vals.get(f.key))
+                vals[f.name] = p.default if p else int(lo)
+        else:
+            vals[f.name] = int(lo if pick == "lo" else hi)
+    return list(vals.values())
+
+
+def _out_of_range(ctx, cmd):
+    """(values, field name, bad value) with one field just outside its range, or None."""
+    base = dict(zip(cmd.request.names, _values(ctx, cmd, "mid")))
+    for f in cmd.request.fields:
+        if f.table and f.key is None:
+            continue
+        rng = ctx.grammar.field_range(cmd, f, base)
+        if not rng:
+            continue
+        for bad in (rng[1] + 1, rng[0] - 1):
+            if bad < 0 and isinstance(f, (Digit, Padded2)):
+                continue  # a '-' in a packed digit is a syntax error, not a range error
+            if bad > WIRE_MAX.get(type(f), 2**31 - 1):
+                continue
+            vals = dict(base, **{f.name: int(bad)})
+            return list(vals.values()), f.name, bad
+    return None
+
+
+def _param_before(ctx, cmd, vals):
+    """The current value of the parameter a PW/XB write would change, or None."""
+    if cmd.code == "PW":
+        return ctx.ask("PR")[0].values[vals[0]]
+    if cmd.code == "XB":
+        return ctx.ask("XL", (vals[0],))[0].fields["value"]
+    return None
+
+
+def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
+    cases = []
+    P = PREFIX[board]
+    ext = bool(profile.get(board, "extensions", False))
+    for cmd in ctx_grammar.commands[board].values():
+        if cmd.extension and not ext:
+            continue
+        sec = f"{cmd.section} ({cmd.code})"
+        mk = lambda n, title, fn, level="MUST", motion=cmd.motion, c=cmd: Case(  # noqa: E731
+            f"{P}-{c.code}-{n:03d}", title + (" [moves the robot]" if motion else ""), sec, level,
+            board, fn, motion=motion, revisions=c.revisions, command=c.code)
+
+        def valid(pick):
+            def run(ctx, cmd=cmd, pick=pick):
+                ctx.setup(cmd.requires)
+                vals = _values(ctx, cmd, pick)
+                old = _param_before(ctx, cmd, vals)
+                try:
+                    d, _ = ctx.ask(cmd.code, vals)
+                finally:
+                    if old is not None:  # a parameter write: put the value back at once
+                        ctx.ask(cmd.code, [vals[0], old])
+                return f"{cmd.code}{vals or ''} -> {d.kind} {d.fields or list(d.values)[:6]}"
+            return run
+
+        cases.append(mk(1, f"{cmd.code}: a valid request gets an answer of the declared shape",
+                        valid("mid")))
+        if cmd.request.fields:
+            cases.append(mk(2, f"{cmd.code}: the lowest values of every field are accepted", valid("lo")))
+            cases.append(mk(3, f"{cmd.code}: the highest values of every field are accepted", valid("hi")))
+
+            def out_of_range(ctx, cmd=cmd):
+                bad = _out_of_range(ctx, cmd)
+                if bad is None:
+                    raise CaseSkipped("no field with a range that can be exceeded on the wire")
+                vals, name, v = bad
+                ctx.setup(cmd.requires)
+                ex = ctx.send(ctx.frame(cmd.code, vals), cmd.code)
+                ctx.judge(ex, cmd.code, 0x32)
+                return f"{name} = {v} refused with 0x32"
+            cases.append(mk(4, f"{cmd.code}: a value out of range is refused with 0x32", out_of_range,
+                            motion=False))
+
+        def bad_lrc(ctx, cmd=cmd):
+            raw = bytearray(ctx.frame(cmd.code, _values(ctx, cmd, "mid")))
+            raw[-1] ^= 0x5A
+            return ctx.expect_error_answer(bytes(raw), cmd.code, ctx.profile.get(board, "bad_lrc", "0x31"),
+                                           f"{cmd.code} with a bad LRC")
+        cases.append(mk(5, f"{cmd.code}: a frame with a bad LRC is refused (§3)", bad_lrc, motion=False))
+
+        if cmd.request.fields and not cmd.binary_request:
+            def bad_syntax(ctx, cmd=cmd):
+                raw = ctx.frame(cmd.code, _values(ctx, cmd, "mid"))
+                body = raw[1:-2]
+                at = len(cmd.code)
+                body = body[:at] + b"x" + body[at + 1:]
+                from spec.framing import frame_request_fast
+                return ctx.expect_error_answer(frame_request_fast(body), cmd.code, "0x31",
+                                               f"{cmd.code} with a letter where a digit belongs")
+            cases.append(mk(6, f"{cmd.code}: a letter where a digit belongs is refused with 0x31 (§3, §7)",
+                            bad_syntax, motion=False))
+    return cases
+
+
+# --- behavioural cases -------------------------------------------------------------------------
+
+def _read_code(board):
+    return "AA" if board == "drive" else "PI"
+
+
+def behavioural_cases(board: str) -> list[Case]:
+    P = PREFIX[board]
+    R = _read_code(board)
+    out = []
+
+    def add(id_, title, section, fn, level="MUST", motion=False, needs_reference=""):
+        out.append(Case(f"{P}-{id_}", title + (" [moves the robot]" if motion else ""), section,
+                        level, board, fn, motion=motion, needs_reference=needs_reference))
+
+    def unknown(ctx):
+        from spec.framing import frame_request_fast
+        return ctx.expect_error_answer(frame_request_fast(b"ZZ"), None,
+                                       ctx.profile.get(board, "unknown_command", "0x31"),
+                                       "the unknown command ZZ")
+    add("GEN-001", "an unknown command gets 0x31 (§3, §7)", "§3, §7", unknown)
+
+    def garbage_first(ctx):
+        ex = ctx.send(b"\xff\x00\x55" + ctx.frame(R), R)
+        frames, _ = ctx.replies(ex, R)
+        check(frames and frames[-1].ok and frames[-1].command == R,
+              f"garbage before STX: no clean {R} answer ({ex.received.hex(' ') or 'nothing'})")
+        return "answered after the garbage"
+    add("FRM-001", "garbage before STX does not stop the next request being answered", "§2.1, §7",
+        garbage_first)
+
+    def split(ctx):
+        raw = ctx.frame(R)
+        ctx.link._write(raw[:2])
+        time.sleep(min(0.005, ctx.inter_byte / 4))
+        ex = ctx.send(raw[2:], R)
+        d = ctx.judge(ex, R)
+        return f"split request answered: {d.raw.hex(' ')}"
+    add("FRM-002", "a request written in two pieces is answered", "§2.1", split)
+
+    def back_to_back(ctx):
+        raw = ctx.frame(R) + ctx.frame("CG" if board == "drive" else "PF")
+        ex = ctx.send(raw, None, frames=2)
+        frames, strays = ctx.replies(ex)
+        check(len(frames) == 2 and not strays and all(f.lrc_ok for f in frames),
+              f"two requests back to back: expected two clean answers, got {ex.received.hex(' ') or 'nothing'}")
+        return "both answered in order"
+    add("FRM-003", "two requests back to back get two answers", "§1, §2.1", back_to_back)
+
+    def new_stx(ctx):
+        ex = ctx.send(b"\x02PE6" + ctx.frame(R), R)
+        frames, _ = ctx.replies(ex, R)
+        check(frames and frames[-1].ok and frames[-1].command == R,
+              f"a new STX inside a frame: the restarted frame was not answered ({ex.received.hex(' ')})")
+        return "the restarted frame was answered"
+    add("FRM-004", "a new STX inside a frame restarts the frame (§7)", "§7", new_stx)
+
+    def unframeable(ctx):
+        r = ctx.expect_error_answer(b"\x02" + b"A" * 80, None, ctx.profile.get(board, "unframeable", "silence"),
+                                    "80 bytes without ETX")
+        d, _ = ctx.ask(R)  # and the board still answers
+        return r + "; still answering"
+    add("FRM-005", "a frame with no ETX is answered as the profile says, and the board keeps answering",
+        "§3, §7", unframeable)
+
+    def timing(ctx):
+        d, ex = ctx.ask(R)
+        return f"first byte after {ex.first_byte * 1e3:.2f} ms, last after {ex.last_byte * 1e3:.2f} ms"
+    add("TIM-001", "an answer arrives within the profile's timeout, in one burst", "§1", timing)
+
+    if board == "power":
+        def binary_etx(ctx):
+            before, _ = ctx.ask("PI")
+            try:
+                ctx.ask("PO", (3,))
+                d, _ = ctx.ask("PI")
+                check(d.fields.get("out_bits") == 3, f"PI after PO3: out_bits {d.fields.get('out_bits')}")
+            finally:
+                ctx.ask("PO", (before.fields["out_bits"],))
+            return "a binary answer holding 0x03 was read by NUM"
+        add("FRM-006", "0x03 inside a binary answer: the frame is cut by NUM (§2.3)", "§2.3", binary_etx)
+
+        def pe_po_pi(ctx):
+            before, _ = ctx.ask("PI")
+            try:
+                ctx.ask("PO", (0xA5,))
+                d, _ = ctx.ask("PI")
+                check(d.fields["out_bits"] == 0xA5, f"PO165 then PI: out_bits {d.fields['out_bits']}")
+                ctx.ask("Po", (0, 0))
+                d, _ = ctx.ask("PI")
+                check(d.fields["out_bits"] == 0xA4, f"Po0;0 then PI: out_bits {d.fields['out_bits']}")
+            finally:
+                ctx.ask("PO", (before.fields["out_bits"],))
+            return "PO and Po read back through PI"
+        add("STA-001", "what PO and Po set, PI reads back", "§4 (PO, Po, PI)", pe_po_pi)
+
+        def pe_pd(ctx):
+            d, _ = ctx.ask("PD")
+            before = d.fields["power_status"] & 0x3F
+            try:
+                ctx.ask("PE", (0x2A,))
+                d, _ = ctx.ask("PD")
+                check(d.fields["power_status"] & 0x3F == 0x2A,
+                      f"PE42 then PD: power bits 0x{d.fields['power_status'] & 0x3F:02X}")
+            finally:
+                ctx.ask("PE", (before,))
+            return "PE reads back in PD's power status"
+        add("STA-002", "what PE sets, PD's power status reads back", "§4 (PE, PD)", pe_pd, level="SHOULD")
+
+        def pw_pf(ctx):
+            d, _ = ctx.ask("PR")
+            old = d.values[24]
+            new = 280 if old != 280 else 281
+            try:
+                ctx.ask("PW", (24, new))
+                ctx.ask("PF")
+                d, _ = ctx.ask("PR")
+                check(d.values[24] == new, f"PW24;{new} + PF, then PR word 24 = {d.values[24]}")
+                if ctx.reference is not None:
+                    ctx.reference.model.__init__(profile=ctx.reference.model.profile,
+                                                 state_dir=ctx.reference.model.state_dir,
+                                                 now=time.monotonic())
+                    d, _ = ctx.ask("PR")
+                    check(d.values[24] == new, f"after a restart PR word 24 = {d.values[24]}, not {new}")
+            finally:
+                ctx.ask("PW", (24, old))
+                ctx.ask("PF")
+            return f"parameter 24 = {new} survived PF" + (" and a restart" if ctx.reference else "")
+        add("STA-003", "parameters written with PW survive PF (and a restart)", "§4 (PW, PF, PR)", pw_pf)
+
+    if board == "drive":
+        def boots_in_position(ctx):
+            ctx.setup(("position_mode", "servo_on"))
+            e0 = ctx.ask("AC0")[0].fields
+            ctx.ask("BE", (100, 100))
+            time.sleep(0.3)
+            e1 = ctx.ask("AC0")[0].fields
+            ctx.ask("BE", (0, 0))
+            check(e0 == e1, f"BE in position mode moved the wheels: {e0} -> {e1}")
+            return "BE in position mode: OK and no motion"
+        add("STA-001", "velocity commands in position mode are accepted and move nothing", "§5",
+            boots_in_position, motion=True)
+
+        def moves(ctx):
+            ctx.setup(("velocity_mode", "servo_on"))
+            e0 = ctx.ask("AC0")[0].fields
+            ctx.ask("BE", (100, 100))
+            time.sleep(0.3)
+            e1 = ctx.ask("AC0")[0].fields
+            ctx.ask("BE", (0, 0))
+            check(e1["left"] > e0["left"] and e1["right"] > e0["right"],
+                  f"BE100;100 in velocity mode: encoders {e0} -> {e1}")
+            return f"encoders moved {e0} -> {e1}"
+        add("STA-002", "in velocity mode with the servo on, BE moves the wheels", "§5", moves, motion=True)
+
+        def watchdog(ctx):
+            timeout = ctx.ask("XL", (30,))[0].fields["value"] / 1000
+            if not 0 < timeout <= 10:
+                raise CaseSkipped(f"parameter 30 is {timeout * 1e3:.0f} ms: too long to wait for")
+            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.ask("BE", (50, 50))
+            time.sleep(timeout + 0.3)
+            # An AC0 is itself a command, so it would feed the watchdog: read twice, apart.
+            a = ctx.ask("AC0")[0].fields
+            time.sleep(0.2)
+            b = ctx.ask("AC0")[0].fields
+            ctx.ask("BE", (0, 0))
+            check(a == b, f"the wheels still turn {timeout:.1f} s after the last command: {a} -> {b}")
+            return f"stopped after the {timeout * 1e3:.0f} ms watchdog"
+        add("STA-003", "the communication watchdog (parameter 30) stops the wheels", "§5 (BE)",
+            watchdog, motion=True)
+
+        def xd_servo(ctx):
+            ctx.setup(("servo_on",))
+            ex = ctx.send(ctx.frame("XD"), "XD")
+            ctx.judge(ex, "XD", 0x32)
+            ctx.setup(("servo_off",))
+            return "XD refused with 0x32 while the servo is on"
+        add("STA-004", "XD is refused while the servo is on", "§5 (XD)", xd_servo)
+
+        def cx_servo(ctx):
+            ctx.setup(("servo_on",))
+            ctx.judge(ctx.send(ctx.frame("CX", (0, 0, 900)), "CX"), "CX", 0x32)
+            ctx.setup(("servo_off",))
+            ctx.ask("CX", (0, 0, 900))
+            d, _ = ctx.ask("AC1")
+            check(d.fields["theta"] == 90.0, f"CX0;0;900 then AC1: theta {d.fields['theta']}")
+            return "CX only with the servo off, and AC1 reads it back"
+        add("STA-005", "CX is refused with the servo on and works with it off", "§5 (CX, AC1)", cx_servo)
+
+        def estop(ctx):
+            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.event("estop", "on")
+            try:
+                ex = ctx.send(ctx.frame("BV", (100, 100)), "BV")
+                check(ex.received == bytes.fromhex("02 32 03 31"),
+                      f"BV under E-stop: expected 02 32 03 31, got {ex.received.hex(' ') or 'nothing'}")
+                d, _ = ctx.ask("AA")
+                check(d.fields["estop"] == 1, "AA DATA6 does not show the E-stop")
+            finally:
+                ctx.event("estop", "off")
+            return "BV answers 02 32 03 31 and AA shows the E-stop"
+        add("EMG-001", "under E-stop BV answers only 02 32 03 31, AA shows it", "§2.4, §5", estop,
+            needs_reference="the E-stop must be pressed by hand on real hardware")
+    return out
+
+
+def serial_cases(board, grammar, profile):
+    return generated_cases(board, grammar, profile) + behavioural_cases(board)

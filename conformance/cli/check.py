@@ -1,0 +1,107 @@
+"""`check`: run the conformance suite against a device and report, case by case."""
+from __future__ import annotations
+
+import json
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+from rich.table import Table
+
+from . import cli
+from .common import CliError, open_profile, profile_option, revision_option
+from .serve import fault_option
+
+
+@cli.command()
+@click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
+@click.option("--target", default="reference", show_default=True,
+              help="reference, a serial device or pyserial URL, or HOST:PORT (tcp).")
+@click.option("--junit", "junit_path", type=click.Path(dir_okay=False), help="JUnit XML report.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="JSON report with frames.")
+@click.option("--html", "html_path", type=click.Path(dir_okay=False), help="Self-contained HTML report.")
+@click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False),
+              help="Accepted failures (a previous --json or a list of case ids): exit on regressions only.")
+@click.option("--no-motion", is_flag=True, help="Skip every case that moves the robot.")
+@click.option("--line-rate", is_flag=True, help="Reference target: pace it at 115200 baud.")
+@click.option("--case", "only", multiple=True, metavar="ID", help="Run only these case ids (prefix match).")
+@fault_option
+@profile_option
+@revision_option
+def check(board, target, junit_path, json_path, html_path, baseline_path, no_motion, line_rate,
+          only, faults, profile_path, revision):
+    """Run the conformance suite for BOARD against a target (default: our reference board)."""
+    from conformance import reports
+    from conformance.reference_impl.faults import FaultError, check_faults
+    from conformance.runner import TargetError, cases_for, open_target, run_cases
+
+    profile = open_profile(profile_path)
+    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
+                            else profile.revision)
+    try:
+        check_faults(faults, board)
+    except FaultError as exc:
+        raise CliError(str(exc)) from None
+    accepted = None
+    if baseline_path:
+        try:
+            accepted = reports.load_baseline(baseline_path)
+        except reports.BaselineError as exc:
+            raise CliError(str(exc)) from None
+    cases = [c for c in cases_for(board, profile, revision)
+             if not only or any(c.id.startswith(o) for o in only)]
+    if not cases:
+        raise CliError(f"no case matches {', '.join(only)}")
+    console = Console(stderr=True)
+    meta = {"board": board, "target": target, "revision": revision, "profile": profile.name,
+            "faults": list(faults)}
+    try:
+        with open_target(board, target, profile, revision, faults, line_rate) as (ctx, server), \
+                Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                         console=console, transient=True) as bar:
+            ctx.no_motion = no_motion
+            task = bar.add_task("", total=len(cases))
+
+            def progress(case, result):
+                if result is None:
+                    bar.update(task, description=f"{case.id:14}")
+                else:
+                    bar.advance(task)
+            results, restored = run_cases(ctx, cases, server, revision, no_motion, progress)
+            meta["bytes"] = {"sent": ctx.link.bytes_sent, "received": ctx.link.bytes_received}
+    except TargetError as exc:
+        raise CliError(f"target {target}: {exc}") from None
+    meta["restored"] = restored
+
+    _print_table(results)
+    s = reports.summary(results)
+    if json_path:
+        reports.write_json(json_path, results, meta)
+    if junit_path:
+        reports.write_junit(junit_path, results, meta)
+    if html_path:
+        reports.write_html(html_path, results, meta)
+    out = Console()
+    out.print(f"{len(results)} cases: {s['pass']} passed, {s['fail']} failed, "
+              f"{s['non-strict']} non-strict, {s['skipped']} skipped", highlight=False)
+    if accepted is not None:
+        diff = reports.compare(results, accepted)
+        for key, label in (("new_failures", "new failures"), ("fixed", "fixed"),
+                           ("known_failures", "known failures")):
+            out.print(f"{label}: {', '.join(diff[key]) or 'none'}", highlight=False)
+        return 1 if diff["new_failures"] else 0
+    return 1 if s["fail"] else 0
+
+
+def _print_table(results):
+    table = Table(show_lines=False)
+    for col in ("id", "level", "verdict", "case / detail"):
+        table.add_column(col, overflow="fold")
+    colour = {"pass": "green", "fail": "red", "non-strict": "yellow", "skipped": "dim"}
+    for r in results:
+        if r.verdict == "pass":
+            continue
+        table.add_row(r.case.id, r.case.level, f"[{colour[r.verdict]}]{r.verdict}[/]",
+                      f"{r.case.title}\n[dim]{r.detail}[/]")
+    if table.row_count:
+        Console().print(table)

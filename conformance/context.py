@@ -1,0 +1,125 @@
+"""What a case runs against: a link, the grammar, the profile, and helpers that send a request
+and judge the answer the same way for every case."""
+from __future__ import annotations
+
+from spec import FramingError, StreamDecoder
+from spec.command import AsciiReply, BinaryReply, BVReply
+
+from .case import CaseFailed, CaseSkipped, check
+
+SETUP = {  # how to reach the state a command `requires` (spec/command.py), §5
+    "velocity_mode": ("CZ", (1, 1)), "position_mode": ("CZ", (0, 0)),
+    "servo_on": ("DB", (1, 1)), "servo_off": ("DB", (0, 0)),
+}
+
+
+class Context:
+    def __init__(self, board, link, grammar, profile, reference=None, no_motion=False):
+        self.board = board
+        self.link = link
+        self.grammar = grammar
+        self.profile = profile
+        self.reference = reference  # the in-process reference server, for events (E-stop)
+        self.no_motion = no_motion
+        sec = profile.board(board)
+        self.timeout = sec.get("response_timeout_ms", 100) / 1000
+        self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
+        self.wait = self.timeout + 0.2  # how long we listen: late answers are seen as late
+
+    # --- sending ---------------------------------------------------------------------------
+
+    def frame(self, code, values=()):
+        return self.grammar.encode_request(code, list(values), self.board)
+
+    def send(self, raw: bytes, code: str | None = None, frames: int = 1, wait: float | None = None):
+        cmd = self.grammar.match_code(raw[1:4], self.board) if code is None and len(raw) > 3 else \
+            (self.grammar.lookup(code, self.board) if code else None)
+        expect = 16 if cmd is not None and isinstance(cmd.reply, BVReply) else \
+            (cmd.reply.fixed_len + 4 if cmd is not None and isinstance(cmd.reply, AsciiReply)
+             and cmd.reply.fixed_len is not None else None)
+        return self.link.exchange(raw, wait or self.wait, frames=frames, expect_len=expect)
+
+    def replies(self, ex, code=None):
+        """(frames decoded, stray framing errors) of what came back."""
+        dec = StreamDecoder("reply")
+        cmd = self.grammar.lookup(code, self.board) if code else None
+        if cmd is not None and isinstance(cmd.reply, BVReply):
+            dec.expect(16)
+        elif cmd is not None and isinstance(cmd.reply, AsciiReply) and cmd.reply.fixed_len is not None:
+            dec.expect(cmd.reply.fixed_len + 4)
+        events = dec.feed(ex.received) + dec.flush()
+        frames = [self.grammar.decode(e.raw, self.board, code) for e in events
+                  if not isinstance(e, FramingError)]
+        strays = [e for e in events if isinstance(e, FramingError)]
+        return frames, strays
+
+    def ask(self, code, values=(), expect_flag="ok", raw=None):
+        """Send a request and require exactly one clean answer of the declared shape.
+        expect_flag: "ok" (the command's success shape), an int FLAG, or None (any)."""
+        ex = self.send(raw or self.frame(code, values), code)
+        return self.judge(ex, code, expect_flag), ex
+
+    def judge(self, ex, code, expect_flag="ok"):
+        code = code or "the request"
+        check(ex.received, f"no answer to {code} within {self.wait * 1e3:.0f} ms")
+        check(ex.first_byte <= self.timeout,
+              f"{code}: first byte after {ex.first_byte * 1e3:.1f} ms, the profile allows "
+              f"{self.timeout * 1e3:.0f} ms")
+        check(ex.max_gap <= self.inter_byte,
+              f"{code}: the answer came in pieces, {ex.max_gap * 1e3:.1f} ms between them "
+              f"(inter-byte timeout {self.inter_byte * 1e3:.0f} ms)")
+        frames, strays = self.replies(ex, code if code != "the request" else None)
+        check(not strays, f"{code}: {strays[0]}" if strays else "")
+        check(len(frames) == 1, f"{code}: expected one answer frame, got {len(frames)}")
+        d = frames[0]
+        check(d.lrc_ok, f"{code}: answer {d.raw.hex(' ')}: " + "; ".join(d.errors))
+        check(not d.errors, f"{code}: answer {d.raw.hex(' ')}: " + "; ".join(d.errors))
+        if expect_flag == "ok":
+            cmd = self.grammar.lookup(code, self.board)
+            if isinstance(cmd.reply, BinaryReply):
+                check(d.kind == "binary", f"{code}: expected a binary answer, got {d.kind} "
+                                          f"{'FLAG 0x%02X' % d.flag if d.flag is not None else ''}")
+            elif isinstance(cmd.reply, BVReply):
+                check(d.kind == "bv", f"{code}: expected the 16-byte BV answer, got {d.raw.hex(' ')}")
+            else:
+                check(d.flag == cmd.reply.ok, f"{code}: expected FLAG 0x{cmd.reply.ok:02X}, got "
+                                              f"{'0x%02X' % d.flag if d.flag is not None else d.kind}")
+                if isinstance(cmd.reply, AsciiReply):
+                    check(d.fields, f"{code}: the answer lacks its payload fields")
+        elif expect_flag is not None:
+            check(d.flag == expect_flag, f"{code}: expected FLAG 0x{expect_flag:02X}, got "
+                                         f"{'0x%02X' % d.flag if d.flag is not None else d.kind}"
+                                         f" ({d.raw.hex(' ')})")
+        return d
+
+    def expect_error_answer(self, raw, code, answer: str, what: str):
+        """For malformed input: `answer` is the profile's "0x31", "0x30" or "silence"."""
+        ex = self.send(raw, code)
+        if answer == "silence":
+            check(not ex.received, f"{what}: expected no answer (profile), got {ex.received.hex(' ')}")
+            return "no answer, as the profile says"
+        flag = int(answer, 16)
+        self.judge(ex, code, flag)
+        return f"answered 0x{flag:02X}"
+
+    def setup(self, requires):
+        for req in requires:
+            code, vals = SETUP[req]
+            self.ask(code, vals)
+
+    def event(self, name, *args):
+        if self.reference is None:
+            raise CaseSkipped("needs an event only the reference target can trigger")
+        self.reference.post_event(name, *args)
+        self.link.drain(0.03)
+
+    def stop_motion(self):
+        if self.board == "drive":
+            for code, vals in (("BE", (0, 0)), ("DB", (0, 0)), ("CZ", (0, 0))):
+                try:
+                    self.link.exchange(self.frame(code, vals), self.wait)
+                except OSError:
+                    pass
+
+
+__all__ = ["Context", "CaseFailed", "CaseSkipped", "check"]

@@ -1,0 +1,184 @@
+"""Links to a device under test: a serial port (any pyserial URL or device) or a TCP socket.
+
+A link sends bytes, collects what comes back until a frame completes or the time runs out, and
+records every exchange (hex, timings) for the report. It is the only place the suite does I/O.
+"""
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import dataclass, field
+
+import serial
+
+from spec import FramingError, StreamDecoder
+
+
+@dataclass
+class Exchange:
+    sent: bytes
+    received: bytes
+    t_sent: float            # seconds since the run started
+    first_byte: float | None  # seconds after sending
+    last_byte: float | None
+    max_gap: float = 0.0      # longest silence between two received pieces
+
+    def to_json(self):
+        return {"sent": self.sent.hex(" "), "received": self.received.hex(" "),
+                "t": round(self.t_sent, 6),
+                "first_byte_ms": None if self.first_byte is None else round(self.first_byte * 1e3, 3),
+                "last_byte_ms": None if self.last_byte is None else round(self.last_byte * 1e3, 3),
+                "max_gap_ms": round(self.max_gap * 1e3, 3)}
+
+
+class LinkError(OSError):
+    pass
+
+
+class Link:
+    def __init__(self):
+        self.t0 = time.monotonic()
+        self.log: list[Exchange] = []
+        self.bytes_sent = self.bytes_received = 0
+
+    # subclasses: _write(bytes), _read(timeout) -> bytes, close()
+
+    def exchange(self, data: bytes, timeout: float, frames: int = 1, quiet: float = 0.0,
+                 expect_len: int | None = None) -> Exchange:
+        """Send `data`; read until `frames` complete frames arrived (then `quiet` more seconds
+        of silence), or `timeout` passes."""
+        self.drain()
+        dec = self._decoder()
+        if expect_len and hasattr(dec, "expect"):
+            dec.expect(expect_len)
+        start = time.monotonic()
+        if data:
+            self._write(data)
+            self.bytes_sent += len(data)
+        got = b""
+        first = last = None
+        gap = 0.0
+        complete = 0
+        deadline = start + timeout
+        while True:
+            now = time.monotonic()
+            if complete >= frames:
+                if quiet <= 0 or now - (start + last) >= quiet:
+                    break
+                wait = min(deadline - now, quiet)
+            else:
+                wait = deadline - now
+            if wait <= 0:
+                break
+            chunk = self._read(wait)
+            if not chunk:
+                if complete >= frames:
+                    break
+                continue
+            t = time.monotonic() - start
+            if last is not None:
+                gap = max(gap, t - last)
+            first = t if first is None else first
+            last = t
+            got += chunk
+            complete += self._count(dec, chunk)
+        self.bytes_received += len(got)
+        ex = Exchange(data, got, start - self.t0, first, last, gap)
+        self.log.append(ex)
+        return ex
+
+    def drain(self, quiet: float = 0.02):
+        """Throw away anything late from an earlier exchange."""
+        while self._read(quiet):
+            pass
+
+    def mark(self) -> int:
+        return len(self.log)
+
+
+class SerialLink(Link):
+    direction = "reply"
+
+    def __init__(self, url: str):
+        super().__init__()
+        try:
+            self.port = serial.serial_for_url(url, baudrate=115200, timeout=0.01)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise LinkError(f"cannot open {url}: {exc}") from None
+        self.url = url
+
+    def _decoder(self):
+        return StreamDecoder("reply", max_frame_len=64)
+
+    @staticmethod
+    def _count(dec, chunk):
+        return sum(1 for e in dec.feed(chunk) if not isinstance(e, FramingError))
+
+    def _write(self, data):
+        self.port.write(data)
+        self.port.flush()
+
+    def _read(self, timeout):
+        self.port.timeout = max(0.0005, min(timeout, 0.05))
+        data = self.port.read(1)
+        if data and self.port.in_waiting:
+            data += self.port.read(self.port.in_waiting)
+        return data
+
+    def reopen(self):
+        self.port.close()
+        self.port.open()
+
+    def close(self):
+        self.port.close()
+
+
+class _TcpCounter:
+    def __init__(self):
+        self.buf = b""
+
+    def feed(self, chunk):
+        self.buf += chunk
+        n = self.buf.count(b",XX") + self.buf.count(b"NAK") + self.buf.count(b"EXIT ")
+        self.buf = self.buf[-4:] if n == 0 else b""
+        return n
+
+
+class TcpLink(Link):
+    def __init__(self, host: str, port: int):
+        super().__init__()
+        try:
+            self.sock = socket.create_connection((host, port), timeout=3)
+        except OSError as exc:
+            raise LinkError(f"cannot connect to {host}:{port}: {exc.strerror or exc}") from None
+        self.addr = (host, port)
+
+    def _decoder(self):
+        return _TcpCounter()
+
+    @staticmethod
+    def _count(dec, chunk):
+        return dec.feed(chunk)
+
+    def _write(self, data):
+        self.sock.sendall(data)
+
+    def _read(self, timeout):
+        self.sock.settimeout(max(0.0005, timeout))
+        try:
+            data = self.sock.recv(65536)
+        except socket.timeout:
+            return b""
+        except OSError:
+            return b""
+        if data == b"":
+            self.closed = True
+            time.sleep(min(timeout, 0.01))  # the peer closed; nothing more will come
+        return data
+
+    def reconnect(self):
+        self.sock.close()
+        self.sock = socket.create_connection(self.addr, timeout=3)
+
+    def close(self):
+        self.sock.close()

@@ -1,0 +1,154 @@
+"""Run the conformance cases of one board against one target, and leave the device as found.
+
+Targets: `reference` (our own board on a pty, or our TCP module on a local port, started here),
+a serial device or pyserial URL (/dev/ttyUSB0, rfc2217://h:p, socket://h:p), or HOST:PORT for
+the TCP module. The run restores what the cases changed (wheels stopped, servo off, outputs,
+regulators and parameters as found) in a `finally`, so also on Ctrl-C.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from contextlib import contextmanager
+
+from spec import serial_grammar
+from spec.tcp_module import tcp_grammar
+
+from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
+from .cases_serial import serial_cases
+from .cases_tcp import TcpContext, tcp_cases
+from .context import Context
+from .links import LinkError, SerialLink, TcpLink
+
+
+class TargetError(Exception):
+    pass
+
+
+def cases_for(board, profile, revision):
+    if board == "tcp":
+        return tcp_cases(tcp_grammar(revision), profile)
+    return serial_cases(board, serial_grammar(revision, profile), profile)
+
+
+@contextmanager
+def open_target(board, target, profile, revision, faults=(), line_rate=False):
+    """Yields (context, reference server or None)."""
+    is_ref = target in (None, "reference")
+    if faults and not is_ref:
+        raise TargetError("--fault applies to the reference target only")
+    with tempfile.TemporaryDirectory(prefix="tetra-ref-") as state:
+        server = stop = None
+        try:
+            if board == "tcp":
+                if is_ref:
+                    from .reference_impl.tcp_server import start_tcp_thread
+                    server, (host, port), stop = start_tcp_thread(
+                        revision=revision, state_dir=state, faults=faults, quiet=True)
+                else:
+                    host, _, port = target.rpartition(":")
+                    if not host or not port.isdigit():
+                        raise TargetError(f"TCP target {target!r}: expected HOST:PORT")
+                link = TcpLink(host, int(port))
+                ctx = TcpContext(link, tcp_grammar(revision), profile, server)
+            else:
+                if is_ref:
+                    from .reference_impl.serial_server import start_pty_board
+                    server = start_pty_board(board, profile=profile, faults=faults, state_dir=state,
+                                             revision=revision, line_rate=line_rate)
+                    url = server.path
+                else:
+                    url = target
+                link = SerialLink(url)
+                ctx = Context(board, link, serial_grammar(revision, profile), profile, server)
+        except LinkError as exc:
+            raise TargetError(str(exc)) from None
+        try:
+            yield ctx, server
+        finally:
+            link.close()
+            if stop:
+                stop()
+            elif server is not None and hasattr(server, "shutdown"):
+                server.shutdown()
+
+
+def _snapshot(ctx):
+    """What the cases may change, read before they run (serial boards)."""
+    snap = {}
+    try:
+        if ctx.board == "power":
+            snap["out"] = ctx.ask("PI")[0].fields["out_bits"]
+            snap["regulators"] = ctx.ask("PD")[0].fields["power_status"] & 0x3F
+            snap["params"] = list(ctx.ask("PR")[0].values)
+        elif ctx.board == "drive":
+            snap["params"] = {i: ctx.ask("XL", (i,))[0].fields["value"]
+                              for i in sorted(ctx.profile.table("drive", "parameters"))}
+    except (CaseFailed, OSError, KeyError):
+        pass
+    return snap
+
+
+def _restore(ctx, snap):
+    notes = []
+    ctx.stop_motion()
+    try:
+        if ctx.board == "power" and snap:
+            ctx.link.exchange(ctx.frame("PO", (snap["out"],)), ctx.wait)
+            ctx.link.exchange(ctx.frame("PE", (snap["regulators"],)), ctx.wait)
+            now = list(ctx.ask("PR")[0].values)
+            changed = [i for i, (a, b) in enumerate(zip(snap["params"], now)) if a != b]
+            for i in changed:
+                ctx.link.exchange(ctx.frame("PW", (i, snap["params"][i])), ctx.wait)
+            if changed:
+                ctx.link.exchange(ctx.frame("PF"), ctx.wait)
+                notes.append(f"parameters {changed} restored")
+        elif ctx.board == "drive" and snap:
+            for i, v in snap["params"].items():
+                if ctx.ask("XL", (i,))[0].fields["value"] != v:
+                    ctx.link.exchange(ctx.frame("XB", (i, v)), ctx.wait)
+                    notes.append(f"parameter {i} restored")
+    except (CaseFailed, OSError):
+        notes.append("could not read back every value to restore")
+    return notes
+
+
+def run_cases(ctx, cases, server, revision, no_motion=False, progress=None):
+    results = []
+    snap = _snapshot(ctx) if ctx.__class__ is Context else {}
+    try:
+        for case in cases:
+            if progress:
+                progress(case, None)
+            r = _run_one(ctx, case, server, revision, no_motion)
+            results.append(r)
+            if progress:
+                progress(case, r)
+    finally:
+        restore_notes = _restore(ctx, snap) if ctx.__class__ is Context else (ctx.stop_motion() or [])
+    return results, restore_notes
+
+
+def _run_one(ctx, case, server, revision, no_motion):
+    if revision not in case.revisions:
+        return Result(case, SKIPPED, f"not in revision {revision}")
+    if case.motion and no_motion:
+        return Result(case, SKIPPED, "moves the robot; --no-motion given")
+    if case.needs_reference and server is None:
+        return Result(case, SKIPPED, case.needs_reference)
+    mark = ctx.link.mark()
+    t0 = time.monotonic()
+    try:
+        detail = case.run(ctx) or "ok"
+        verdict = PASS
+    except CaseSkipped as exc:
+        verdict, detail = SKIPPED, str(exc)
+    except CaseFailed as exc:
+        verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), str(exc)
+    except Exception as exc:  # a device that answers nonsense must not end the run
+        verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), \
+            f"{type(exc).__name__}: {exc}"
+    finally:
+        if case.motion:
+            ctx.stop_motion()
+    return Result(case, verdict, detail, ctx.link.log[mark:], time.monotonic() - t0)

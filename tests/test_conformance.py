@@ -1,0 +1,106 @@
+"""The conformance suite: clean reference targets pass every MUST case; every fault fails at
+least one MUST case with a detail that names what went wrong; reports and exit codes."""
+import json
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from conformance.reference_impl.faults import FAULTS
+from conformance.runner import cases_for, open_target, run_cases
+from spec import default_profile
+
+PROFILE = default_profile()
+
+
+def run_suite(board, faults=()):
+    with open_target(board, "reference", PROFILE, "manual", faults) as (ctx, server):
+        results, _ = run_cases(ctx, cases_for(board, PROFILE, "manual"), server, "manual")
+    return results
+
+
+@pytest.mark.parametrize("board", ["power", "drive", "tcp"])
+def test_clean_reference_passes_every_must_case(board):
+    results = run_suite(board)
+    failed = [(r.case.id, r.detail) for r in results if r.verdict == "fail"]
+    assert not failed
+    assert sum(r.verdict == "pass" for r in results) >= 0.95 * len(results)
+
+
+def test_at_least_150_cases_each_traceable_and_unique():
+    cases = [c for b in ("power", "drive", "tcp") for c in cases_for(b, PROFILE, "manual")]
+    assert len(cases) >= 150
+    assert len({c.id for c in cases}) == len(cases)
+    assert all(c.section.startswith("§") and c.level in ("MUST", "SHOULD") and c.title for c in cases)
+    assert all("[moves the robot]" in c.title for c in cases if c.motion)
+
+
+MATRIX = [(f.name, b) for f in FAULTS for b in f.boards]
+
+
+@pytest.mark.parametrize("fault,board", MATRIX, ids=[f"{f}-{b}" for f, b in MATRIX])
+def test_every_fault_fails_a_must_case_and_says_why(fault, board):
+    results = run_suite(board, [fault])
+    failed = [r for r in results if r.verdict == "fail" and r.case.level == "MUST"]
+    assert failed, f"{fault} on {board}: the suite did not notice"
+    assert all(len(r.detail) > 10 for r in failed)
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "conformance", *args], capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_check_writes_json_junit_html_and_uses_a_baseline(tmp_path):
+    j, x, h = tmp_path / "r.json", tmp_path / "r.xml", tmp_path / "r.html"
+    r = cli("check", "power", "--fault", "unknown-silent", "--json", str(j), "--junit", str(x),
+            "--html", str(h))
+    assert r.returncode == 1
+    data = json.loads(j.read_text())
+    failed = [c for c in data["cases"] if c["verdict"] == "fail"]
+    assert [c["id"] for c in failed] == ["PWR-GEN-001"]
+    assert failed[0]["frames"][0]["sent"].startswith("02 5a 5a")
+    suite = ET.parse(x).getroot().find("testsuite")
+    assert suite.get("failures") == "1" and int(suite.get("tests")) == len(data["cases"])
+    page = h.read_text()
+    assert "PWR-GEN-001" in page and "<script" not in page
+    # The same failure accepted in a baseline: exit 0, listed as known.
+    r = cli("check", "power", "--fault", "unknown-silent", "--baseline", str(j))
+    assert r.returncode == 0 and "known failures: PWR-GEN-001" in r.stdout
+    # A new failure on top of the baseline: exit 1, listed as new.
+    r = cli("check", "power", "--fault", "unknown-silent", "--fault", "no-range-checks",
+            "--baseline", str(j))
+    assert r.returncode == 1 and "new failures: PWR-" in r.stdout
+    # Against a clean board the accepted failure shows as fixed.
+    r = cli("check", "power", "--baseline", str(j), "--case", "PWR-GEN")
+    assert r.returncode == 0 and "fixed: PWR-GEN-001" in r.stdout
+
+
+def test_unreachable_target_and_bad_arguments_exit_2():
+    r = cli("check", "drive", "--target", "/dev/does-not-exist")
+    assert r.returncode == 2 and "/dev/does-not-exist" in r.stderr and "Traceback" not in r.stderr
+    r = cli("check", "tcp", "--target", "127.0.0.1:1")
+    assert r.returncode == 2 and "127.0.0.1:1" in r.stderr
+    r = cli("check", "drive", "--target", "/dev/null", "--fault", "late-answer")
+    assert r.returncode == 2 and "reference target only" in r.stderr
+
+
+def test_no_motion_skips_motion_cases(tmp_path):
+    r = cli("check", "drive", "--no-motion", "--json", str(tmp_path / "r.json"), "--case", "DRV-BE",
+            "--case", "DRV-CG")
+    assert r.returncode == 0
+    data = json.loads((tmp_path / "r.json").read_text())
+    verdicts = {c["id"]: c["verdict"] for c in data["cases"]}
+    assert verdicts["DRV-BE-001"] == "skipped" and verdicts["DRV-CG-001"] == "pass"
+
+
+def test_check_against_a_pyserial_url_target():
+    """A board served by `serve --port socket://...` style URL: here, our pty through its path."""
+    from conformance.reference_impl.serial_server import start_pty_board
+    server = start_pty_board("drive")
+    try:
+        r = cli("check", "drive", "--target", server.path, "--case", "DRV-AA", "--case", "DRV-FRM")
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        server.shutdown()
