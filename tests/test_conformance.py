@@ -104,3 +104,12 @@ def test_check_against_a_pyserial_url_target():
         assert r.returncode == 0, r.stdout + r.stderr
     finally:
         server.shutdown()
+
+
+def test_pytest_plugin_runs_the_cases_as_items(tmp_path):
+    (tmp_path / "test_placeholder.py").write_text("")
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                        "--tetra-board=power", str(tmp_path)], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:]
+    assert f"{len(cases_for('power', PROFILE, 'manual'))} passed" in r.stdout

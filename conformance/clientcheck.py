@@ -1,0 +1,116 @@
+"""Checking a client: watch what a host program sends a reference board and name every frame
+that the grammar rejects or that breaks the protocol's rules of use.
+
+Rules (each a MUST): the frame decodes (LRC, field syntax, ranges, a command the profile has);
+no velocity command before velocity mode (§5: the robot would silently not move); every PW is
+followed by PF before the end (§4: the vendor host always sends PF); no request before the
+previous answer arrived (§1: one request, one response).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from spec import FramingError, StreamDecoder
+
+
+@dataclass
+class Violation:
+    time: float
+    rule: str
+    frame: str
+    detail: str
+
+    def to_json(self):
+        return {"time": round(self.time, 6), "rule": self.rule, "frame": self.frame, "detail": self.detail}
+
+
+class ClientChecker:
+    def __init__(self, board, grammar):
+        self.board = board
+        self.grammar = grammar
+        self.dec = StreamDecoder("request")
+        self.enabled = {c.code for c in grammar.enabled(board)}
+        self.violations: list[Violation] = []
+        self.frames = 0
+        self.outstanding = None
+        self.velocity_mode = False
+        self.pending_pw = None
+        self.t0 = None
+
+    def observe(self, t, direction, data, peer=None):
+        self.t0 = t if self.t0 is None else self.t0
+        if direction == "tx":
+            self.outstanding = None
+            return
+        for ev in self.dec.feed(data, t):
+            if isinstance(ev, FramingError):
+                self._add(t, "framing", ev.raw, ev.reason)
+                continue
+            self.frames += 1
+            self._frame(t, ev.raw)
+
+    def _frame(self, t, raw):
+        if self.outstanding is not None:
+            self._add(t, "one-request-at-a-time", raw,
+                      f"sent before the answer to {self.outstanding} arrived (§1)")
+        d = self.grammar.decode(raw, self.board)
+        self.outstanding = d.command or "?"
+        if d.errors:
+            self._add(t, "grammar", raw, "; ".join(d.errors))
+            return
+        if d.command not in self.enabled:
+            self._add(t, "grammar", raw, f"{d.command} is not a command of this profile")
+            return
+        if d.command == "CZ":
+            self.velocity_mode = d.values == (1, 1)
+        elif d.command in ("BE", "BV") and not self.velocity_mode and any(d.values):
+            self._add(t, "velocity-before-mode", raw,
+                      f"{d.command} before CZ11: the board is in position mode and will not move (§5)")
+        elif d.command == "PW":
+            self.pending_pw = (t, raw)
+        elif d.command == "PF":
+            self.pending_pw = None
+
+    def _add(self, t, rule, raw, detail):
+        self.violations.append(Violation(t - (self.t0 or t), rule, raw.hex(" "), detail))
+
+    def finish(self, report_path=None):
+        if self.pending_pw is not None:
+            t, raw = self.pending_pw
+            self._add(t, "pw-without-pf", raw, "PW was never followed by PF: lost at power off (§4)")
+            self.pending_pw = None
+        if report_path:
+            with open(report_path, "w") as fh:
+                json.dump({"board": self.board, "frames": self.frames,
+                           "violations": [v.to_json() for v in self.violations]}, fh, indent=1)
+
+    def failed(self):
+        return bool(self.violations)
+
+
+class TcpClientChecker(ClientChecker):
+    """The same for the TCP module: every request decodes (markers, LEN, MOD, fields)."""
+
+    def __init__(self, grammar):
+        self.board = "tcp"
+        self.grammar = grammar
+        self.violations = []
+        self.frames = 0
+        self.pending_pw = None
+        self.t0 = None
+        self.bufs = {}
+
+    def observe(self, t, direction, data, peer=None):
+        self.t0 = t if self.t0 is None else self.t0
+        if direction == "tx":
+            return
+        buf = self.bufs.get(peer, b"") + data
+        while b",XX" in buf:
+            end = buf.index(b",XX") + 3
+            msg, buf = buf[:end].strip(), buf[end:]
+            self.frames += 1
+            d = self.grammar.decode(msg)
+            if d.errors or d.kind != "request":
+                self._add(t, "grammar", msg, "; ".join(d.errors) or "not a request")
+        self.bufs[peer] = buf
