@@ -10,13 +10,12 @@ from __future__ import annotations
 import time
 
 from spec.command import SerialCommand
-from spec.fields import Digit, Padded2, SignMag16
+from spec.fields import WIRE_LIMITS, Digit, Padded2
 
 from .case import Case, CaseSkipped, check
 from .context import Context
 
 PREFIX = {"power": "PWR", "drive": "DRV"}
-WIRE_MAX = {Digit: 9, Padded2: 99, SignMag16: 32767}
 
 
 def _values(ctx: Context, cmd: SerialCommand, pick: str):
@@ -52,7 +51,7 @@ def _out_of_range(ctx, cmd):
         for bad in (rng[1] + 1, rng[0] - 1):
             if bad < 0 and isinstance(f, (Digit, Padded2)):
                 continue  # a '-' in a packed digit is a syntax error, not a range error
-            if bad > WIRE_MAX.get(type(f), 2**31 - 1):
+            if bad > WIRE_LIMITS[type(f)][1]:
                 continue
             vals = dict(base, **{f.name: int(bad)})
             return list(vals.values()), f.name, bad
@@ -154,20 +153,24 @@ def behavioural_cases(board: str) -> list[Case]:
                                        "the unknown command ZZ")
     add("GEN-001", "an unknown command gets 0x31 (§3, §7)", "§3, §7", unknown)
 
-    def garbage_first(ctx):
-        ex = ctx.send(b"\xff\x00\x55" + ctx.frame(R), R)
+    def answered_after(ctx, prefix, what):
+        ex = ctx.send(prefix + ctx.frame(R), R)
         frames, _ = ctx.replies(ex, R)
         check(frames and frames[-1].ok and frames[-1].command == R,
-              f"garbage before STX: no clean {R} answer ({ex.received.hex(' ') or 'nothing'})")
+              f"{what}: no clean {R} answer ({ex.received.hex(' ') or 'nothing'})")
+
+    def garbage_first(ctx):
+        answered_after(ctx, b"\xff\x00\x55", "garbage before STX")
         return "answered after the garbage"
     add("FRM-001", "garbage before STX does not stop the next request being answered", "§2.1, §7",
         garbage_first)
 
     def split(ctx):
         raw = ctx.frame(R)
+        ctx.link.drain()
         ctx.link._write(raw[:2])
         time.sleep(min(0.005, ctx.inter_byte / 4))
-        ex = ctx.send(raw[2:], R)
+        ex = ctx.send(raw[2:], R, drain=False)
         d = ctx.judge(ex, R)
         return f"split request answered: {d.raw.hex(' ')}"
     add("FRM-002", "a request written in two pieces is answered", "§2.1", split)
@@ -182,10 +185,7 @@ def behavioural_cases(board: str) -> list[Case]:
     add("FRM-003", "two requests back to back get two answers", "§1, §2.1", back_to_back)
 
     def new_stx(ctx):
-        ex = ctx.send(b"\x02PE6" + ctx.frame(R), R)
-        frames, _ = ctx.replies(ex, R)
-        check(frames and frames[-1].ok and frames[-1].command == R,
-              f"a new STX inside a frame: the restarted frame was not answered ({ex.received.hex(' ')})")
+        answered_after(ctx, b"\x02PE6", "a new STX inside a frame")
         return "the restarted frame was answered"
     add("FRM-004", "a new STX inside a frame restarts the frame (§7)", "§7", new_stx)
 
@@ -251,9 +251,7 @@ def behavioural_cases(board: str) -> list[Case]:
                 d, _ = ctx.ask("PR")
                 check(d.values[24] == new, f"PW24;{new} + PF, then PR word 24 = {d.values[24]}")
                 if ctx.reference is not None:
-                    ctx.reference.model.__init__(profile=ctx.reference.model.profile,
-                                                 state_dir=ctx.reference.model.state_dir,
-                                                 now=time.monotonic())
+                    ctx.event("restart")  # applied in the server's own thread
                     d, _ = ctx.ask("PR")
                     check(d.values[24] == new, f"after a restart PR word 24 = {d.values[24]}, not {new}")
             finally:

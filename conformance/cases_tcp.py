@@ -26,9 +26,9 @@ class TcpContext:
         self.no_motion = no_motion
         self.timeout = profile.get("tcp", "request_timeout_ms", 1000) / 1000
 
-    def ask(self, text, expect_answer=True, frames=1):
+    def ask(self, text, expect_answer=True, frames=1, drain=True):
         ex = self.link.exchange(text.encode() if isinstance(text, str) else text,
-                                self.timeout if expect_answer else 0.3, frames=frames)
+                                self.timeout if expect_answer else 0.3, frames=frames, drain=drain)
         return ex
 
     def judge(self, ex, code):
@@ -110,10 +110,11 @@ def tcp_cases(grammar, profile) -> list[Case]:
 
     def split(ctx):
         req = b"DS,2,1,STATUS,XX"
+        ctx.link.drain()
         for i in range(0, len(req) - 1):
             ctx.link._write(req[i:i + 1])
             time.sleep(0.001)
-        d = ctx.judge(ctx.ask(req[-1:]), "STATUS")
+        d = ctx.judge(ctx.ask(req[-1:], drain=False), "STATUS")
         return "a request sent byte by byte was answered"
     add("SPL-001", "a request split across writes is answered", "§6", split)
 

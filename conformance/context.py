@@ -31,13 +31,15 @@ class Context:
     def frame(self, code, values=()):
         return self.grammar.encode_request(code, list(values), self.board)
 
-    def send(self, raw: bytes, code: str | None = None, frames: int = 1, wait: float | None = None):
+    def send(self, raw: bytes, code: str | None = None, frames: int = 1, wait: float | None = None,
+             drain: bool = True):
         cmd = self.grammar.match_code(raw[1:4], self.board) if code is None and len(raw) > 3 else \
             (self.grammar.lookup(code, self.board) if code else None)
         expect = 16 if cmd is not None and isinstance(cmd.reply, BVReply) else \
             (cmd.reply.fixed_len + 4 if cmd is not None and isinstance(cmd.reply, AsciiReply)
              and cmd.reply.fixed_len is not None else None)
-        return self.link.exchange(raw, wait or self.wait, frames=frames, expect_len=expect)
+        return self.link.exchange(raw, wait or self.wait, frames=frames, expect_len=expect,
+                                  drain=drain)
 
     def replies(self, ex, code=None):
         """(frames decoded, stray framing errors) of what came back."""

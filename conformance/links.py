@@ -44,10 +44,12 @@ class Link:
     # subclasses: _write(bytes), _read(timeout) -> bytes, close()
 
     def exchange(self, data: bytes, timeout: float, frames: int = 1, quiet: float = 0.0,
-                 expect_len: int | None = None) -> Exchange:
+                 expect_len: int | None = None, drain: bool = True) -> Exchange:
         """Send `data`; read until `frames` complete frames arrived (then `quiet` more seconds
-        of silence), or `timeout` passes."""
-        self.drain()
+        of silence), or `timeout` passes. `drain=False` when `data` continues a request already
+        partly written (draining would stretch the gap past the inter-byte timeout)."""
+        if drain:
+            self.drain()
         dec = self._decoder()
         if expect_len and hasattr(dec, "expect"):
             dec.expect(expect_len)

@@ -41,7 +41,6 @@ def write_junit(path, results, meta):
             ET.SubElement(tc, "skipped", message=r.detail)
         elif r.verdict == NONSTRICT:
             ET.SubElement(tc, "system-out").text = f"non-strict (SHOULD failed): {r.detail}"
-    ET.ElementTree(ET.Element("testsuites")).getroot().append(suite)
     root = ET.Element("testsuites")
     root.append(suite)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

@@ -278,3 +278,12 @@ def _field_from_path(message: str, names) -> str:
         if f"-> {name}" in message:
             return name
     return names[0] if names else "-"
+
+
+# What each field type can carry on the wire, whatever its declared range (strategies draw
+# within it; conformance cases only exceed a range where the wire still allows it).
+WIRE_LIMITS = {
+    Dec: (-2147483647, 2147483647), Digit: (0, 9), Padded2: (0, 99),
+    SignMag16: (-32767, 32767), SignMag32: (-2147483647, 2147483647),
+    Word: (0, 65535), RawByte: (0, 255), Nibble: (0, 15), Text10: (-99999999, 999999999),
+}

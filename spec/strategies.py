@@ -15,16 +15,8 @@ from dataclasses import dataclass
 from hypothesis import strategies as st
 
 from .command import AsciiReply, BinaryReply, BVReply, FlagReply, SerialCommand
-from .fields import Dec, Digit, Field, Nibble, Padded2, RawByte, SignMag16, SignMag32, Text10, Word
+from .fields import WIRE_LIMITS, Field, Text10, Word
 from .grammar import BOARDS, SerialGrammar, serial_grammar
-
-# Fields without a declared range still have a wire limit.
-WIRE_LIMITS = {
-    Dec: (-2147483647, 2147483647), Digit: (0, 9), Padded2: (0, 99),
-    SignMag16: (-32767, 32767), SignMag32: (-2147483647, 2147483647),
-    Word: (0, 65535), RawByte: (0, 255), Nibble: (0, 15), Text10: (-99999999, 999999999),
-}
-
 
 @dataclass(frozen=True)
 class Example:

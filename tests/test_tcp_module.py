@@ -139,14 +139,17 @@ def test_a_long_request_drops_only_that_client(module):
     assert good.ask("DS,2,1,STATUS,XX").startswith(b"DS,6,STATUS")
 
 
+NAME_CHARS = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-"
+
+
 def _values(spec):
     out = []
     for f in spec:
         if f.repeat:
-            return st.lists(st.from_regex(r"[A-Za-z0-9_]{1,12}", fullmatch=True), max_size=4).map(
+            return st.lists(st.text(NAME_CHARS[:-1], min_size=1, max_size=12), max_size=4).map(
                 lambda names, head=tuple(out): head + tuple(names))
         if f.type == "name":
-            out.append(st.from_regex(r"[A-Za-z0-9_\-]{1,20}", fullmatch=True))
+            out.append(st.text(NAME_CHARS, min_size=1, max_size=20))
         elif f.type == "int":
             out.append(st.integers(int(f.lo if f.lo is not None else -1000),
                                    int(f.hi if f.hi is not None else 1000)))

@@ -31,6 +31,7 @@ class BoardModel:
     def __init__(self, profile=None, faults=(), state_dir: str | Path | None = None,
                  revision: str | None = None, now: float = 0.0):
         from spec import default_profile
+        self._init_args = dict(profile=profile, faults=faults, state_dir=state_dir, revision=revision)
         self.profile = profile or default_profile()
         self.grammar = serial_grammar(revision or self.profile.revision, self.profile)
         self.faults = check_faults(faults, self.board)
@@ -180,6 +181,11 @@ class BoardModel:
             raise ValueError(f"unknown event {name!r} for the {self.board} board; "
                              f"known: {', '.join(self.event_names())}")
         return handler(*args)
+
+    def event_restart(self):
+        """Power cycle: everything not saved to the state file is lost (PF/XD are what persist)."""
+        self.__init__(now=self.now, **self._init_args)
+        return "restarted"
 
     def event_names(self):
         return sorted(n[6:] for n in dir(self) if n.startswith("event_"))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from .board import FAIL, OK, BoardModel, onoff
+from .board import BoardModel, onoff
 
 FIFO_LEN = 500
 
@@ -231,5 +231,3 @@ class PowerBoard(BoardModel):
         self.battery_voltage = int(decivolts)
         return f"battery {self.battery_voltage / 10:.1f} V"
 
-
-_ = (OK, FAIL)  # flags handlers may return
