@@ -63,6 +63,8 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
                 ctx = Context(board, link, serial_grammar(revision, profile), profile, server)
         except LinkError as exc:
             raise TargetError(str(exc)) from None
+        if is_ref:
+            _warm_up(ctx)
         try:
             yield ctx, server
         finally:
@@ -71,6 +73,16 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
                 stop()
             elif server is not None and hasattr(server, "shutdown"):
                 server.shutdown()
+
+
+def _warm_up(ctx):
+    """One unrecorded exchange with a freshly started reference target, so that its thread's
+    start-up is not counted against the first case's response time."""
+    probe = b"DS,2,1,STATUS,XX" if ctx.__class__ is TcpContext else \
+        ctx.frame("AA" if ctx.board == "drive" else "PI")
+    ctx.link.exchange(probe, 2.0)
+    ctx.link.log.clear()
+    ctx.link.bytes_sent = ctx.link.bytes_received = 0
 
 
 def _snapshot(ctx):
