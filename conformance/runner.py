@@ -7,6 +7,7 @@ regulators and parameters as found) in a `finally`, so also on Ctrl-C.
 """
 from __future__ import annotations
 
+import gc
 import tempfile
 import time
 from contextlib import contextmanager
@@ -64,6 +65,10 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
         except LinkError as exc:
             raise TargetError(str(exc)) from None
         if is_ref:
+            # The reference device shares this process: keep the collector's full sweeps over
+            # everything already loaded out of its response times.
+            gc.collect()
+            gc.freeze()
             _warm_up(ctx)
         try:
             yield ctx, server

@@ -46,13 +46,11 @@ class BoardModel:
         self.hung = False
         self.last_command_at = now
         self.now = now
-        self.log: list[tuple[float, str, bytes]] = []  # (time, "rx"/"tx", bytes) for reports
 
     # --- the sans-I/O surface ------------------------------------------------------------------
 
     def receive(self, data: bytes, now: float) -> None:
         self.advance(now)
-        self.log.append((now, "rx", bytes(data)))
         for ev in self._decoder.feed(data, now):
             if isinstance(ev, FramingError):
                 self._on_framing_error(ev, now)
@@ -63,10 +61,7 @@ class BoardModel:
         self.advance(now)
         due = [b for t, b in self._outbox if t <= now]
         self._outbox = [(t, b) for t, b in self._outbox if t > now]
-        out = b"".join(due)
-        if out:
-            self.log.append((now, "tx", out))
-        return out
+        return b"".join(due)
 
     def next_deadline(self) -> float | None:
         return min((t for t, _ in self._outbox), default=None)
