@@ -7,7 +7,6 @@ meaning: 001 valid request, 002 lowest values, 003 highest values, 004 out of ra
 """
 from __future__ import annotations
 
-import time
 
 from spec.command import SerialCommand
 from spec.fields import WIRE_LIMITS, Digit, Padded2
@@ -169,7 +168,7 @@ def behavioural_cases(board: str) -> list[Case]:
         raw = ctx.frame(R)
         ctx.link.drain()
         ctx.link._write(raw[:2])
-        time.sleep(min(0.005, ctx.inter_byte / 4))
+        ctx.link.pause(min(0.005, ctx.inter_byte / 4))
         ex = ctx.send(raw[2:], R, drain=False)
         d = ctx.judge(ex, R)
         return f"split request answered: {d.raw.hex(' ')}"
@@ -265,7 +264,7 @@ def behavioural_cases(board: str) -> list[Case]:
             ctx.setup(("position_mode", "servo_on"))
             e0 = ctx.ask("AC0")[0].fields
             ctx.ask("BE", (100, 100))
-            time.sleep(0.3)
+            ctx.link.pause(0.3)
             e1 = ctx.ask("AC0")[0].fields
             ctx.ask("BE", (0, 0))
             check(e0 == e1, f"BE in position mode moved the wheels: {e0} -> {e1}")
@@ -277,7 +276,7 @@ def behavioural_cases(board: str) -> list[Case]:
             ctx.setup(("velocity_mode", "servo_on"))
             e0 = ctx.ask("AC0")[0].fields
             ctx.ask("BE", (100, 100))
-            time.sleep(0.3)
+            ctx.link.pause(0.3)
             e1 = ctx.ask("AC0")[0].fields
             ctx.ask("BE", (0, 0))
             check(e1["left"] > e0["left"] and e1["right"] > e0["right"],
@@ -291,10 +290,10 @@ def behavioural_cases(board: str) -> list[Case]:
                 raise CaseSkipped(f"parameter 30 is {timeout * 1e3:.0f} ms: too long to wait for")
             ctx.setup(("velocity_mode", "servo_on"))
             ctx.ask("BE", (50, 50))
-            time.sleep(timeout + 0.3)
+            ctx.link.pause(timeout + 0.3)
             # An AC0 is itself a command, so it would feed the watchdog: read twice, apart.
             a = ctx.ask("AC0")[0].fields
-            time.sleep(0.2)
+            ctx.link.pause(0.2)
             b = ctx.ask("AC0")[0].fields
             ctx.ask("BE", (0, 0))
             check(a == b, f"the wheels still turn {timeout:.1f} s after the last command: {a} -> {b}")

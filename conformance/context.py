@@ -25,6 +25,7 @@ class Context:
         self.timeout = sec.get("response_timeout_ms", 100) / 1000
         self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
         self.wait = self.timeout + 0.2  # how long we listen: late answers are seen as late
+        link.silence_window = self.timeout
 
     # --- sending ---------------------------------------------------------------------------
 
@@ -96,7 +97,8 @@ class Context:
 
     def expect_error_answer(self, raw, code, answer: str, what: str):
         """For malformed input: `answer` is the profile's "0x31", "0x30" or "silence"."""
-        ex = self.send(raw, code)
+        # A silence is judged after the response timeout: waiting longer only slows the run.
+        ex = self.send(raw, code, wait=self.timeout if answer == "silence" else None)
         if answer == "silence":
             check(not ex.received, f"{what}: expected no answer (profile), got {ex.received.hex(' ')}")
             return "no answer, as the profile says"

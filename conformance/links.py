@@ -40,6 +40,10 @@ class Link:
         self.t0 = time.monotonic()
         self.log: list[Exchange] = []
         self.bytes_sent = self.bytes_received = 0
+        # Time the protocol made us wait (silences judged, pauses a case asked for): what a run
+        # at line rate cannot save. `silence_window` is the profile's response timeout.
+        self.required_wait = 0.0
+        self.silence_window = 0.1
 
     # subclasses: _write(bytes), _read(timeout) -> bytes, close()
 
@@ -84,15 +88,30 @@ class Link:
             last = t
             got += chunk
             complete += self._count(dec, chunk)
+        end = time.monotonic()
+        if complete < frames:  # judged a silence: the protocol's timeout is the least to wait
+            self.required_wait += min(end - start - (last or 0.0), self.silence_window)
+        elif quiet > 0:
+            self.required_wait += quiet
         self.bytes_received += len(got)
         ex = Exchange(data, got, start - self.t0, first, last, gap)
         self.log.append(ex)
         return ex
 
-    def drain(self, quiet: float = 0.02):
-        """Throw away anything late from an earlier exchange."""
+    def drain(self, quiet: float = 0.0):
+        """Throw away anything late from an earlier exchange: what is already waiting, and with
+        `quiet` whatever more comes until that much silence."""
+        if quiet <= 0:
+            while self._pending() and self._read(0):
+                pass  # (a closed peer reads as pending but empty)
+            return
         while self._read(quiet):
             pass
+
+    def pause(self, seconds: float):
+        """A wait a case needs (a watchdog to expire, wheels to turn): counted as required."""
+        time.sleep(seconds)
+        self.required_wait += seconds
 
     def mark(self) -> int:
         return len(self.log)
@@ -108,6 +127,7 @@ class SerialLink(Link):
         except (serial.SerialException, ValueError, OSError) as exc:
             raise LinkError(f"cannot open {url}: {exc}") from None
         self.url = url
+        self._timeout = 0.01
 
     def _decoder(self):
         return StreamDecoder("reply", max_frame_len=64)
@@ -120,8 +140,14 @@ class SerialLink(Link):
         self.port.write(data)
         self.port.flush()
 
+    def _pending(self):
+        return self.port.in_waiting
+
     def _read(self, timeout):
-        self.port.timeout = max(0.0005, min(timeout, 0.05))
+        # Setting pyserial's timeout reconfigures the port (a tcsetattr): only when it changes.
+        t = round(max(0.0005, min(timeout, 0.05)), 4)
+        if t != self._timeout:
+            self.port.timeout = self._timeout = t
         data = self.port.read(1)
         if data and self.port.in_waiting:
             data += self.port.read(self.port.in_waiting)
@@ -164,6 +190,10 @@ class TcpLink(Link):
 
     def _write(self, data):
         self.sock.sendall(data)
+
+    def _pending(self):
+        import select
+        return bool(select.select([self.sock], [], [], 0)[0])
 
     def _read(self, timeout):
         self.sock.settimeout(max(0.0005, timeout))

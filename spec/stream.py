@@ -62,6 +62,12 @@ class StreamDecoder:
         """Bytes held waiting for the rest of a frame."""
         return self._buf
 
+    def skip(self, n: int):
+        """Count n bytes that someone else framed (a replay's fast path for exchanges it has
+        already judged), so later offsets stay true. Only between frames."""
+        assert not self._buf, "skip() inside a frame"
+        self._base += n
+
     def expect(self, length: int | None):
         """Reply direction: the next reply frame, if its FLAG is OK (0x30), is `length` bytes
         (BV's 16, AA's 12 ...); set by whoever saw the request. None forgets it."""

@@ -113,3 +113,32 @@ def test_pytest_plugin_runs_the_cases_as_items(tmp_path):
                        timeout=300, cwd=tmp_path)
     assert r.returncode == 0, r.stdout[-2000:]
     assert f"{len(cases_for('power', PROFILE, 'manual'))} passed" in r.stdout
+
+
+def _interrupting(board, steps):
+    """A case that changes the device (steps: (code, values) requests) and is then interrupted."""
+    from conformance.case import Case
+
+    def run(ctx):
+        for code, values in steps:
+            ctx.ask(code, values)
+        raise KeyboardInterrupt
+    return Case("TST-INT-001", "changes state, then Ctrl-C", "§5", "MUST", board, run)
+
+
+def test_an_interrupted_drive_run_leaves_the_wheels_stopped_and_the_servo_off():
+    case = _interrupting("drive", [("CZ", (1, 1)), ("DB", (1, 1)), ("BE", (200, 200))])
+    with open_target("drive", "reference", PROFILE, "manual") as (ctx, server):
+        with pytest.raises(KeyboardInterrupt):
+            run_cases(ctx, [case], server, "manual")
+        board = server.model
+        assert not board.moving() and board.servo == [False, False] and board.mode == "position"
+
+
+def test_an_interrupted_power_run_restores_outputs_and_regulators():
+    case = _interrupting("power", [("PO", (0xA5,)), ("PE", (0x05,))])
+    with open_target("power", "reference", PROFILE, "manual") as (ctx, server):
+        before = (server.model.out_bits, server.model.regulators)
+        with pytest.raises(KeyboardInterrupt):
+            run_cases(ctx, [case], server, "manual")
+        assert (server.model.out_bits, server.model.regulators) == before != (0xA5, 0x05)

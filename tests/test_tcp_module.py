@@ -139,6 +139,18 @@ def test_a_long_request_drops_only_that_client(module):
     assert good.ask("DS,2,1,STATUS,XX").startswith(b"DS,6,STATUS")
 
 
+def test_a_silent_client_is_dropped_after_the_idle_timeout_and_the_server_serves_on(tmp_path):
+    # The idle timeout is the server's asyncio timer: a short one, not a sleep in the test.
+    server, addr, stop = start_tcp_thread(revision=REV_240125, state_dir=tmp_path, idle_timeout=0.2)
+    try:
+        silent = Client(addr)
+        silent.s.settimeout(5)
+        assert silent.s.recv(16) == b""  # closed by the server, not by our timeout
+        assert Client(addr).ask("DS,2,1,STATUS,XX").startswith(b"DS,6,STATUS")
+    finally:
+        stop()
+
+
 NAME_CHARS = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-"
 
 

@@ -22,6 +22,7 @@ from .power_board import PowerBoard
 
 BAUD = 115200
 BYTE_TIME = 10 / BAUD  # 8N1: start + 8 data + stop bits
+PACE_CHUNK = 12  # bytes per paced write, about 1 ms at 115200 baud
 
 
 def make_board(board: str, **kw):
@@ -147,13 +148,16 @@ class SerialServer:
         if not self.line_rate:
             write(out)
             return
-        # Pace at 115200 8N1: a byte leaves no sooner than its wire time allows.
-        start = self.clock()
-        for i in range(0, len(out), 4):
-            due = start + i * BYTE_TIME
-            while self.clock() < due:
-                pass
-            write(out[i:i + 4])
+        # Pace at 115200 8N1: a byte leaves no sooner than its wire time allows. Pieces of about
+        # a millisecond of wire time, and a sleep (not a spin) between them: a spinning thread
+        # holds the GIL and starves an in-process reader until the whole answer is out.
+        start = time.monotonic()
+        for i in range(0, len(out), PACE_CHUNK):
+            piece = out[i:i + PACE_CHUNK]
+            ahead = start + (i + len(piece)) * BYTE_TIME - time.monotonic()  # its last stop bit
+            if ahead > 0:
+                time.sleep(ahead)
+            write(piece)
 
 
 def _write_all(fd, data):

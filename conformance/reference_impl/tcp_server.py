@@ -162,8 +162,9 @@ def start_tcp_thread(host="127.0.0.1", port=0, **robot_kw):
     import threading
     robot_kw.setdefault("now", time.monotonic())
     quiet = robot_kw.pop("quiet", False)
+    idle_timeout = robot_kw.pop("idle_timeout", 300.0)
     robot = TcpRobot(**robot_kw)
-    server = TcpServer(robot)
+    server = TcpServer(robot, idle_timeout=idle_timeout)
     if quiet:
         server._log = lambda msg: None
     ready = threading.Event()

@@ -1,0 +1,83 @@
+"""Import the vendor test tool's hex log into a capture.
+
+The tool writes one frame per line, an arrow for the direction and the bytes in hex, control
+bytes in brackets:
+    <<— [02] 43 47 [03] 07      sent by the host
+    —>> [02] 30 [03] 33         received from the board
+An optional time stamp may lead the line (`12:00:01.250` or seconds like `3.250`); without one,
+frames are spaced by their wire time plus a gap. Lines without an arrow (banners, blank lines)
+are skipped and counted.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from .session import BYTE_TIME
+
+_SENT = ("<<—", "<<-", "<<–", "<<")
+_RECEIVED = ("—>>", "->>", "–>>", ">>")
+_STAMP = re.compile(r"^\s*(?:(\d+):(\d+):(\d+(?:\.\d+)?)|(\d+(?:\.\d+)?))\s+")
+_TOKEN = re.compile(r"^\[?([0-9A-Fa-f]{2})\]?$")
+
+
+class HexlogError(ValueError):
+    pass
+
+
+@dataclass
+class Line:
+    number: int
+    direction: str       # host_to_board | board_to_host
+    data: bytes
+    time: float | None   # seconds, when the line had a stamp
+
+
+def parse_hexlog(text: str, name: str = "hexlog"):
+    """-> (lines, skipped count). Raises HexlogError naming the file, line and token."""
+    out, skipped = [], 0
+    for number, line in enumerate(text.splitlines(), 1):
+        stamp = None
+        m = _STAMP.match(line)
+        body = line[m.end():] if m else line
+        if m:
+            h, mi, s, secs = m.groups()
+            stamp = float(secs) if secs is not None else int(h) * 3600 + int(mi) * 60 + float(s)
+        body = body.strip()
+        direction = None
+        for arrows, d in ((_SENT, "host_to_board"), (_RECEIVED, "board_to_host")):
+            for a in arrows:
+                if body.startswith(a):
+                    direction, body = d, body[len(a):]
+                    break
+            if direction:
+                break
+        if direction is None:
+            skipped += 1
+            continue
+        data = bytearray()
+        for col, tok in enumerate(body.split(), 1):
+            t = _TOKEN.match(tok)
+            if not t:
+                raise HexlogError(f"{name}, line {number}: token {col} {tok!r} is not a hex byte "
+                                  f"(like 43 or [02])")
+            data.append(int(t.group(1), 16))
+        if not data:
+            raise HexlogError(f"{name}, line {number}: an arrow with no bytes after it")
+        out.append(Line(number, direction, bytes(data), stamp))
+    return out, skipped
+
+
+def write_hexlog_capture(lines, writer, link, start_ns=1_700_000_000 * 10**9, gap_s=0.002):
+    """Times: the line's stamp when it has one, else the previous frame's end plus a gap."""
+    now = 0.0
+    first_stamp = next((ln.time for ln in lines if ln.time is not None), None)
+    for ln in lines:
+        if ln.time is not None:
+            now = max(now, ln.time - first_stamp)
+        end = now + len(ln.data) * BYTE_TIME
+        # A host's write is stamped when it starts; what it receives, when the last byte is in.
+        t = now if ln.direction == "host_to_board" else end
+        writer.add(link, ln.direction, ln.data, start_ns + int(t * 1e9))
+        now = end + (gap_s if ln.time is None else 0)
+    return len(lines)

@@ -1,0 +1,91 @@
+"""Make the sample captures in captures/samples/ from the reference boards, the reference TCP
+module and the manual's examples. Deterministic (simulated time), so re-running it changes
+nothing unless the grammar or the models changed.
+
+    python -m captures.make_samples [--vectors ../shared/vectors/seed-examples.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+from conformance.cases_serial import _values
+from conformance.context import SETUP
+from conformance.reference_impl.serial_server import make_board
+from conformance.reference_impl.tcp_robot import TcpRobot
+from spec import default_profile, serial_grammar
+
+from .session import model_session, tcp_session
+from .writer import CaptureWriter
+
+HERE = Path(__file__).parent / "samples"
+FIXED_START_NS = 1_765_000_000 * 10**9  # a fixed wall time keeps the files reproducible
+
+
+def every_command(board, profile):
+    """Setup, then each enabled command with its 'mid', 'lo' and 'hi' values."""
+    g = serial_grammar(profile.revision, profile)
+    ctx = SimpleNamespace(profile=profile, grammar=g)
+    out = []
+    for cmd in g.enabled(board):
+        for req in cmd.requires:
+            code, vals = SETUP[req]
+            out.append(g.encode_request(code, vals, board))
+        for pick in ("mid", "lo", "hi"):
+            vals = _values(ctx, cmd, pick)
+            out.append(g.encode_request(cmd.code, vals, board))
+            if cmd.code in ("PW", "XB"):  # leave the parameters as they were
+                out.append(g.encode_request(cmd.code, _values(ctx, cmd, "mid"), board))
+    if board == "drive":
+        out += [g.encode_request(c, v, board) for c, v in (("BE", (0, 0)), ("DB", (0, 0)), ("CZ", (0, 0)))]
+    return out
+
+
+def write(name, board, source, fill, profile):
+    path = HERE / name
+    with CaptureWriter(path, board=board, profile=profile.name, revision=profile.revision,
+                       source=source, clock_ns=lambda: FIXED_START_NS) as w:
+        fill(w)
+    print(f"wrote {path.name} ({path.stat().st_size} bytes)")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--vectors", default=str(Path(__file__).resolve().parents[2] / "shared" /
+                                             "vectors" / "seed-examples.json"),
+                    help="the seed examples (for the manual's example requests)")
+    args = ap.parse_args(argv)
+    profile = default_profile()
+    HERE.mkdir(exist_ok=True)
+    for board in ("power", "drive"):
+        reqs = every_command(board, profile)
+        write(f"{board}-every-command.mcap", board, "reference board, every command",
+              lambda w, b=board, r=reqs: model_session(w, b, make_board(b, profile=profile), r,
+                                                        start_ns=FIXED_START_NS), profile)
+    # One fault sample, so replay has something to find: late answers and replies with bad LRCs.
+    reqs = every_command("drive", profile)[:20]
+    write("drive-faulty-late-lrc.mcap", "drive", "reference board with faults late-answer, lrc-wrong-bytes",
+          lambda w: model_session(w, "drive", make_board("drive", profile=profile,
+                                                         faults=["late-answer", "lrc-wrong-bytes"]),
+                                  reqs, start_ns=FIXED_START_NS), profile)
+    vectors = json.loads(Path(args.vectors).read_text())
+    for board in ("power", "drive"):
+        reqs = [bytes.fromhex(v["hex"]) for v in vectors["serial"]
+                if v["board"] == board and v["direction"] == "request"]
+        write(f"{board}-manual-examples.mcap", board, "the manual's example requests, answered by "
+              "the reference board",
+              lambda w, b=board, r=reqs: model_session(w, b, make_board(b, profile=profile), r,
+                                                        start_ns=FIXED_START_NS), profile)
+    tcp_reqs = [v["text"].encode() for v in vectors["tcp"] if v["direction"] == "request"]
+    import tempfile
+    with tempfile.TemporaryDirectory() as state:
+        write("tcp-manual-examples.mcap", "tcp", "the manual's TCP example requests, answered by the "
+              "reference module",
+              lambda w: tcp_session(w, TcpRobot(revision=profile.revision, state_dir=state), tcp_reqs,
+                                    start_ns=FIXED_START_NS), profile)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""Read a capture in file order, streaming (the mcap StreamReader: nothing is loaded whole).
+
+A truncated or corrupt file is read as far as it goes: `read_capture` yields what it could and
+then one `Stopped` saying at which byte and why. Only mcap's own errors and the layout's are
+caught; anything else is a bug of ours and should surface.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, Message, Metadata
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from . import layout
+
+try:
+    from zstandard import ZstdError
+except ImportError:  # pragma: no cover
+    ZstdError = McapError
+
+# What mcap's reader raises on a cut or corrupt file: its own errors, short reads (struct, EOF),
+# bad CRCs and bad strings (ValueError), chunks that do not decompress (zstd; lz4 raises
+# RuntimeError), lengths that ask for absurd memory.
+READ_ERRORS = (McapError, struct.error, EOFError, ValueError, OSError, MemoryError, ZstdError,
+               RuntimeError, IndexError, OverflowError)
+
+
+class CaptureError(Exception):
+    """The file cannot be read as a capture at all (missing, not MCAP)."""
+
+
+@dataclass
+class Meta:
+    values: dict
+
+
+@dataclass
+class Pieces:
+    link: str
+    direction: str
+    pieces: list  # [(arrival ns, is_answer, bytes)]: is_answer False for host/client bytes
+    log_time: int
+
+
+@dataclass
+class Stopped:
+    offset: int
+    reason: str
+
+
+def read_capture(path, record_size_limit=64 * 1024 * 1024):
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise CaptureError(f"{path}: {exc.strerror}") from None
+    with f:
+        reader = StreamReader(f, record_size_limit=record_size_limit, validate_crcs=True,
+                              emit_chunks=True)
+        channels: dict[int, Channel] = {}
+        seen_any = False
+        records = reader.records
+        inner: list = []
+        while True:
+            try:
+                if inner:
+                    rec = inner.pop()
+                else:
+                    rec = next(records)
+                    if isinstance(rec, Chunk):
+                        # Broken up here, not in mcap: a corrupt size must not allocate gigabytes.
+                        if rec.uncompressed_size > record_size_limit:
+                            raise ValueError(f"a chunk claims {rec.uncompressed_size} bytes "
+                                             f"uncompressed (corrupt?)")
+                        inner = breakup_chunk(rec, validate_crc=True)[::-1]
+                        continue
+            except StopIteration:
+                return
+            except READ_ERRORS as exc:
+                offset = f.tell()
+                if not seen_any and offset <= 8:
+                    raise CaptureError(f"{path}: not an MCAP file ({_reason(exc)})") from None
+                yield Stopped(offset, _reason(exc))
+                return
+            seen_any = True
+            if isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None or ch.message_encoding != layout.ENCODING:
+                    continue  # the decoded channel, or someone else's
+                try:
+                    direction = ch.metadata.get("direction", "")
+                    pieces = layout.unpack_pieces(rec.log_time, rec.data,
+                                                  direction not in layout.REQUEST_DIRECTIONS)
+                except layout.LayoutError as exc:
+                    yield Stopped(f.tell(), f"message {rec.sequence} on {ch.topic}: {exc}")
+                    return
+                yield Pieces(ch.metadata.get("link", ""), direction, pieces, rec.log_time)
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:
+                yield Meta(dict(rec.metadata))
+
+
+def _reason(exc):
+    text = str(exc) or type(exc).__name__
+    if isinstance(exc, (EOFError, struct.error)) or "EndOfFile" in type(exc).__name__:
+        return f"the file ends inside a record (truncated?): {text}"
+    return text

@@ -1,0 +1,249 @@
+"""`record`, `replay` and `import`: MCAP captures of real traffic, and their replay against the
+grammar (the capture code itself lives in the top-level `captures` package)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.table import Table
+
+from . import cli
+from .common import CliError, open_profile, profile_option, revision_option
+
+
+def _new_output(path, force):
+    p = Path(path)
+    if p.exists() and not force:
+        raise CliError(f"{path} exists; give --force to overwrite it (nothing recorded is replaced "
+                       f"silently)")
+    if not p.parent.exists():
+        raise CliError(f"{path}: directory {p.parent} does not exist")
+    return p
+
+
+def _host_port(text, what):
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise CliError(f"{what} {text!r}: expected HOST:PORT")
+    return host, int(port)
+
+
+class _Stop:
+    """SIGINT/SIGTERM end the recording cleanly (a valid file is closed)."""
+
+    def __init__(self, on_stop):
+        self.on_stop = on_stop
+        self.old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            self.old[s] = signal.signal(s, lambda *_: self.on_stop())
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self.old.items():
+            signal.signal(s, h)
+
+
+@cli.command()
+@click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
+@click.option("--device", help="power/drive: the board's port (a device or pyserial URL).")
+@click.option("--pty", "use_pty", is_flag=True, default=True,
+              help="power/drive: give the host a new pseudo-terminal (the default and only host side).")
+@click.option("--upstream", help="tcp: the module's HOST:PORT.")
+@click.option("--listen", default="127.0.0.1:0", show_default=True, help="tcp: where clients connect.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap to write.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+@profile_option
+@revision_option
+def record(board, device, use_pty, upstream, listen, output, force, profile_path, revision):
+    """Record the traffic between host software and a board (or TCP module), forwarding it
+    unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file."""
+    from captures.recorder import RecorderError, SerialRecorder, TcpRecorder
+    from captures.writer import CaptureWriter
+
+    profile = open_profile(profile_path)
+    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
+                            else profile.revision)
+    if board == "tcp":
+        if not upstream:
+            raise CliError("record tcp needs --upstream HOST:PORT")
+        up, lis = _host_port(upstream, "--upstream"), _host_port(listen, "--listen")
+    elif not device:
+        raise CliError(f"record {board} needs --device (a serial device or pyserial URL)")
+    out = _new_output(output, force)
+    writer = CaptureWriter(out, board=board, profile=profile.name, revision=revision,
+                           source="tcp-proxy" if board == "tcp" else "pty-proxy")
+    if board == "tcp":
+        import asyncio
+
+        rec = TcpRecorder(up, lis, writer)
+
+        async def main():
+            stop = asyncio.Event()
+            loop = asyncio.get_running_loop()
+            for s in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(s, stop.set)
+            await rec.serve(lambda a: click.echo(f"listening on {a[0]}:{a[1]}", nl=True) or
+                            sys.stdout.flush(), stop)
+        try:
+            asyncio.run(main())
+        except OSError as exc:
+            writer.close()
+            raise CliError(f"--listen {listen}: {exc.strerror or exc}") from None
+        counts = rec.counts
+    else:
+        try:
+            rec = SerialRecorder(device, writer, board)
+        except RecorderError as exc:
+            writer.close()
+            raise CliError(str(exc)) from None
+        rec.start()
+        click.echo(f"host port: {rec.path}")
+        sys.stdout.flush()
+        with _Stop(rec.stop.set):
+            rec.run()
+        rec.close()
+        if rec.error:
+            click.echo(f"stopped: {rec.error}", err=True)
+        counts = rec.counts
+    click.echo(f"wrote {out}: " + ", ".join(f"{k} {v} bytes" for k, v in counts.items()), err=True)
+    return 0
+
+
+@cli.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="JSON report.")
+@click.option("--junit", "junit_path", type=click.Path(dir_okay=False), help="JUnit XML report.")
+@click.option("--show", default=20, show_default=True, help="Violations printed per file.")
+@profile_option
+@revision_option
+def replay(files, json_path, junit_path, show, profile_path, revision):
+    """Replay captures against the grammar and report every violation.
+    Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
+    from captures.reader import CaptureError
+    from captures.replay import replay_file
+
+    profile = open_profile(profile_path)
+    out = Console()
+    reports, worst = [], 0
+    for path in files:
+        try:
+            rep = replay_file(path, profile, revision)
+        except CaptureError as exc:
+            click.echo(f"error: {exc}", err=True)
+            worst = 2
+            reports.append({"file": path, "error": str(exc)})
+            continue
+        reports.append(rep)
+        _print_report(out, rep, show)
+        if rep.stopped is not None:
+            worst = 2
+        elif rep.violations:
+            worst = max(worst, 1)
+    data = [r.to_json() if hasattr(r, "to_json") else r for r in reports]
+    if json_path:
+        Path(json_path).write_text(json.dumps({"tool": "tetra-conform replay", "files": data},
+                                              indent=1))
+    if junit_path:
+        _write_junit(junit_path, reports)
+    return worst
+
+
+def _print_report(out, rep, show):
+    frames = sum(rep.frames.values())
+    out.print(f"[bold]{rep.path}[/]: {rep.meta.get('board', '?')} at revision "
+              f"{rep.meta.get('revision', '?')}, {frames} requests over {rep.span_s:.1f} s, "
+              f"{len(rep.violations)} violation(s)", highlight=False)
+    if rep.frames:
+        out.print("  requests: " + ", ".join(f"{k} {v}" for k, v in sorted(rep.frames.items())),
+                  highlight=False)
+    if rep.violations:
+        out.print("  per rule: " + ", ".join(f"{k} {v}" for k, v in sorted(rep.by_rule.items())),
+                  highlight=False)
+        table = Table(show_lines=False)
+        for col in ("t (s)", "link", "rule", "frame / detail"):
+            table.add_column(col, overflow="fold")
+        for v in rep.violations[:show]:
+            around = "\n".join(f"[dim]{'>' if a['direction'] in ('host_to_board', 'client_to_module') else '<'}"
+                               f" {a['t']:.4f} {a['hex'][:60]}[/]" for a in v.around)
+            table.add_row(f"{v.t:.4f}", v.link, v.rule, f"{v.hex[:80]}\n{v.detail}" +
+                          (f"\n{around}" if around else ""))
+        out.print(table)
+        if len(rep.violations) > show:
+            out.print(f"  ... and {len(rep.violations) - show} more (see --json)")
+    if rep.stopped is not None:
+        out.print(f"  [red]read stopped at byte {rep.stopped.offset}: {rep.stopped.reason}[/]; "
+                  f"the report covers what came before", highlight=False)
+
+
+def _write_junit(path, reports):
+    import xml.etree.ElementTree as ET
+    from captures.replay import RULES
+
+    root = ET.Element("testsuites", name="tetra-conform replay")
+    for rep in reports:
+        if isinstance(rep, dict):
+            suite = ET.SubElement(root, "testsuite", name=rep["file"], tests="1", failures="0",
+                                  errors="1")
+            case = ET.SubElement(suite, "testcase", name="readable", classname=rep["file"])
+            ET.SubElement(case, "error", message=rep["error"])
+            continue
+        by_rule = {}
+        for v in rep.violations:
+            by_rule.setdefault(v.rule, []).append(v)
+        failures = sum(1 for r in RULES if r in by_rule)
+        suite = ET.SubElement(root, "testsuite", name=rep.path, tests=str(len(RULES) + 1),
+                              failures=str(failures), errors=str(int(rep.stopped is not None)))
+        case = ET.SubElement(suite, "testcase", name="readable", classname=rep.path)
+        if rep.stopped is not None:
+            ET.SubElement(case, "error", message=f"stopped at byte {rep.stopped.offset}: "
+                                                 f"{rep.stopped.reason}")
+        for rule, what in RULES.items():
+            case = ET.SubElement(suite, "testcase", name=rule, classname=rep.path)
+            if rule in by_rule:
+                vs = by_rule[rule]
+                f = ET.SubElement(case, "failure", message=f"{len(vs)} x {what}")
+                f.text = "\n".join(f"t={v.t:.4f} {v.link} {v.hex}: {v.detail}" for v in vs[:50])
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+
+
+@cli.group(name="import")
+def import_group():
+    """Turn other records of traffic into captures."""
+
+
+@import_group.command(name="hexlog")
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
+@click.option("--board", required=True, type=click.Choice(["power", "drive"]))
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+@profile_option
+@revision_option
+def import_hexlog(file, output, board, force, profile_path, revision):
+    """Import the vendor test tool's hex log (`<<— [02] 43 47 [03] 07` sent, `—>> ...` received)."""
+    from captures.hexlog import HexlogError, parse_hexlog, write_hexlog_capture
+    from captures.writer import CaptureWriter
+
+    profile = open_profile(profile_path)
+    try:
+        text = Path(file).read_bytes().decode("utf-8", errors="replace")
+    except OSError as exc:
+        raise CliError(f"{file}: {exc.strerror}") from None
+    try:
+        lines, skipped = parse_hexlog(text, file)
+    except HexlogError as exc:
+        raise CliError(str(exc)) from None
+    if not lines:
+        raise CliError(f"{file}: no line with a <<— or —>> arrow")
+    out = _new_output(output, force)
+    with CaptureWriter(out, board=board, profile=profile.name,
+                       revision=revision or profile.revision, source=f"hexlog {os.path.basename(file)}") as w:
+        write_hexlog_capture(lines, w, board)
+    click.echo(f"wrote {out}: {len(lines)} frames" + (f", {skipped} other lines skipped" if skipped else ""))
+    return 0
