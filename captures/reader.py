@@ -51,10 +51,13 @@ class Stopped:
 
 
 def read_capture(path, record_size_limit=64 * 1024 * 1024):
-    try:
-        f = open(path, "rb")
-    except OSError as exc:
-        raise CaptureError(f"{path}: {exc.strerror}") from None
+    if hasattr(path, "read"):  # an open binary file (the coverage-guided harness)
+        f, path = path, getattr(path, "name", "<stream>")
+    else:
+        try:
+            f = open(path, "rb")
+        except OSError as exc:
+            raise CaptureError(f"{path}: {exc.strerror}") from None
     with f:
         reader = StreamReader(f, record_size_limit=record_size_limit, validate_crcs=True,
                               emit_chunks=True)

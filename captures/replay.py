@@ -126,7 +126,7 @@ class SerialReplay:
                 if i > start:
                     req_dec.skip(skipped_q)
                     rep_dec.skip(skipped_a)
-                    for t, is_answer, data in items[max(start, i - 2):i]:
+                    for t, is_answer, data in items[max(start, i - 3):i]:  # as the slow path keeps them
                         ctx.recent.append((t / 1e9, "board_to_host" if is_answer else "host_to_board", data))
                     continue
             t, is_answer, data = items[i]

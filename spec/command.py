@@ -98,9 +98,14 @@ class SerialCommand:
     notes: str = ""
     uncertain: bool = False
     answers: bool = True      # every serial command answers (§1)
+    persistent: bool = False  # writes device parameters or flash: a fuzz campaign on hardware
+                              # sends it only with --allow-writes
     # State the command needs to be carried out (§5): servo_on, servo_off, velocity_mode,
     # position_mode. Without it the board answers 0x32 or, for velocity, OK and no motion.
     requires: Tuple[str, ...] = ()
+    # Rules across fields, as (text, predicate over the field dict): a request breaking one is
+    # understood but refused with 0x32, like a value out of range.
+    constraints: Tuple[Tuple[str, object], ...] = ()
 
     def __repr__(self):
         return f"<{self.board} {self.code}>"
@@ -120,7 +125,9 @@ class SerialCommand:
         }
         if self.requires:
             out["requires"] = list(self.requires)
-        for flag in ("extension", "motion", "uncertain"):
+        if self.constraints:
+            out["constraints"] = [text for text, _ in self.constraints]
+        for flag in ("extension", "motion", "persistent", "uncertain"):
             if getattr(self, flag):
                 out[flag] = True
         if self.notes:

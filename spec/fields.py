@@ -203,6 +203,7 @@ class Payload:
     def __init__(self, *fields: Field):
         self.fields = fields
         self.names = tuple(f.name for f in fields)
+        self._built: dict = {}  # values -> bytes (build is pure)
         last = len(fields) - 1
         self.construct = c.Struct(*(f.name / f.piece(i == last) for i, f in enumerate(fields)))
         widths = [f.width for f in fields]
@@ -260,10 +261,24 @@ class Payload:
                 raise ValueError(f"expected {len(self.fields)} value(s) "
                                  f"({', '.join(self.names) or 'none'}), got {len(values)}")
             values = dict(zip(self.names, values))
+        # Boards answer the same values over and over and fuzzing reuses boundary values:
+        # construct's build costs ~15 us, a dict lookup well under one.
         try:
-            return self.construct.build(values)
+            key = tuple((values[n].__class__, values[n]) for n in self.names)  # 1 is not 1.0
+            hit = self._built.get(key)
+        except (KeyError, TypeError):
+            key = hit = None
+        if hit is not None:
+            return hit
+        try:
+            out = self.construct.build(values)
         except c.ConstructError as exc:
             raise ValueError(_plain(exc)) from None
+        if key is not None:
+            if len(self._built) > 4096:
+                self._built.clear()
+            self._built[key] = out
+        return out
 
     def describe(self) -> list:
         return [f.describe() for f in self.fields]

@@ -180,6 +180,7 @@ class SerialGrammar:
         fields = dict(zip(cmd.request.names, values))
         if syntax_ok:
             errors.extend(self.range_errors(cmd, cmd.request.fields, fields))
+            errors.extend(f"fields: {text}" for text, ok in cmd.constraints if not ok(fields))
         return Decoded(raw, "request", cmd.code, cmd.board, None, tuple(values), fields, lrc_ok,
                        tuple(errors), payload, syntax_ok)
 

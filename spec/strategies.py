@@ -53,7 +53,9 @@ def field_values(grammar: SerialGrammar, cmd: SerialCommand, fields) -> st.Searc
                 values[f.name] = draw_(bounded(int(lo), int(hi)))
         return values
 
-    return draw()
+    # cross-field rules (CZ's same mode for both wheels): a request breaking one is not valid
+    return draw().filter(lambda v: all(ok(v) for _, ok in cmd.constraints)) if cmd.constraints \
+        else draw()
 
 
 def commands(board: str | None = None, grammar: SerialGrammar | None = None) -> st.SearchStrategy:

@@ -108,7 +108,11 @@ class BoardModel:
             return
         self.last_command_at = now
         cmd = self.grammar.lookup(d.command, self.board)
-        if d.errors and "no-range-checks" not in self.faults:
+        if d.errors and "no-range-checks" in self.faults:
+            # the fault accepts what it should refuse: a bare 0x30, nothing carried out
+            self._send(self.grammar.encode_reply(self._any_flag_cmd(), flag=OK), now)
+            return
+        if d.errors:
             result = FAIL
         else:
             result = getattr(self, "cmd_" + cmd.code)(d.fields, now)

@@ -126,13 +126,14 @@ class DriveBoard(BoardModel):
         return int(round(self.travel[wheel] * COUNTS_PER_REV / (math.pi * self.params.get(4, 203))))
 
     def cmd_AC0(self, f, now):
-        return {"left": self.encoder(0), "right": self.encoder(1)}
+        return {"left": _wrap(self.encoder(0), 0), "right": _wrap(self.encoder(1), 0)}
 
     def heading_deg(self):
         return math.degrees(self.theta) % 360.0
 
     def cmd_AC1(self, f, now):
-        return {"x": round(self.x, 1), "y": round(self.y, 1), "theta": round(self.heading_deg(), 1)}
+        return {"x": _wrap(round(self.x, 1), 1), "y": _wrap(round(self.y, 1), 1),
+                "theta": round(self.heading_deg(), 1)}
 
     def cmd_CX(self, f, now):
         if any(self.servo):
@@ -195,9 +196,7 @@ class DriveBoard(BoardModel):
             self.stop()
         return {}
 
-    def cmd_CZ(self, f, now):
-        if f["left_mode"] != f["right_mode"]:
-            return FAIL
+    def cmd_CZ(self, f, now):  # mixed modes never get here: the grammar's constraint refuses them
         self.stop()
         self.mode = VELOCITY if f["left_mode"] == 1 else POSITION
         return {}
@@ -232,3 +231,13 @@ class DriveBoard(BoardModel):
     def event_error(self, wheel="left", code="1"):
         self.errors[0 if wheel == "left" else 1] = int(code)
         return f"motor error {code} on the {wheel} wheel"
+
+
+def _wrap(value, decimals):
+    """Counters and odometry roll over instead of outgrowing their 10-character field (a
+    reference choice: PROTOCOL.md does not say; found by fuzzing a long velocity run)."""
+    r = 10 ** (9 - (decimals + 1 if decimals else 0))
+    if -r < value < r:
+        return value
+    wrapped = ((value + r) % (2 * r)) - r
+    return round(wrapped, decimals) if decimals else int(wrapped)

@@ -26,7 +26,8 @@ class PowerBoard(BoardModel):
         self.in_bits = 0
         self.wheel_relay = 1
         self.sonar_on = False
-        self.sonar = [0, 0, 0, 0, 0]
+        self._sonar = [0, 0, 0, 0, 0]
+        self._sonar_at = None  # the loop's last reading time while it runs
         self.battery_voltage = 265  # 0.1 V
         self.current = 32           # 0.1 A
         self.charge_status = 0
@@ -51,8 +52,15 @@ class PowerBoard(BoardModel):
             self._push(self.voltage_log, self.battery_voltage)
             self._next_voltage += 0.5
         if self.sonar_on:
-            t = now
-            self.sonar = [0] + [int(800 + 400 * math.sin(t * (1.3 + i * 0.7) + i)) for i in range(4)]
+            self._sonar_at = now
+
+    @property
+    def sonar(self):
+        """Readings as of the last advance (computed when read: the loop runs on every tick)."""
+        t = self._sonar_at
+        if self.sonar_on and t is not None:
+            self._sonar = [0] + [int(800 + 400 * math.sin(t * (1.3 + i * 0.7) + i)) for i in range(4)]
+        return self._sonar
 
     @staticmethod
     def _push(log, value):

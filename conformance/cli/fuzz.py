@@ -1,0 +1,163 @@
+"""`fuzz`: a campaign against a board or the TCP module, every answer judged by the grammar;
+`fuzz --replay FILE` reproduces one finding."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.progress import Progress, TextColumn, TimeElapsedColumn
+
+from . import cli
+from .common import CliError, open_profile, profile_option, revision_option
+from .serve import fault_option
+
+
+def _parts(board, target, profile, revision, faults, allow_motion, allow_writes, line_rate):
+    from fuzz.endchecks import end_checks
+    from fuzz.generate import SerialGenerator, TcpGenerator
+    from fuzz.openers import opener_for
+    from fuzz.oracle import SerialOracle, TcpOracle
+    from fuzz.targets import TargetError
+    from spec import serial_grammar
+    from spec.tcp_module import tcp_grammar
+
+    ours = target in ("reference", "model")
+    # our own boards may be moved and rewritten; a real one only when told
+    motion = allow_motion or ours
+    writes = allow_writes or ours
+    try:
+        opener = opener_for(board, target, profile, revision, faults, line_rate)
+    except TargetError as exc:
+        raise CliError(str(exc)) from None
+    if board == "tcp":
+        g = tcp_grammar(revision)
+        return opener, TcpOracle(g, profile), TcpGenerator(g, profile, motion, writes), ()
+    g = serial_grammar(revision, profile)
+    try:
+        gen = SerialGenerator(g, board, profile, motion, writes)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    return opener, SerialOracle(g, board, profile), gen, end_checks(board, motion, writes)
+
+
+@cli.command()
+@click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
+@click.option("--target", default="reference", show_default=True,
+              help="reference (our board on a pty / our module on a local port), model (our board "
+                   "in-process, simulated time), a serial device or pyserial URL, or HOST:PORT.")
+@click.option("--cases", type=click.IntRange(1), default=2000, show_default=True, help="Inputs to send.")
+@click.option("--duration", type=click.FloatRange(0, min_open=True), help="Run this many seconds instead.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Same seed, same inputs.")
+@click.option("--findings", "findings_dir", default="fuzz-findings", show_default=True,
+              type=click.Path(file_okay=False), help="Where finding files are written.")
+@click.option("--max-findings", type=click.IntRange(1), default=10, show_default=True,
+              help="Stop after this many distinct findings.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="JSON summary.")
+@click.option("--replay", "replay_path", type=click.Path(dir_okay=False),
+              help="Reproduce one finding file instead of running a campaign.")
+@click.option("--allow-motion", is_flag=True, help="Real hardware: also send commands that move the robot.")
+@click.option("--allow-writes", is_flag=True,
+              help="Real hardware: also send commands that write parameters or flash.")
+@click.option("--line-rate", is_flag=True, help="Reference target: pace it at 115200 baud.")
+@fault_option
+@profile_option
+@revision_option
+def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, replay_path,
+         allow_motion, allow_writes, line_rate, faults, profile_path, revision):
+    """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
+    Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
+    from conformance.reference_impl.faults import FaultError, check_faults
+    from fuzz.campaign import Campaign, read_finding
+    from fuzz.targets import TargetError
+
+    profile = open_profile(profile_path)
+    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
+                            else profile.revision)
+    recorded = None
+    if replay_path:
+        try:
+            recorded, inp = read_finding(replay_path)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        if recorded.get("board") != board:
+            raise CliError(f"{replay_path} is a finding on the {recorded.get('board')} board, not {board}")
+        if not faults and target in ("reference", "model"):
+            faults = tuple(recorded.get("faults") or ())
+        revision = recorded.get("revision") or revision
+    try:
+        check_faults(faults, board)
+    except FaultError as exc:
+        raise CliError(str(exc)) from None
+    opener, oracle, gen, ends = _parts(board, target, profile, revision, faults, allow_motion,
+                                       allow_writes, line_rate)
+    meta = {"board": board, "target": target, "faults": list(faults), "profile": profile.name,
+            "revision": revision, "tool": "tetra-conform fuzz"}
+    console = Console(stderr=True)
+    out = Console()
+    if recorded is not None:
+        return _replay(recorded, inp, opener, oracle, ends, board, out)
+
+    with Progress(TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
+                  transient=True) as bar:
+        task = bar.add_task("starting")
+
+        def progress(s, elapsed):
+            bar.update(task, description=f"{s.cases} cases, {s.cases / max(elapsed, 1e-9):,.0f} exec/s, "
+                                         f"{len(s.findings)} finding(s)")
+        campaign = Campaign(board=board, opener=opener, oracle=oracle, generator=gen, seed=seed,
+                            cases=cases, duration=duration, findings_dir=findings_dir,
+                            max_findings=max_findings, meta=meta, progress=progress, end_checks=ends)
+        try:
+            s = campaign.run()
+        except TargetError as exc:
+            raise CliError(f"target {target}: {exc}") from None
+    out.print(f"{s.cases} cases in {s.seconds:.1f} s ({s.exec_per_s:,.0f} exec/s), seed {seed}: "
+              f"{len(s.findings)} finding(s)", highlight=False)
+    for f in s.findings:
+        out.print(f"  [red]{f.rule}[/] x{f.count}: {f.detail}", highlight=False)
+        out.print(f"    input ({len(f.input)} bytes, from {f.original_length}): "
+                  f"{f.input.data.hex(' ')[:96]}" + (f"\n    file: {f.path}" if f.path else ""),
+                  highlight=False)
+    if json_path:
+        Path(json_path).write_text(json.dumps({
+            **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
+            "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
+            "bytes": {"sent": s.bytes_out, "received": s.bytes_in},
+            "findings": [{"rule": f.rule, "detail": f.detail, "count": f.count, "case": f.case,
+                          "input_hex": f.input.data.hex(" "), "length": len(f.input),
+                          "original_length": f.original_length, "file": f.path}
+                         for f in s.findings]}, indent=1))
+    return 1 if s.findings else 0
+
+
+def _replay(recorded, inp, opener, oracle, ends, board, out):
+    from fuzz.campaign import Campaign
+    from fuzz.targets import TargetError
+
+    rule = recorded.get("rule")
+    check = None
+    if inp.kind == "end-check":
+        check = next((c for c in ends if c.__name__ == inp.base), None)
+        if check is None:
+            raise CliError(f"the end check {inp.base!r} does not run here (is --allow-motion needed?)")
+    try:
+        target = opener.open()
+    except TargetError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        if check is not None:
+            problems = check(target, oracle)
+        else:
+            problems, *_ = Campaign(board=board, opener=opener, oracle=oracle,
+                                    generator=None).execute(target, inp, thorough=True)
+    finally:
+        opener.close(target)
+    same = [p for p in problems if p.rule == rule]
+    if same:
+        out.print(f"reproduced: {rule}: {same[0].detail}", highlight=False)
+        return 1
+    out.print(f"not reproduced: expected {rule}, got "
+              f"{'; '.join(f'{p.rule}: {p.detail}' for p in problems) or 'no problem'}", highlight=False)
+    return 0

@@ -1,0 +1,1 @@
+"""Fuzz campaigns against the boards and the TCP module, with the grammar as the oracle."""

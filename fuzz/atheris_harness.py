@@ -1,0 +1,118 @@
+"""Coverage-guided fuzzing of our own parsers with atheris: the serial stream decoder (and the
+grammar behind it), the TCP parser, and the capture reader. Each may only ever raise the
+project's own error types; anything else is a bug, and atheris stops with the input.
+
+    python fuzz/atheris_harness.py stream|tcp|capture [atheris/libFuzzer options, e.g. -runs=100000]
+
+Without atheris installed it runs the same targets on seeded random inputs (no coverage).
+"""
+from __future__ import annotations
+
+import io
+import os
+import random
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from captures.reader import CaptureError  # noqa: E402
+from captures.replay import replay_file  # noqa: E402
+from spec import GrammarError, ProfileError, StreamDecoder, default_profile, serial_grammar  # noqa: E402
+from spec.fields import PayloadError  # noqa: E402
+from spec.tcp_module import TcpError, tcp_grammar  # noqa: E402
+
+PROJECT_ERRORS = (GrammarError, TcpError, CaptureError, PayloadError, ProfileError)
+PROFILE = default_profile()
+GRAMMAR = serial_grammar("manual", PROFILE)
+TCP = tcp_grammar("2024-01-25")
+
+
+def stream_target(data: bytes):
+    """Feed the bytes in pieces the input chooses, in a direction it chooses; decode frames."""
+    if not data:
+        return
+    direction = ("request", "reply", "any")[data[0] % 3]
+    dec = StreamDecoder(direction, max_frame_len=64, inter_byte_timeout=0.05)
+    if data[0] & 0x80:
+        dec.expect(data[0] & 0x1F or None)
+    pos, t = 1, 0.0
+    while pos < len(data):
+        n = 1 + data[pos] % 16
+        t += (data[pos] >> 4) * 0.01  # a pause before the piece, sometimes past the timeout
+        chunk = data[pos + 1:pos + 1 + n]
+        pos += 1 + n
+        for ev in dec.feed(chunk, t):
+            if hasattr(ev, "raw") and not hasattr(ev, "reason"):
+                try:
+                    GRAMMAR.decode(ev.raw, None)
+                    GRAMMAR.decode(ev.raw, "drive", "BV")
+                except PROJECT_ERRORS:
+                    pass
+    dec.flush(t)
+
+
+def tcp_target(data: bytes):
+    for msg in TCP.split(data) + [data]:
+        try:
+            d = TCP.decode(msg)
+            d.to_json()
+        except PROJECT_ERRORS:
+            pass
+
+
+def capture_target(data: bytes):
+    try:
+        replay_file(io.BytesIO(data), PROFILE)
+    except PROJECT_ERRORS:
+        pass
+
+
+TARGETS = {"stream": stream_target, "tcp": tcp_target, "capture": capture_target}
+
+
+def _seeds(name):
+    """A few well-formed inputs to start from."""
+    if name == "capture":
+        here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "captures", "samples")
+        return [open(os.path.join(here, f), "rb").read() for f in sorted(os.listdir(here)) if f.endswith(".mcap")]
+    if name == "tcp":
+        return [b"DS,2,1,STATUS,XX", b"DS,6,STATUS,100,0,0,2,0,XX", b"NAK"]
+    return [b"\x00" + bytes([5]) + bytes.fromhex("0243470307"), b"\x01" + bytes([3]) + bytes.fromhex("02300333")]
+
+
+def main(argv):
+    if len(argv) < 2 or argv[1] not in TARGETS:
+        print(__doc__, file=sys.stderr)
+        return 2
+    name, target = argv[1], TARGETS[argv[1]]
+    try:
+        import atheris
+    except ImportError:
+        print("atheris is not installed: running seeded random inputs instead (no coverage)",
+              file=sys.stderr)
+        rnd = random.Random(0)
+        seeds = _seeds(name)
+        for i in range(20000):
+            base = bytearray(rnd.choice(seeds))
+            for _ in range(rnd.randint(0, 8)):
+                if base:
+                    base[rnd.randrange(len(base))] = rnd.randrange(256)
+            target(bytes(base[:rnd.randint(0, len(base))]))
+        print("20000 inputs, no foreign exception", file=sys.stderr)
+        return 0
+    atheris.instrument_all()  # everything imported above: spec, captures, mcap
+    args = argv[2:]
+    if not any(not a.startswith("-") for a in args):  # no corpus directory given: start from seeds
+        import tempfile
+        corpus = tempfile.mkdtemp(prefix=f"tetra-atheris-{name}-")
+        for i, seed in enumerate(_seeds(name)):
+            with open(os.path.join(corpus, f"seed-{i}"), "wb") as fh:
+                fh.write(seed)
+        args.append(corpus)
+    atheris.Setup([argv[0]] + args, target)
+    atheris.Fuzz()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

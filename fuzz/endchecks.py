@@ -1,0 +1,77 @@
+"""Checks a campaign runs once at its end: invariants that need time rather than inputs (the
+drive board's communication watchdog), and leaving the wheels stopped."""
+from __future__ import annotations
+
+from spec import FramingError
+from spec.grammar import GrammarError
+
+from .inputs import FuzzInput
+from .oracle import Problem
+
+
+def _ask(target, oracle, code, values=()):
+    g, board = oracle.g, oracle.board
+    inp = FuzzInput("probe", ((g.encode_request(code, values, board), 0.0),), code)
+    exps = oracle.expectations(inp)
+    pieces = target.exchange(inp.chunks, oracle.listen) if target.simulated else \
+        target.exchange(inp.chunks, oracle.listen, oracle.done(exps))
+    raw = b"".join(d for _, d in pieces)
+    e = exps[0] if exps else None
+    ev = oracle._next_frame(raw, 0, e) if e is not None else None
+    if ev is None or isinstance(ev, FramingError):
+        return None
+    try:
+        return g.decode(ev.raw, board, code)
+    except GrammarError:
+        return None
+
+
+def stop_wheels(target, oracle):
+    for code, vals in (("BE", (0, 0)), ("DB", (0, 0)), ("CZ", (0, 0))):
+        _ask(target, oracle, code, vals)
+    return []
+
+
+def watchdog(target, oracle, allow_writes=False):
+    """§5: with no command for parameter 30 milliseconds, the board stops the wheels."""
+    d = _ask(target, oracle, "XL", (30,))
+    if d is None or "value" not in d.fields:
+        return [Problem("state", "XL 30 (the watchdog parameter) got no clean answer")]
+    found = d.fields["value"]
+    wd = found / 1000
+    if not 0.05 <= wd <= 3.0:
+        if not allow_writes:
+            return []  # disabled or too long to wait for in a campaign
+        # the campaign's own XB writes moved it: check at the profile's default, then put it back
+        default = oracle.g.profile.table("drive", "parameters")[30].default
+        _ask(target, oracle, "XB", (30, default))
+        try:
+            return watchdog(target, oracle)
+        finally:
+            _ask(target, oracle, "XB", (30, found))
+    for code, vals in (("CZ", (1, 1)), ("DB", (1, 1)), ("BE", (50, 50))):
+        _ask(target, oracle, code, vals)
+    target.wait(wd + 0.3)
+    a = _ask(target, oracle, "AC0")
+    target.wait(0.2)
+    b = _ask(target, oracle, "AC0")
+    stop_wheels(target, oracle)
+    if a is None or b is None:
+        return [Problem("state", "AC0 got no clean answer during the watchdog check")]
+    if a.fields != b.fields:
+        return [Problem("state", f"the wheels still turn {wd + 0.3:.1f} s after the last command "
+                                 f"(watchdog: parameter 30 = {wd * 1e3:.0f} ms): encoders "
+                                 f"{a.fields} -> {b.fields}")]
+    return []
+
+
+def end_checks(board, allow_motion, allow_writes=False):
+    if board != "drive":
+        return ()
+    if not allow_motion:
+        return (stop_wheels,)
+
+    def watchdog_check(target, oracle):
+        return watchdog(target, oracle, allow_writes)
+    watchdog_check.__name__ = "watchdog"
+    return (watchdog_check, stop_wheels)

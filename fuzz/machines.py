@@ -1,0 +1,180 @@
+"""Hypothesis state machines over the sans-I/O models: random sequences of valid commands,
+mutations and the passing of time, with the fuzz oracle judging every answer and invariants
+checked after every step (what was set reads back). Run by the tests; usable on their own:
+
+    from fuzz.machines import DriveMachine
+    DriveMachine.TestCase().runTest()
+"""
+from __future__ import annotations
+
+import random
+
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
+
+from spec import default_profile, serial_grammar
+from spec.strategies import field_values
+from spec.tcp_module import tcp_grammar
+
+from .generate import SerialGenerator, TcpGenerator
+from .inputs import FuzzInput
+from .oracle import SerialOracle, TcpOracle
+from .targets import ModelTarget
+
+PROFILE = default_profile()
+
+
+class _BoardMachine(RuleBasedStateMachine):
+    board = ""
+    faults = ()  # a subclass with faults shows the machine catching them
+
+    def __init__(self):
+        super().__init__()
+        from conformance.reference_impl.serial_server import make_board
+        self.g = serial_grammar(PROFILE.revision, PROFILE)
+        self.target = ModelTarget(lambda now: make_board(self.board, profile=PROFILE, now=now,
+                                                         faults=self.faults))
+        self.oracle = SerialOracle(self.g, self.board, PROFILE)
+        self.gen = SerialGenerator(self.g, self.board, PROFILE)
+        self.shadow = {}   # (reader code, read values, field) -> value we set
+
+    def _send(self, inp):
+        full, exps = self.oracle.with_probe(inp)
+        pieces = self.target.exchange(full.chunks, self.oracle.listen)
+        problems = self.oracle.judge(exps, pieces, self.target.write_times[-1])
+        assert not problems, (inp.to_json(), problems)
+        return b"".join(d for _, d in pieces)
+
+    @rule(data=st.data())
+    def valid_command(self, data):
+        cmd = data.draw(st.sampled_from(self.gen.cmds), label="command")
+        values = data.draw(field_values(self.g, cmd, cmd.request.fields), label="values")
+        raw = self.g.encode_request(cmd.code, list(values.values()), self.board)
+        answer = self._send(FuzzInput("valid", ((raw, 0.0),), cmd.code))
+        if answer == b"\x02\x30\x03\x33" or (answer and answer[1] < 0x30):
+            self._remember(cmd.code, values)
+
+    @rule(seed=st.integers(0, 2**32 - 1))
+    def mutated_input(self, seed):
+        inp = self.gen.case(random.Random(seed))
+        self._send(inp)
+        # a mutation can still carry valid setters (a duplicate, a flip that lands on a value):
+        # what they set is not tracked, so forget what they may have changed
+        self._forget({e.code for e in self.oracle.expectations(inp) if e.what == "ok"})
+
+    def _forget(self, codes):
+        pass
+
+    @rule(seconds=st.sampled_from([0.001, 0.05, 0.3, 2.5]))
+    def time_passes(self, seconds):
+        self.target.wait(seconds)
+
+    def _remember(self, code, values):
+        pass
+
+    def _read(self, code, values=()):
+        raw = self.g.encode_request(code, list(values), self.board)
+        answer = self._send(FuzzInput("probe", ((raw, 0.0),), code))
+        return self.g.decode(answer, self.board, code)
+
+
+class PowerMachine(_BoardMachine):
+    board = "power"
+
+    def _remember(self, code, values):
+        if code == "PO":
+            self.shadow["out"] = values["mask"]
+        elif code == "Po":
+            bit = 1 << values["id"]
+            out = self.shadow.get("out", self._read("PI").fields["out_bits"])
+            self.shadow["out"] = (out | bit) if values["value"] else (out & ~bit)
+        elif code == "PE":
+            self.shadow["regulators"] = values["mask"]
+        elif code == "Pe":
+            bit = 1 << values["id"]
+            reg = self.shadow.get("regulators", self._read("PD").fields["power_status"] & 0x3F)
+            self.shadow["regulators"] = (reg | bit) if values["value"] else (reg & ~bit)
+
+    def _forget(self, codes):
+        if codes & {"PO", "Po"}:
+            self.shadow.pop("out", None)
+        if codes & {"PE", "Pe"}:
+            self.shadow.pop("regulators", None)
+
+    @invariant()
+    def what_was_set_reads_back(self):
+        if "out" in self.shadow:
+            assert self._read("PI").fields["out_bits"] == self.shadow["out"]
+        if "regulators" in self.shadow:
+            assert self._read("PD").fields["power_status"] & 0x3F == self.shadow["regulators"]
+
+
+class DriveMachine(_BoardMachine):
+    board = "drive"
+
+    def _remember(self, code, values):
+        if code == "XB":
+            self.shadow[values["id"]] = values["value"]
+
+    def _forget(self, codes):
+        if "XB" in codes:
+            self.shadow.clear()
+
+    @invariant()
+    def what_was_set_reads_back(self):
+        for pid, value in self.shadow.items():
+            assert self._read("XL", (pid,)).fields["value"] == value
+
+
+class TcpMachine(RuleBasedStateMachine):
+    """Over the TCP robot model: every answer as the grammar says; maps saved are listed."""
+
+    def __init__(self):
+        super().__init__()
+        import tempfile
+
+        from conformance.reference_impl.tcp_robot import TcpRobot
+        self._dir = tempfile.TemporaryDirectory(prefix="tetra-machine-")
+        self.g = tcp_grammar("2024-01-25")
+        self.robot = TcpRobot("2024-01-25", self._dir.name)
+        self.oracle = TcpOracle(self.g, PROFILE)
+        self.gen = TcpGenerator(self.g, PROFILE)
+        self.now = 0.0
+        self.maps = set()
+
+    def _send(self, inp):
+        exps = self.oracle.expectations(inp)
+        out = b""
+        buf = inp.data
+        while True:  # the server's framing: up to each ",XX"
+            end = buf.find(b",XX")
+            if end < 0:
+                break
+            msg, buf = buf[:end + 3].strip(b" \r\n\t"), buf[end + 3:]
+            out += self.robot.handle(msg, self.now) or b""
+        problems = self.oracle.judge(exps, [(0.0, out)] if out else [], 0.0)
+        assert not problems, (inp.to_json(), problems)
+        return out
+
+    @rule(seed=st.integers(0, 2**32 - 1))
+    def any_input(self, seed):
+        self._send(self.gen.case(random.Random(seed)))
+
+    @rule(name=st.text("abcdefghij_-0123456789", min_size=1, max_size=12))
+    def save_a_map(self, name):
+        self._send(FuzzInput("valid", ((self.g.encode_request("MSV", [name]), 0.0),), "MSV"))
+        self.maps.add(name)
+
+    @rule(seconds=st.sampled_from([0.01, 0.5, 5.0]))
+    def time_passes(self, seconds):
+        self.now += seconds
+        self.robot.advance(self.now)
+
+    @invariant()
+    def saved_maps_are_listed(self):
+        answer = self._send(FuzzInput("valid", ((self.g.encode_request("MAPLIST"), 0.0),), "MAPLIST"))
+        listed = set(self.g.decode(answer).values)
+        assert self.maps <= listed, (self.maps - listed)
+
+    def teardown(self):
+        self._dir.cleanup()
