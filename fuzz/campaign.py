@@ -48,6 +48,8 @@ class Summary:
     end_checks: list = field(default_factory=list)
     bytes_out: int = 0
     bytes_in: int = 0
+    paused: float = 0.0   # seconds the inputs asked to wait (gaps, inter-byte timeouts)
+    unconfirmed: list = field(default_factory=list)  # timing anomalies that did not happen again
 
     @property
     def exec_per_s(self):
@@ -134,6 +136,7 @@ class Campaign:
                 inp = self.gen.case(rnd)
                 s.kinds[inp.kind] = s.kinds.get(inp.kind, 0) + 1
                 problems, full, exps, pieces = self.execute(target, inp)
+                s.paused += sum(p for _, p in full.chunks)
                 if target.leftover and prev is not None and not prev_failed:
                     self._found(s, seen, recent[:-1], prev[0], prev[1],
                                 _problem("extra-answer", f"{len(target.leftover)} byte(s) came after "
@@ -181,9 +184,18 @@ class Campaign:
             old.count += 1
             return
         seen[f.signature] = f
-        s.findings.append(f)
         if shrinkable:
             self._shrink(f, recent)
+            if not f.reproduced_alone and not target.simulated:
+                # On a real link, what no replay shows again may be the host's hiccup: a pty
+                # delivers a byte 100+ ms late when the machine stalls, and the board rightly
+                # drops a frame as timed out. Listed and written, but not counted.
+                del seen[f.signature]
+                s.unconfirmed.append(f)
+                if self.findings_dir:
+                    f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed}))
+                return
+        s.findings.append(f)
         if self.findings_dir:
             f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed}))
 
@@ -234,6 +246,7 @@ def write_finding(directory: Path, f: Finding, meta: dict) -> Path:
         "input": f.input.to_json(),
         "length": len(f.input), "original_length": f.original_length,
         "shrink_tries": f.shrink_tries, "reproduced_alone": f.reproduced_alone,
+        "confirmed": f.reproduced_alone or f.input.kind == "sequence",
         "expected": f.expected,
         "got": [{"t_ms": t, "hex": h} for t, h in f.got],
         "replay": f"tetra-conform fuzz {meta.get('board')} --replay {path.name}",

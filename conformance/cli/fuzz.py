@@ -115,6 +115,10 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
             raise CliError(f"target {target}: {exc}") from None
     out.print(f"{s.cases} cases in {s.seconds:.1f} s ({s.exec_per_s:,.0f} exec/s), seed {seed}: "
               f"{len(s.findings)} finding(s)", highlight=False)
+    for f in s.unconfirmed:
+        out.print(f"  [yellow]not confirmed[/]: {f.rule}: {f.detail} (case {f.case}): a replay, alone "
+                  f"and after the inputs before it, did not show it again, so it is not counted"
+                  + (f"\n    file: {f.path}" if f.path else ""), highlight=False)
     for f in s.findings:
         out.print(f"  [red]{f.rule}[/] x{f.count}: {f.detail}", highlight=False)
         out.print(f"    input ({len(f.input)} bytes, from {f.original_length}): "
@@ -124,6 +128,7 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         Path(json_path).write_text(json.dumps({
             **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
             "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
+            "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case} for f in s.unconfirmed],
             "bytes": {"sent": s.bytes_out, "received": s.bytes_in},
             "findings": [{"rule": f.rule, "detail": f.detail, "count": f.count, "case": f.case,
                           "input_hex": f.input.data.hex(" "), "length": len(f.input),

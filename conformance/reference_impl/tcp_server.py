@@ -27,6 +27,7 @@ class TcpServer:
         self.observer = observer
         self.faults = robot.faults
         self.clients = 0
+        self._writers: set = set()
         self.server = None
 
     async def start(self, host="127.0.0.1", port=5100):
@@ -36,6 +37,7 @@ class TcpServer:
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter):
         self.clients += 1
+        self._writers.add(writer)
         peer = writer.get_extra_info("peername")
         buf = b""
         try:
@@ -77,6 +79,7 @@ class TcpServer:
             return
         finally:
             self.clients -= 1
+            self._writers.discard(writer)
             writer.close()
 
     async def _write(self, writer, answer, peer):
@@ -99,6 +102,11 @@ class TcpServer:
     def close(self):
         if self.server:
             self.server.close()
+
+    def drop_clients(self):
+        """Close every client connection: their handlers see the end and return."""
+        for w in list(self._writers):
+            w.close()
 
 
 def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faults=(),
@@ -176,7 +184,14 @@ def start_tcp_thread(host="127.0.0.1", port=0, **robot_kw):
         box["addr"] = loop.run_until_complete(server.start(host, port))
         ready.set()
         loop.run_forever()
+        # End the client tasks inside the loop, so their `finally` (writer.close) runs while
+        # it can: a loop closed under them prints "Task was destroyed" tracebacks at exit.
         server.close()
+        server.drop_clients()  # (cancelling the tasks instead trips asyncio 3.11's own callback)
+        tasks = [t for t in asyncio.all_tasks(loop) if not t.done()]
+        if tasks:
+            loop.run_until_complete(asyncio.wait(tasks, timeout=2))
+        loop.run_until_complete(loop.shutdown_asyncgens())
         loop.close()
 
     t = threading.Thread(target=run, daemon=True, name="tcp-module")

@@ -1,0 +1,175 @@
+"""Fuzz campaigns: clean reference targets give nothing, every fault gives a finding that
+replays and was shrunk, same seed same inputs, the state machines, the shrinker, the harness
+targets, and hardware safety (no motion, no writes unless allowed)."""
+import json
+import random
+import subprocess
+import sys
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from conformance.reference_impl.faults import FAULTS
+from conformance.reference_impl.serial_server import start_pty_board
+from fuzz import machines
+from fuzz.generate import SerialGenerator, TcpGenerator
+from fuzz.inputs import FuzzInput
+from fuzz.shrink import shrink
+from spec import default_profile, serial_grammar
+from spec.tcp_module import tcp_grammar
+
+PROFILE = default_profile()
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "conformance", *map(str, args)],
+                          capture_output=True, text=True, timeout=600, **kw)
+
+
+@pytest.mark.parametrize("board", ["power", "drive", "tcp"])
+def test_a_default_campaign_against_the_clean_reference_finds_nothing(board, tmp_path):
+    r = cli("fuzz", board, "--findings", tmp_path / "f", "--json", tmp_path / "s.json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["cases"] == 2000 and s["findings"] == [] and "Traceback" not in r.stderr
+    assert len(s["kinds"]) >= 10  # the mutations all ran
+    assert not (tmp_path / "f").exists() or not list((tmp_path / "f").iterdir())
+
+
+MATRIX = [(f.name, b) for f in FAULTS for b in f.boards]
+
+
+@pytest.mark.parametrize("fault,board", MATRIX, ids=[f"{f}-{b}" for f, b in MATRIX])
+def test_every_fault_gives_a_finding_that_replays_and_was_shrunk(fault, board, tmp_path):
+    out = tmp_path / "findings"
+    # a smaller budget than the default: one finding is the point, and each costs shrinking
+    r = cli("fuzz", board, "--fault", fault, "--cases", 400, "--max-findings", 1, "--findings", out)
+    assert r.returncode == 1, f"{fault} on {board}: nothing found\n{r.stdout}{r.stderr}"
+    files = sorted(out.glob("*.json"))
+    assert files
+    data = json.loads(files[0].read_text())
+    assert data["length"] <= data["original_length"] and data["faults"] == [fault]
+    assert data["expected"] is not None and data["input_hex"] is not None and data["seed"] == 0
+    again = cli("fuzz", board, "--replay", files[0])
+    assert again.returncode == 1 and again.stdout.startswith("reproduced: " + data["rule"]), again.stdout
+    clean = cli("fuzz", board, "--replay", files[0], "--target", "reference", "--fault",
+                "stray-prefix" if fault != "stray-prefix" and board != "tcp" else fault)
+    assert clean.returncode in (0, 1)  # another fault: reproduces or not, but says which
+
+
+def test_same_seed_same_inputs_other_seed_others():
+    g = serial_grammar("manual", PROFILE)
+
+    def inputs(seed):
+        gen, rnd = SerialGenerator(g, "drive", PROFILE), random.Random(seed)
+        return [gen.case(rnd) for _ in range(300)]
+    assert inputs(7) == inputs(7)
+    assert inputs(7) != inputs(8)
+    tg = TcpGenerator(tcp_grammar("2024-01-25"), PROFILE)
+    a, b = random.Random(3), random.Random(3)
+    assert [tg.case(a) for _ in range(100)] == [tg.case(b) for _ in range(100)]
+
+
+@given(st.lists(st.binary(min_size=1, max_size=30), min_size=1, max_size=6), st.binary(min_size=1, max_size=3))
+def test_shrinking_keeps_the_failure_and_never_grows(pieces, needle):
+    data = b"".join(pieces)
+    if needle not in data:
+        pieces = pieces + [needle]
+    inp = FuzzInput("x", tuple((p, 0.01) for p in pieces))
+    fails = lambda x: needle in x.data  # noqa: E731
+    small, tries = shrink(inp, fails)
+    assert fails(small) and len(small) <= len(inp) and tries <= 150
+    assert len(small) <= len(needle) + 2 * max(len(p) for p in pieces)
+
+
+@pytest.mark.parametrize("machine", [machines.PowerMachine, machines.DriveMachine, machines.TcpMachine])
+def test_the_state_machines_hold_on_the_clean_models(machine):
+    t = machine.TestCase()
+    t.settings = settings(max_examples=25, stateful_step_count=25, deadline=None,
+                          suppress_health_check=list(HealthCheck))
+    t.runTest()
+
+
+class FaultyPower(machines.PowerMachine):
+    faults = ("lrc-wrong-bytes",)
+
+
+class ForgetfulDrive(machines.DriveMachine):
+    faults = ("no-range-checks",)
+
+
+@pytest.mark.parametrize("machine", [FaultyPower, ForgetfulDrive])
+def test_the_state_machines_catch_a_faulty_model(machine):
+    t = machine.TestCase()
+    t.settings = settings(max_examples=50, stateful_step_count=25, deadline=None, database=None,
+                          suppress_health_check=list(HealthCheck))
+    with pytest.raises(Exception):
+        t.runTest()
+
+
+def _harness():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "fuzz" / "atheris_harness.py"
+    spec = importlib.util.spec_from_file_location("atheris_harness", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+HARNESS = _harness()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_the_harness_targets_raise_only_project_errors(data):
+    for target in HARNESS.TARGETS.values():
+        target(data)  # each swallows only the project's own errors: anything else fails here
+
+
+def test_the_atheris_harness_runs_as_a_script():
+    pytest.importorskip("atheris")
+    for target in ("capture",):  # (each start instruments everything loaded: ~15 s)
+        r = subprocess.run([sys.executable, "fuzz/atheris_harness.py", target, "-runs=3000"],
+                           capture_output=True, text=True, timeout=300,
+                           cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert "Done 3000 runs" in r.stderr
+
+
+MOTION = {c.code for c in serial_grammar().enabled("drive") if c.motion}
+WRITES = {c.code for c in serial_grammar().enabled("drive") if c.persistent}
+
+
+def test_on_hardware_a_campaign_sends_no_motion_or_writes_unless_allowed_and_stops_the_wheels(tmp_path):
+    seen = []
+    # a board we serve ourselves but address as a device: the campaign treats it as hardware
+    server = start_pty_board("drive", profile=PROFILE, observer=lambda t, d, b: seen.append((d, b)))
+    try:
+        r = cli("fuzz", "drive", "--target", server.path, "--cases", 300, "--findings", tmp_path)
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        server.shutdown()
+    g = serial_grammar()
+    from spec import split_frames, Frame
+    sent = b"".join(b for d, b in seen if d == "rx")
+    frames = [e.raw for e in split_frames(sent, "request") if isinstance(e, Frame)]
+    codes = []
+    for raw in frames:
+        d = g.decode(raw, "drive")
+        if d.lrc_ok and not d.errors:
+            codes.append((d.command, d.values))
+    moving = [c for c in codes if c[0] in MOTION]
+    assert moving == [("BE", (0, 0))], moving  # only the stop at the end
+    assert not [c for c in codes if c[0] in WRITES]
+
+
+def test_bad_fuzz_arguments_exit_2_with_a_message(tmp_path):
+    bad = tmp_path / "x.json"
+    bad.write_text("{}")
+    for args, words in ((("fuzz", "drive", "--replay", bad), "not a finding file"),
+                        (("fuzz", "drive", "--fault", "nope"), "nope"),
+                        (("fuzz", "tcp", "--target", "127.0.0.1:1"), "cannot connect"),
+                        (("fuzz", "drive", "--target", tmp_path / "no-such-port"), "cannot open")):
+        r = cli(*args)
+        assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
