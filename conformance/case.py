@@ -16,6 +16,16 @@ class CaseSkipped(Exception):
     pass
 
 
+def case_id(base: str, revisions) -> str:
+    """A case of a command declared for some revisions only says so: `TCP-LDL-001@2024-01-25`
+    (the first revision it belongs to). Cases of every revision keep their plain id."""
+    from spec.revisions import NAMES
+    revisions = tuple(revisions)
+    if set(revisions) >= set(NAMES):
+        return base
+    return f"{base}@{revisions[0]}"
+
+
 def check(condition, detail: str):
     if not condition:
         raise CaseFailed(detail)

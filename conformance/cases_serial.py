@@ -11,7 +11,7 @@ from __future__ import annotations
 from spec.command import SerialCommand
 from spec.fields import WIRE_LIMITS, Digit, Padded2
 
-from .case import Case, CaseSkipped, check
+from .case import Case, CaseSkipped, case_id, check
 from .context import Context
 
 PREFIX = {"power": "PWR", "drive": "DRV"}
@@ -75,7 +75,7 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
             continue
         sec = f"{cmd.section} ({cmd.code})"
         mk = lambda n, title, fn, level="MUST", motion=cmd.motion, c=cmd: Case(  # noqa: E731
-            f"{P}-{c.code}-{n:03d}", title + (" [moves the robot]" if motion else ""), sec, level,
+            case_id(f"{P}-{c.code}-{n:03d}", c.revisions), title + (" [moves the robot]" if motion else ""), sec, level,
             board, fn, motion=motion, revisions=c.revisions, command=c.code)
 
         def valid(pick):

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import time
 
+from spec import ALL_REVISIONS
 from spec.tcp_module import KILL_TEXT, NAK
 
-from .case import Case, CaseSkipped, check
+from .case import Case, CaseSkipped, case_id, check
 
 SAFE_PARAMS = {  # values that are valid and harmless on a real robot
     "ODOM": ("1",), "SPEED": ("0.5",), "OUT": ("0",) * 8, "SOUT": ("0", "0"), "MSV": ("tcmap",),
@@ -54,9 +55,9 @@ def tcp_cases(grammar, profile) -> list[Case]:
     out = []
 
     def add(id_, title, section, fn, level="MUST", motion=False, command=None, revisions=None):
-        out.append(Case(f"TCP-{id_}", title + (" [moves the robot]" if motion else ""), section, level,
-                        "tcp", fn, motion=motion, command=command,
-                        revisions=revisions or ("manual", "2024-01-25")))
+        revisions = tuple(revisions or ALL_REVISIONS)
+        out.append(Case(case_id(f"TCP-{id_}", revisions), title + (" [moves the robot]" if motion else ""),
+                        section, level, "tcp", fn, motion=motion, command=command, revisions=revisions))
 
     for cmd in grammar.commands.values():
         params = SAFE_PARAMS.get(cmd.code, ())

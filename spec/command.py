@@ -11,9 +11,10 @@ from typing import Tuple
 
 from .fields import Field, Payload
 
+from .revisions import NAMES as ALL_REVISIONS  # noqa: E402  (the table of revisions: spec/revisions.py)
+
 MANUAL = "manual"          # the vendor manual (seeds/), the base revision
 REV_240125 = "2024-01-25"  # the vendor's TCP/IP revision of 2024-01-25
-ALL_REVISIONS = (MANUAL, REV_240125)
 
 
 # --- response shapes ----------------------------------------------------------------------------
