@@ -24,14 +24,59 @@ class RecorderError(Exception):
     pass
 
 
+class _Decoder:
+    """For the optional decoded channel: frames cut and decoded per direction, as they pass."""
+
+    def __init__(self, writer, link, board, grammar):
+        from spec import StreamDecoder
+        self.writer, self.link, self.board, self.g = writer, link, board, grammar
+        self.dec = {"host_to_board": StreamDecoder("request", max_frame_len=4096),
+                    "board_to_host": StreamDecoder("reply", max_frame_len=4096, max_binary_len=0x2FFF)}
+        self.last_code = None
+
+    def __call__(self, direction, data, t):
+        from spec import FramingError
+        from spec.grammar import GrammarError
+        for ev in self.dec[direction].feed(data):
+            if isinstance(ev, FramingError):
+                msg = {"direction": direction, "kind": "framing-error", "command": None,
+                       "hex": ev.raw.hex(" "), "fields": {}, "errors": [ev.reason]}
+            else:
+                try:
+                    d = self.g.decode(ev.raw, self.board,
+                                      None if direction == "host_to_board" else self.last_code)
+                except GrammarError as exc:
+                    msg = {"direction": direction, "kind": "invalid", "command": None,
+                           "hex": ev.raw.hex(" "), "fields": {}, "errors": [str(exc)]}
+                else:
+                    if direction == "host_to_board":
+                        self.last_code = d.command
+                        self._expect(d.command)
+                    msg = {"direction": direction, "kind": d.kind, "command": d.command,
+                           "hex": ev.raw.hex(" "), "fields": {k: v for k, v in d.fields.items()},
+                           "errors": list(d.errors)}
+            self.writer.add_decoded(self.link, msg, t)
+
+
+    def _expect(self, code):
+        # answers of fixed length may hold 0x03 (AA, BV): tell the reply decoder, as replay does
+        from spec.command import AsciiReply, BVReply
+        cmd = self.g.commands[self.board].get(code) if code else None
+        n = 16 if cmd is not None and isinstance(cmd.reply, BVReply) else (
+            cmd.reply.fixed_len + 4 if cmd is not None and isinstance(cmd.reply, AsciiReply)
+            and cmd.reply.fixed_len is not None else None)
+        self.dec["board_to_host"].expect(n)
+
+
 class SerialRecorder:
-    def __init__(self, device_url: str, writer: CaptureWriter, link: str):
+    def __init__(self, device_url: str, writer: CaptureWriter, link: str, decoded=None):
         try:
             self.port = serial.serial_for_url(device_url, baudrate=115200, timeout=0.05)
         except (serial.SerialException, ValueError, OSError) as exc:
             raise RecorderError(f"cannot open {device_url}: {exc}") from None
         self.writer = writer
         self.link = link
+        self.decoded = decoded  # a _Decoder, or None: the decoded channel is optional
         self.stop = threading.Event()
         self.counts = {"host_to_board": 0, "board_to_host": 0}
         master, slave = os.openpty()
@@ -67,6 +112,8 @@ class SerialRecorder:
                 self.port.write(data)
                 self.writer.add(self.link, "host_to_board", data, t)
                 self.counts["host_to_board"] += len(data)
+                if self.decoded:
+                    self.decoded("host_to_board", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"host side: {exc}"
             self.stop.set()
@@ -83,6 +130,8 @@ class SerialRecorder:
                 _write_all(self._master, data)
                 self.writer.add(self.link, "board_to_host", data, t)
                 self.counts["board_to_host"] += len(data)
+                if self.decoded:
+                    self.decoded("board_to_host", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"board side: {exc}"
             self.stop.set()

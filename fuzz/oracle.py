@@ -72,7 +72,8 @@ class SerialOracle:
         self.probe_code = "AA" if board == "drive" else "PI"
         self.probe = grammar.encode_request(self.probe_code, (), board)
         self.listen = self.timeout + 0.2
-        self._fixed = {}
+        self._exp_cache: dict = {}
+        self._answer_cache: dict = {}
 
     # --- what must come back --------------------------------------------------------------------
 
@@ -89,6 +90,16 @@ class SerialOracle:
     def expectations(self, inp: FuzzInput, write_times=None) -> list[Expect]:
         """write_times: when each piece actually went out (a real link's pauses stretch);
         without them, the pauses the input asks for."""
+        # Inputs repeat (boundary values, the probe): with no timing in play, the answer to the
+        # same bytes is the same, and framing them again is a campaign's largest cost.
+        timeless = len(inp.chunks) == 1 or (
+            all(p == 0 for _, p in inp.chunks) and (write_times is None or
+                                                   write_times[-1] - write_times[0] < self.inter_byte / 2))
+        if timeless:
+            key = inp.data
+            hit = self._exp_cache.get(key)
+            if hit is not None:
+                return list(hit)
         dec = StreamDecoder("request", max_frame_len=self.max_frame_len,
                             inter_byte_timeout=self.inter_byte)
         t, out = 0.0, []
@@ -98,6 +109,10 @@ class SerialOracle:
             for ev in dec.feed(data, t):
                 out.append(self._expect(ev))
             t += pause
+        if timeless:
+            if len(self._exp_cache) > 50000:
+                self._exp_cache.clear()
+            self._exp_cache[key] = tuple(out)
         return out
 
     def _expect(self, ev) -> Expect:
@@ -166,6 +181,19 @@ class SerialOracle:
 
     def judge(self, exps, pieces, write_end) -> list[Problem]:
         stream = b"".join(d for _, d in pieces)
+        key = (tuple(exps), stream)
+        hit = self._answer_cache.get(key)
+        if hit is None:
+            hit = self._judge_bytes(exps, stream)
+            if len(self._answer_cache) > 50000:
+                self._answer_cache.clear()
+            self._answer_cache[key] = hit
+        problems, starts = hit
+        want = any(e.what != "silence" for e in exps)
+        return list(problems) + _timing(pieces, write_end, starts, self.timeout, self.inter_byte, want)
+
+    def _judge_bytes(self, exps, stream):
+        """What the bytes say, whatever their timing: (problems, offsets where answers start)."""
         want = [e for e in exps if e.what != "silence"]
         problems, pos, starts = [], 0, set()
         for e in want:
@@ -188,8 +216,7 @@ class SerialOracle:
             if pos < len(stream):
                 problems.append(Problem("extra-answer", f"{len(stream) - pos} byte(s) beyond the "
                                         f"{len(want)} answer(s) expected: {stream[pos:pos + 24].hex(' ')}"))
-        problems += _timing(pieces, write_end, starts, self.timeout, self.inter_byte, bool(want))
-        return problems
+        return tuple(problems), frozenset(starts)
 
     def _check(self, e, raw):
         try:

@@ -338,3 +338,33 @@ def test_the_fast_path_judges_exactly_as_the_slow_one(tmp_path_factory, plan):
     fast, slow = replay_file(path, PROFILE), replay_file(path, PROFILE, fast=False)
     assert [v.to_json() for v in fast.violations] == [v.to_json() for v in slow.violations]
     assert fast.frames == slow.frames
+
+
+def test_the_decoded_channel_has_a_json_schema_and_one_message_per_frame(tmp_path):
+    from mcap.reader import make_reader
+    board = start_pty_board("drive", profile=PROFILE)
+    out = tmp_path / "dec.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "conformance", "record", "drive", "--device",
+                             board.path, "--decoded", "-o", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        host = serial.Serial(proc.stdout.readline().split(": ", 1)[1].strip(), 115200, timeout=2)
+        for req in (CG, AA):
+            host.write(req)
+            want = OK if req == CG else AA_OK
+            assert host.read(len(want)) == want
+        host.close()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 0
+    finally:
+        board.shutdown()
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert schemas["tetra.Frame"].encoding == "jsonschema"
+        msgs = [json.loads(m.data) for _, ch, m in reader.iter_messages(topics=["/tetra/drive/decoded"])]
+    assert [(m["direction"], m["command"]) for m in msgs] == [
+        ("host_to_board", "CG"), ("board_to_host", "CG"), ("host_to_board", "AA"), ("board_to_host", "AA")]
+    assert msgs[3]["fields"]["estop"] == 0 and not any(m["errors"] for m in msgs)
+    assert not replay_file(out, PROFILE).violations  # the raw channels replay as before

@@ -59,9 +59,11 @@ class _Stop:
 @click.option("--listen", default="127.0.0.1:0", show_default=True, help="tcp: where clients connect.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap to write.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+@click.option("--decoded", is_flag=True,
+              help="power/drive: also write a decoded JSON channel (/tetra/<board>/decoded) for Foxglove.")
 @profile_option
 @revision_option
-def record(board, device, use_pty, upstream, listen, output, force, profile_path, revision):
+def record(board, device, use_pty, upstream, listen, output, force, decoded, profile_path, revision):
     """Record the traffic between host software and a board (or TCP module), forwarding it
     unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file."""
     from captures.recorder import RecorderError, SerialRecorder, TcpRecorder
@@ -98,8 +100,13 @@ def record(board, device, use_pty, upstream, listen, output, force, profile_path
             raise CliError(f"--listen {listen}: {exc.strerror or exc}") from None
         counts = rec.counts
     else:
+        dec = None
+        if decoded:
+            from captures.recorder import _Decoder
+            from spec import serial_grammar
+            dec = _Decoder(writer, board, board, serial_grammar(revision, profile))
         try:
-            rec = SerialRecorder(device, writer, board)
+            rec = SerialRecorder(device, writer, board, dec)
         except RecorderError as exc:
             writer.close()
             raise CliError(str(exc)) from None
