@@ -211,7 +211,13 @@ class Campaign:
                 f.reproduced_alone = False
                 return
         budget = 150 if self.opener.kind == "model" else 40  # a real link pays for every try
+        original = f.input
         f.input, f.shrink_tries = shrink(f.input, lambda x: self.fails_with(rule, x), budget)
+        if self.opener.kind != "model" and f.input is not original:
+            # On a real link a try can fail by timing (two writes read as one); keep the smaller
+            # input only if it fails every time, so the finding replays
+            if not all(self.fails_with(rule, f.input) for _ in range(3)):
+                f.input = original
         # what the smallest input gets, for the finding file
         target = self.opener.fresh()
         try:

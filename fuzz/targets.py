@@ -101,12 +101,21 @@ class _RealTarget:
         got = []
         t0 = time.monotonic()
         self.write_times = times = []
+        pending = b""
         for data, pause in chunks:
+            # pieces with no pause between them go out as one write: two writes back to back
+            # may reach the device as one read or two, and a finding must replay the same way
             times.append(time.monotonic() - t0)
-            self._write(data)
-            self.bytes_out += len(data)
-            if pause:
-                self._read_for(got, t0, time.monotonic() + pause, None)
+            pending += data
+            if not pause:
+                continue
+            self._write(pending)
+            self.bytes_out += len(pending)
+            pending = b""
+            self._read_for(got, t0, time.monotonic() + pause, None)
+        if pending:
+            self._write(pending)
+            self.bytes_out += len(pending)
         self._read_for(got, t0, time.monotonic() + listen_s, frames_done)
         return got
 
