@@ -25,7 +25,7 @@ PAUSED_KINDS = {"truncate", "byte-by-byte"}  # inputs that wait out (parts of) i
 def campaign(board, target, cases, line_rate=False, without_pauses=False):
     p = default_profile()
     g = serial_grammar(p.revision, p)
-    gen = SerialGenerator(g, board, p)
+    gen = SerialGenerator(g, board, p, real_link=target != "model")
     if without_pauses:
         gen._weights = [0 if n in PAUSED_KINDS else w for n, w in zip(gen._names, gen._weights)]
     c = Campaign(board=board, opener=opener_for(board, target, p, p.revision, (), line_rate),

@@ -17,6 +17,8 @@ import tty
 
 import serial
 
+from conformance.reference_impl.serial_server import _write_all
+
 from .writer import CaptureWriter
 
 
@@ -153,16 +155,6 @@ class SerialRecorder:
                 os.close(fd)
             except OSError:
                 pass
-
-
-def _write_all(fd, data):
-    while data:
-        try:
-            n = os.write(fd, data)
-        except BlockingIOError:
-            select.select([], [fd], [], 0.1)
-            continue
-        data = data[n:]
 
 
 class TcpRecorder:

@@ -117,6 +117,24 @@ class Link:
         return len(self.log)
 
 
+class PortReader:
+    """Read what a pyserial port has, waiting up to `timeout` for the first byte. Setting
+    pyserial's timeout reconfigures the port (a tcsetattr), so only when it changes."""
+
+    def __init__(self, port):
+        self.port = port
+        self._timeout = port.timeout
+
+    def __call__(self, timeout):
+        t = round(max(0.0005, min(timeout, 0.05)), 4)
+        if t != self._timeout:
+            self.port.timeout = self._timeout = t
+        data = self.port.read(1)
+        if data and self.port.in_waiting:
+            data += self.port.read(self.port.in_waiting)
+        return data
+
+
 class SerialLink(Link):
     direction = "reply"
 
@@ -127,7 +145,7 @@ class SerialLink(Link):
         except (serial.SerialException, ValueError, OSError) as exc:
             raise LinkError(f"cannot open {url}: {exc}") from None
         self.url = url
-        self._timeout = 0.01
+        self._reader = PortReader(self.port)
 
     def _decoder(self):
         return StreamDecoder("reply", max_frame_len=64)
@@ -144,14 +162,7 @@ class SerialLink(Link):
         return self.port.in_waiting
 
     def _read(self, timeout):
-        # Setting pyserial's timeout reconfigures the port (a tcsetattr): only when it changes.
-        t = round(max(0.0005, min(timeout, 0.05)), 4)
-        if t != self._timeout:
-            self.port.timeout = self._timeout = t
-        data = self.port.read(1)
-        if data and self.port.in_waiting:
-            data += self.port.read(self.port.in_waiting)
-        return data
+        return self._reader(timeout)
 
     def reopen(self):
         self.port.close()

@@ -25,7 +25,12 @@ def _seal(body: bytes) -> bytes:
 
 
 class SerialGenerator:
-    def __init__(self, grammar, board, profile, allow_motion=True, allow_writes=True):
+    # Inputs that wait out (parts of) an inter-byte timeout leave a real link idle; on one they
+    # come this much less often (simulated time makes them free in-process).
+    PAUSED = {"truncate", "byte-by-byte"}
+    REAL_LINK_PAUSED_SHARE = 0.1
+
+    def __init__(self, grammar, board, profile, allow_motion=True, allow_writes=True, real_link=False):
         self.g = grammar
         self.board = board
         self.profile = profile
@@ -40,9 +45,7 @@ class SerialGenerator:
         self.unknown = [a + b for a in "ABCDEFGHIJKLMNOPQRSTUVWXYZ" for b in "ABCDEFGHIJKLMNOPQRSTUVWXYZ"
                         if a + b not in known and not any(k.startswith(a + b) for k in known)]
         self.mutations = [
-            ("valid", 8, self._valid), ("bad-lrc", 2, self._bad_lrc),
-            # inputs that wait out the inter-byte timeout leave the link idle: fewer of them
-            ("truncate", 0.3, self._truncate),
+            ("valid", 8, self._valid), ("bad-lrc", 2, self._bad_lrc), ("truncate", 0.3, self._truncate),
             ("duplicate", 1, self._duplicate), ("flip", 2, self._flip), ("oversize", 1, self._oversize),
             ("empty-field", 1, self._empty_field), ("separator", 1, self._separator),
             ("non-ascii", 1, self._non_ascii), ("unknown", 1, self._unknown), ("new-stx", 1, self._new_stx),
@@ -50,7 +53,8 @@ class SerialGenerator:
             ("byte-by-byte", 0.5, self._byte_by_byte),
         ]
         self._names = [m[0] for m in self.mutations]
-        self._weights = [m[1] for m in self.mutations]
+        self._weights = [m[1] * (self.REAL_LINK_PAUSED_SHARE if real_link and m[0] in self.PAUSED else 1)
+                         for m in self.mutations]
         self._fns = {m[0]: m[2] for m in self.mutations}
 
     # --- values -------------------------------------------------------------------------------

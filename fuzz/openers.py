@@ -91,15 +91,16 @@ class ReferenceSerialOpener:
         self._dir.cleanup()
 
 
-class DeviceSerialOpener:
+class _DeviceOpener:
+    """A real device: one target, reopened (it cannot be restarted) when a fresh one is asked."""
     kind = "device"
 
-    def __init__(self, url):
-        self.url = url
+    def __init__(self, make):
+        self._make = make
         self.target = None
 
     def open(self):
-        self.target = SerialTarget(self.url)
+        self.target = self._make()
         return self.target
 
     def fresh(self):
@@ -113,6 +114,14 @@ class DeviceSerialOpener:
 
     def close(self, target):
         target.close()
+
+
+def DeviceSerialOpener(url):
+    return _DeviceOpener(lambda: SerialTarget(url))
+
+
+def DeviceTcpOpener(host, port):
+    return _DeviceOpener(lambda: TcpTarget(host, port))
 
 
 class ReferenceTcpOpener:
@@ -142,30 +151,6 @@ class ReferenceTcpOpener:
         self.release(target)
         for d in self._dirs:
             d.cleanup()
-
-
-class DeviceTcpOpener:
-    kind = "device"
-
-    def __init__(self, host, port):
-        self.addr = (host, port)
-        self.target = None
-
-    def open(self):
-        self.target = TcpTarget(*self.addr)
-        return self.target
-
-    def fresh(self):
-        if self.target is None:
-            return self.open()
-        self.target.recover()
-        return self.target
-
-    def release(self, target):
-        pass
-
-    def close(self, target):
-        target.close()
 
 
 def opener_for(board, target, profile, revision, faults=(), line_rate=False):

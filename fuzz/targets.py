@@ -13,6 +13,8 @@ import time
 
 import serial
 
+from conformance.links import PortReader
+
 
 
 class SimClock:
@@ -144,20 +146,14 @@ class SerialTarget(_RealTarget):
         self.url = url
         self.reference = reference   # the in-process server when we started it
         self.bytes_out = self.bytes_in = 0
-        self._timeout = 0.01
+        self._reader = PortReader(self.port)
 
     def _write(self, data):
         self.port.write(data)
         self.port.flush()
 
     def _read(self, timeout):
-        t = round(max(0.0005, min(timeout, 0.05)), 4)
-        if t != self._timeout:
-            self.port.timeout = self._timeout = t
-        data = self.port.read(1)
-        if data and self.port.in_waiting:
-            data += self.port.read(self.port.in_waiting)
-        return data
+        return self._reader(timeout)
 
     def _drain(self):
         """Bytes that came after the previous exchange ended: late or extra answers."""

@@ -36,7 +36,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
         return opener, TcpOracle(g, profile), TcpGenerator(g, profile, motion, writes), ()
     g = serial_grammar(revision, profile)
     try:
-        gen = SerialGenerator(g, board, profile, motion, writes)
+        gen = SerialGenerator(g, board, profile, motion, writes, real_link=target != "model")
     except ValueError as exc:
         raise CliError(str(exc)) from None
     return opener, SerialOracle(g, board, profile), gen, end_checks(board, motion, writes)
