@@ -69,6 +69,14 @@ def main():
     print(f"replay: {took:.2f} s, {frames / took:,.0f} frames/s, {mbs:.2f} MB/s of serial traffic; "
           f"1 GB would take {1e9 / (nbytes / took) / 60:.1f} min (aim: 8 MB/s, under 2 min) -> "
           f"{'met' if mbs >= 8 else 'NOT met'}")
+    # The fast path judges each distinct (request, answer) pair once; a capture of ever-new
+    # exchanges gets the slow path, frame by frame: measure it too, on part of the frames.
+    t0 = time.perf_counter()
+    slow = replay_file(path, profile, fast=False)
+    took_slow = time.perf_counter() - t0
+    assert slow.by_rule == rep.by_rule
+    print(f"replay without the fast path: {took_slow:.2f} s, {frames / took_slow:,.0f} frames/s, "
+          f"{nbytes / took_slow / 1e6:.2f} MB/s (what a capture of all-different exchanges gets)")
     if not args.keep:
         os.remove(path)
 
