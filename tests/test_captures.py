@@ -368,3 +368,10 @@ def test_the_decoded_channel_has_a_json_schema_and_one_message_per_frame(tmp_pat
         ("host_to_board", "CG"), ("board_to_host", "CG"), ("host_to_board", "AA"), ("board_to_host", "AA")]
     assert msgs[3]["fields"]["estop"] == 0 and not any(m["errors"] for m in msgs)
     assert not replay_file(out, PROFILE).violations  # the raw channels replay as before
+
+
+def test_a_report_path_in_a_missing_folder_is_refused_before_the_work(tmp_path):
+    r = cli("replay", SAMPLES / "drive-every-command.mcap", "--json", tmp_path / "no" / "r.json")
+    assert r.returncode == 2 and "does not exist" in r.stderr and "Traceback" not in r.stderr
+    r = cli("record", "drive", "--device", tmp_path / "nope", "-o", tmp_path / "x.mcap")
+    assert r.returncode == 2 and not (tmp_path / "x.mcap").exists()  # no empty file left behind

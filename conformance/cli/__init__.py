@@ -52,6 +52,13 @@ def main(argv=None):
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as exc:
+        if getattr(exc, "filename", None):  # a path the user gave (a report, an output file)
+            click.echo(f"error: {exc.filename}: {exc.strerror or exc}", err=True)
+            return EXIT_USAGE
+        click.echo(f"internal error (a bug in tetra-conformance, please report it): "
+                   f"{type(exc).__name__}: {exc}", err=True)
+        return 3
     except Exception as exc:  # never a traceback for the user; say it is ours
         click.echo(f"internal error (a bug in tetra-conformance, please report it): "
                    f"{type(exc).__name__}: {exc}", err=True)

@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import cli
-from .common import CliError, open_profile, profile_option, revision_option
+from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 
 
 def _new_output(path, force):
@@ -31,6 +31,15 @@ def _host_port(text, what):
     if not host or not port.isdigit():
         raise CliError(f"{what} {text!r}: expected HOST:PORT")
     return host, int(port)
+
+
+def _discard(writer, path):
+    """The recording never started: remove the empty file we created (we never overwrite one)."""
+    writer.close()
+    try:
+        os.remove(path)
+    except OSError:
+        pass
 
 
 class _Stop:
@@ -96,7 +105,7 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
         try:
             asyncio.run(main())
         except OSError as exc:
-            writer.close()
+            _discard(writer, out)
             raise CliError(f"--listen {listen}: {exc.strerror or exc}") from None
         counts = rec.counts
     else:
@@ -108,7 +117,7 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
         try:
             rec = SerialRecorder(device, writer, board, dec)
         except RecorderError as exc:
-            writer.close()
+            _discard(writer, out)
             raise CliError(str(exc)) from None
         rec.start()
         click.echo(f"host port: {rec.path}")
@@ -125,8 +134,8 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
 
 @cli.command()
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="JSON report.")
-@click.option("--junit", "junit_path", type=click.Path(dir_okay=False), help="JUnit XML report.")
+@click.option("--json", "json_path", type=OutputPath(), help="JSON report.")
+@click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
 @click.option("--show", default=20, show_default=True, help="Violations printed per file.")
 @profile_option
 @revision_option

@@ -9,7 +9,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from . import cli
-from .common import CliError, open_profile, profile_option, revision_option
+from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 from .serve import fault_option
 
 
@@ -17,9 +17,9 @@ from .serve import fault_option
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
 @click.option("--target", default="reference", show_default=True,
               help="reference, a serial device or pyserial URL, or HOST:PORT (tcp).")
-@click.option("--junit", "junit_path", type=click.Path(dir_okay=False), help="JUnit XML report.")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="JSON report with frames.")
-@click.option("--html", "html_path", type=click.Path(dir_okay=False), help="Self-contained HTML report.")
+@click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
+@click.option("--json", "json_path", type=OutputPath(), help="JSON report with frames.")
+@click.option("--html", "html_path", type=OutputPath(), help="Self-contained HTML report.")
 @click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False),
               help="Accepted failures (a previous --json or a list of case ids): exit on regressions only.")
 @click.option("--no-motion", is_flag=True, help="Skip every case that moves the robot.")

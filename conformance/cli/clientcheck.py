@@ -8,13 +8,13 @@ import subprocess
 import click
 
 from . import cli
-from .common import CliError, open_profile, profile_option
+from .common import CliError, OutputPath, open_profile, profile_option
 from .serve import fault_option
 
 
 @cli.command(context_settings={"ignore_unknown_options": True})
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
-@click.option("--report", "report_path", type=click.Path(dir_okay=False), help="JSON report of violations.")
+@click.option("--report", "report_path", type=OutputPath(), help="JSON report of violations.")
 @click.option("--timeout", default=300.0, show_default=True, help="Seconds the client may run.")
 @fault_option
 @profile_option

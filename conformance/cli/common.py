@@ -14,6 +14,21 @@ class CliError(Exception):
         self.code = code
 
 
+class OutputPath(click.Path):
+    """A file we will write after a long run: its folder must exist now, not after the run."""
+
+    def __init__(self):
+        super().__init__(dir_okay=False, writable=True)
+
+    def convert(self, value, param, ctx):
+        import os
+        value = super().convert(value, param, ctx)
+        folder = os.path.dirname(os.path.abspath(value))
+        if not os.path.isdir(folder):
+            self.fail(f"{value}: the folder {folder} does not exist", param, ctx)
+        return value
+
+
 def profile_option(f):
     return click.option("--profile", "profile_path", type=click.Path(dir_okay=False),
                         help="Device profile (TOML) laid over the default one.")(f)

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
 from . import cli
-from .common import CliError, open_profile, profile_option, revision_option
+from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 from .serve import fault_option
 
 
@@ -54,7 +54,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
               type=click.Path(file_okay=False), help="Where finding files are written.")
 @click.option("--max-findings", type=click.IntRange(1), default=10, show_default=True,
               help="Stop after this many distinct findings.")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="JSON summary.")
+@click.option("--json", "json_path", type=OutputPath(), help="JSON summary.")
 @click.option("--replay", "replay_path", type=click.Path(dir_okay=False),
               help="Reproduce one finding file instead of running a campaign.")
 @click.option("--allow-motion", is_flag=True, help="Real hardware: also send commands that move the robot.")

@@ -14,7 +14,7 @@ import time
 import click
 
 from . import cli
-from .common import CliError, open_profile, profile_option, revision_option
+from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 from conformance.reference_impl.faults import FAULTS, FaultError, check_faults
 
 
@@ -61,7 +61,7 @@ def _read_events(server, out):
               help="Directory for persistent state (parameters, maps, locations).")
 @click.option("--line-rate", is_flag=True, help="Pace output at 115200 baud 8N1 byte time.")
 @click.option("--strict", is_flag=True, help="Check the client: report every frame it got wrong.")
-@click.option("--report", "report_path", type=click.Path(dir_okay=False),
+@click.option("--report", "report_path", type=OutputPath(),
               help="With --strict: write the client report (JSON) here on exit.")
 @fault_option
 @profile_option

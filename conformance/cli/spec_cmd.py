@@ -10,7 +10,7 @@ from rich.table import Table
 from spec import BOARDS, serial_grammar
 
 from . import cli
-from .common import grammar_errors, open_profile, profile_option, revision_option
+from .common import OutputPath, grammar_errors, open_profile, profile_option, revision_option
 
 
 def listing(revision, profile_path, boards):
@@ -70,7 +70,7 @@ def spec(ctx, as_json, board, profile_path, revision):
 @spec.command("export")
 @click.option("--format", "fmt", type=click.Choice(["markdown", "json"]), default="markdown",
               show_default=True)
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write here instead of stdout.")
+@click.option("-o", "--output", type=OutputPath(), help="Write here instead of stdout.")
 @revision_option
 @grammar_errors
 def export(fmt, output, revision):
@@ -93,7 +93,7 @@ def export(fmt, output, revision):
 @click.argument("a")
 @click.argument("b")
 @click.option("--json", "as_json", is_flag=True, help="Print the changes as JSON.")
-@click.option("--junit", "junit_path", type=click.Path(dir_okay=False), help="JUnit XML: a case per change.")
+@click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML: a case per change.")
 @click.option("--format", "fmt", type=click.Choice(["text", "github"]), default="text", show_default=True,
               help="github: workflow annotations (::error for unapproved breaks).")
 @click.option("--approve", "approve_path", type=click.Path(dir_okay=False),
