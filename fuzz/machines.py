@@ -128,6 +128,7 @@ class DriveMachine(_BoardMachine):
 
 class TcpMachine(RuleBasedStateMachine):
     """Over the TCP robot model: every answer as the grammar says; maps saved are listed."""
+    faults = ()
 
     def __init__(self):
         super().__init__()
@@ -136,7 +137,7 @@ class TcpMachine(RuleBasedStateMachine):
         from conformance.reference_impl.tcp_robot import TcpRobot
         self._dir = tempfile.TemporaryDirectory(prefix="tetra-machine-")
         self.g = tcp_grammar("2024-01-25")
-        self.robot = TcpRobot("2024-01-25", self._dir.name)
+        self.robot = TcpRobot("2024-01-25", self._dir.name, faults=self.faults)
         self.oracle = TcpOracle(self.g, PROFILE)
         self.gen = TcpGenerator(self.g, PROFILE)
         self.now = 0.0
@@ -178,3 +179,34 @@ class TcpMachine(RuleBasedStateMachine):
 
     def teardown(self):
         self._dir.cleanup()
+
+
+class TcpServerMachine(TcpMachine):
+    """The same rules through a real socket to the asyncio server on 127.0.0.1, so its framing
+    (reads that split or batch requests) is in the loop too."""
+
+    def __init__(self):
+        super().__init__()
+        from conformance.reference_impl.tcp_server import start_tcp_thread
+
+        from .targets import TcpTarget
+        self.server, (host, port), self._stop = start_tcp_thread(
+            revision="2024-01-25", state_dir=self._dir.name, quiet=True, faults=self.faults)
+        self.target = TcpTarget(host, port)
+
+    def _send(self, inp):
+        # a probe after anything that may answer nothing: silence is then seen, not waited out
+        full, exps = self.oracle.with_probe(inp)
+        pieces = self.target.exchange(full.chunks, self.oracle.listen, self.oracle.done(exps))
+        problems = self.oracle.judge(exps, pieces, self.target.write_times[-1], closed=self.target.closed)
+        assert not problems, (inp.to_json(), problems)
+        return b"".join(d for _, d in pieces)  # (with the probe's answer, when one was added)
+
+    @rule(seconds=st.sampled_from([0.01, 0.5, 5.0]))
+    def time_passes(self, seconds):
+        pass  # the server's robot runs on real time; a campaign is not the place to wait
+
+    def teardown(self):
+        self.target.close()
+        self._stop()
+        super().teardown()

@@ -82,10 +82,13 @@ def test_shrinking_keeps_the_failure_and_never_grows(pieces, needle):
     assert len(small) <= len(needle) + 2 * max(len(p) for p in pieces)
 
 
-@pytest.mark.parametrize("machine", [machines.PowerMachine, machines.DriveMachine, machines.TcpMachine])
+@pytest.mark.parametrize("machine", [machines.PowerMachine, machines.DriveMachine, machines.TcpMachine,
+                                     machines.TcpServerMachine])
 def test_the_state_machines_hold_on_the_clean_models(machine):
     t = machine.TestCase()
-    t.settings = settings(max_examples=25, stateful_step_count=25, deadline=None,
+    # (the server machine starts a server per example: fewer of them)
+    t.settings = settings(max_examples=8 if machine is machines.TcpServerMachine else 25,
+                          stateful_step_count=25, deadline=None,
                           suppress_health_check=list(HealthCheck))
     t.runTest()
 
@@ -98,11 +101,17 @@ class ForgetfulDrive(machines.DriveMachine):
     faults = ("no-range-checks",)
 
 
-@pytest.mark.parametrize("machine", [FaultyPower, ForgetfulDrive])
+class SplittingServer(machines.TcpServerMachine):
+    faults = ("one-read-one-request",)
+
+
+@pytest.mark.parametrize("machine", [FaultyPower, ForgetfulDrive, SplittingServer])
 def test_the_state_machines_catch_a_faulty_model(machine):
     t = machine.TestCase()
-    t.settings = settings(max_examples=50, stateful_step_count=25, deadline=None, database=None,
-                          suppress_health_check=list(HealthCheck))
+    # derandomized: the same sequences every run, so this shows the machine catching the fault
+    # rather than a lucky draw
+    t.settings = settings(max_examples=100, stateful_step_count=25, deadline=None, database=None,
+                          derandomize=True, suppress_health_check=list(HealthCheck))
     with pytest.raises(Exception):
         t.runTest()
 
