@@ -62,12 +62,8 @@ class _Decoder:
 
     def _expect(self, code):
         # answers of fixed length may hold 0x03 (AA, BV): tell the reply decoder, as replay does
-        from spec.command import AsciiReply, BVReply
         cmd = self.g.commands[self.board].get(code) if code else None
-        n = 16 if cmd is not None and isinstance(cmd.reply, BVReply) else (
-            cmd.reply.fixed_len + 4 if cmd is not None and isinstance(cmd.reply, AsciiReply)
-            and cmd.reply.fixed_len is not None else None)
-        self.dec["board_to_host"].expect(n)
+        self.dec["board_to_host"].expect(cmd.ok_reply_len if cmd is not None else None)
 
 
 class SerialRecorder:

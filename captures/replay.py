@@ -11,7 +11,6 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 
 from spec import FramingError, StreamDecoder, serial_grammar
-from spec.command import AsciiReply, BVReply
 from spec.grammar import GrammarError
 from spec.tcp_module import KILL_TEXT, tcp_grammar
 
@@ -79,6 +78,10 @@ class _Context:
                       [self._entry(e) for e in before])
         self.violations.append(v)
         self.waiting.append(v)
+
+
+def _framing_rule(e: FramingError) -> str:
+    return "stray-bytes" if "stray" in e.reason else "malformed"
 
 
 class SerialReplay:
@@ -174,8 +177,7 @@ class SerialReplay:
 
     def _request(self, e, t):
         if isinstance(e, FramingError):
-            self.ctx.violate("stray-bytes" if "stray" in e.reason else "malformed", t,
-                             "host_to_board", e.raw, e.reason)
+            self.ctx.violate(_framing_rule(e), t, "host_to_board", e.raw, e.reason)
             return
         raw = e.raw
         self.ctx.frame(t, "host_to_board", raw)
@@ -192,14 +194,11 @@ class SerialReplay:
         self._judge_frame(d, t, "host_to_board", raw)
         self.pending = (t, code, raw)
         cmd = self.grammar.commands[self.board].get(code) if code else None
-        self.replies.expect(16 if cmd is not None and isinstance(cmd.reply, BVReply) else
-                            cmd.reply.fixed_len + 4 if cmd is not None and isinstance(cmd.reply, AsciiReply)
-                            and cmd.reply.fixed_len is not None else None)
+        self.replies.expect(cmd.ok_reply_len if cmd is not None else None)
 
     def _reply(self, e, t):
         if isinstance(e, FramingError):
-            self.ctx.violate("stray-bytes" if "stray" in e.reason else "malformed", t,
-                             "board_to_host", e.raw, e.reason)
+            self.ctx.violate(_framing_rule(e), t, "board_to_host", e.raw, e.reason)
             return
         raw = e.raw
         first = self.reply_first if self.reply_first is not None else t

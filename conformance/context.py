@@ -36,9 +36,7 @@ class Context:
              drain: bool = True):
         cmd = self.grammar.match_code(raw[1:4], self.board) if code is None and len(raw) > 3 else \
             (self.grammar.lookup(code, self.board) if code else None)
-        expect = 16 if cmd is not None and isinstance(cmd.reply, BVReply) else \
-            (cmd.reply.fixed_len + 4 if cmd is not None and isinstance(cmd.reply, AsciiReply)
-             and cmd.reply.fixed_len is not None else None)
+        expect = cmd.ok_reply_len if cmd is not None else None
         return self.link.exchange(raw, wait or self.wait, frames=frames, expect_len=expect,
                                   drain=drain)
 
@@ -46,10 +44,8 @@ class Context:
         """(frames decoded, stray framing errors) of what came back."""
         dec = StreamDecoder("reply")
         cmd = self.grammar.lookup(code, self.board) if code else None
-        if cmd is not None and isinstance(cmd.reply, BVReply):
-            dec.expect(16)
-        elif cmd is not None and isinstance(cmd.reply, AsciiReply) and cmd.reply.fixed_len is not None:
-            dec.expect(cmd.reply.fixed_len + 4)
+        if cmd is not None:
+            dec.expect(cmd.ok_reply_len)
         events = dec.feed(ex.received) + dec.flush()
         frames = [self.grammar.decode(e.raw, self.board, code) for e in events
                   if not isinstance(e, FramingError)]

@@ -137,17 +137,10 @@ class SerialOracle:
             return Expect("flag", flag=0x32, why="; ".join(d.errors))
         cmd = self.g.lookup(d.command, self.board)
         also = (0x32,) if cmd.requires or cmd.motion else ()
-        return Expect("ok", cmd.code, also=also, fixed_len=self._fixed_len(cmd))
+        return Expect("ok", cmd.code, also=also, fixed_len=cmd.ok_reply_len)
 
     def _flag(self, flag, why):
         return Expect("silence", why=why) if flag is None else Expect("flag", flag=flag, why=why)
-
-    def _fixed_len(self, cmd):
-        if isinstance(cmd.reply, BVReply):
-            return 16
-        if isinstance(cmd.reply, AsciiReply) and cmd.reply.fixed_len is not None:
-            return cmd.reply.fixed_len + 4
-        return None
 
     # --- did it --------------------------------------------------------------------------------
 

@@ -115,6 +115,17 @@ class SerialCommand:
     def key(self) -> str:
         return f"{self.board}.{self.code}"
 
+    @property
+    def ok_reply_len(self) -> int | None:
+        """Length of the success answer's frame when it is fixed (BV's 16 bytes, the
+        fixed-position AA/PB/CS/CP answers), else None. Such answers may hold 0x03, so whoever
+        cuts a reply stream gives this to StreamDecoder.expect() after seeing the request."""
+        if isinstance(self.reply, BVReply):
+            return 16
+        if isinstance(self.reply, AsciiReply) and self.reply.fixed_len is not None:
+            return self.reply.fixed_len + 4  # STX, FLAG ... ETX, LRC
+        return None
+
     def describe(self) -> dict:
         out = {
             "board": self.board, "code": self.code, "title": self.title,
