@@ -15,8 +15,7 @@ from fuzz.generate import SerialGenerator
 from fuzz.openers import opener_for
 from fuzz.oracle import SerialOracle
 from spec import default_profile, serial_grammar
-
-BYTE_TIME = 10 / 115200
+from spec.framing import BYTE_TIME
 
 
 PAUSED_KINDS = {"truncate", "byte-by-byte"}  # inputs that wait out (parts of) inter-byte timeouts

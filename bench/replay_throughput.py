@@ -15,10 +15,10 @@ import time
 
 from captures.make_samples import every_command
 from captures.replay import replay_file
-from captures.session import BYTE_TIME
 from captures.writer import CaptureWriter
 from conformance.reference_impl.serial_server import make_board
 from spec import default_profile
+from spec.framing import BYTE_TIME
 
 
 def exchanges(profile):

@@ -11,13 +11,13 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 
 from spec import FramingError, StreamDecoder, serial_grammar
+from spec.framing import BYTE_TIME
 from spec.grammar import GrammarError
 from spec.tcp_module import KILL_TEXT, tcp_grammar
 
 from . import layout
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
-BYTE_TIME = 10 / 115200
 
 RULES = {
     "bad-lrc": "a frame whose LRC does not match",

@@ -190,11 +190,8 @@ NAME_CHARS = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-"
 class TcpGenerator:
     def __init__(self, grammar, profile, allow_motion=True, allow_writes=True):
         self.g = grammar
-        # KILL ends mapping and navigation and SLAM/MSV/LSV make maps: state a campaign on a real
-        # robot must not change unless told to.
-        changes = {"KILL", "SLAM", "MSV", "LSV", "NAV"}
         self.cmds = [c for c in grammar.commands.values()
-                     if (allow_motion or not c.motion) and (allow_writes or c.code not in changes)]
+                     if (allow_motion or not c.motion) and (allow_writes or not c.changes_state)]
         self.mutations = [
             ("valid", 8, self._valid), ("len-off", 2, self._len_off), ("markers", 2, self._markers),
             ("bad-number", 2, self._bad_number), ("long-field", 1, self._long_field),

@@ -36,7 +36,7 @@ class _BoardMachine(RuleBasedStateMachine):
                                                          faults=self.faults))
         self.oracle = SerialOracle(self.g, self.board, PROFILE)
         self.gen = SerialGenerator(self.g, self.board, PROFILE)
-        self.shadow = {}   # (reader code, read values, field) -> value we set
+        self.shadow = {}   # (reader code, its request values) -> (ReadBack, value we set)
 
     def _send(self, inp):
         full, exps = self.oracle.with_probe(inp)
@@ -62,68 +62,44 @@ class _BoardMachine(RuleBasedStateMachine):
         # what they set is not tracked, so forget what they may have changed
         self._forget({e.code for e in self.oracle.expectations(inp) if e.what == "ok"})
 
-    def _forget(self, codes):
-        pass
-
     @rule(seconds=st.sampled_from([0.001, 0.05, 0.3, 2.5]))
     def time_passes(self, seconds):
         self.target.wait(seconds)
 
     def _remember(self, code, values):
-        pass
+        """What a setter set, where its declaration says it reads back."""
+        rb = self.g.lookup(code, self.board).read_back
+        if rb is None:
+            return
+        key = (rb.reader, rb.request_values(values))
+        before = None
+        if rb.bit is not None:
+            before = self.shadow[key][1] if key in self.shadow else rb.shown(self._read(*key).fields)
+        self.shadow[key] = (rb, rb.expected(values, before))
+
+    def _forget(self, codes):
+        readers = {rb.reader for rb in (self.g.lookup(c, self.board).read_back for c in codes) if rb}
+        for key in [k for k in self.shadow if k[0] in readers]:
+            del self.shadow[key]
 
     def _read(self, code, values=()):
         raw = self.g.encode_request(code, list(values), self.board)
         answer = self._send(FuzzInput("probe", ((raw, 0.0),), code))
         return self.g.decode(answer, self.board, code)
 
+    @invariant()
+    def what_was_set_reads_back(self):
+        for (reader, values), (rb, want) in self.shadow.items():
+            got = rb.shown(self._read(reader, values).fields)
+            assert got == want, f"{reader}{list(values)} shows {got}, {want} was set"
+
 
 class PowerMachine(_BoardMachine):
     board = "power"
 
-    def _remember(self, code, values):
-        if code == "PO":
-            self.shadow["out"] = values["mask"]
-        elif code == "Po":
-            bit = 1 << values["id"]
-            out = self.shadow.get("out", self._read("PI").fields["out_bits"])
-            self.shadow["out"] = (out | bit) if values["value"] else (out & ~bit)
-        elif code == "PE":
-            self.shadow["regulators"] = values["mask"]
-        elif code == "Pe":
-            bit = 1 << values["id"]
-            reg = self.shadow.get("regulators", self._read("PD").fields["power_status"] & 0x3F)
-            self.shadow["regulators"] = (reg | bit) if values["value"] else (reg & ~bit)
-
-    def _forget(self, codes):
-        if codes & {"PO", "Po"}:
-            self.shadow.pop("out", None)
-        if codes & {"PE", "Pe"}:
-            self.shadow.pop("regulators", None)
-
-    @invariant()
-    def what_was_set_reads_back(self):
-        if "out" in self.shadow:
-            assert self._read("PI").fields["out_bits"] == self.shadow["out"]
-        if "regulators" in self.shadow:
-            assert self._read("PD").fields["power_status"] & 0x3F == self.shadow["regulators"]
-
 
 class DriveMachine(_BoardMachine):
     board = "drive"
-
-    def _remember(self, code, values):
-        if code == "XB":
-            self.shadow[values["id"]] = values["value"]
-
-    def _forget(self, codes):
-        if "XB" in codes:
-            self.shadow.clear()
-
-    @invariant()
-    def what_was_set_reads_back(self):
-        for pid, value in self.shadow.items():
-            assert self._read("XL", (pid,)).fields["value"] == value
 
 
 class TcpMachine(RuleBasedStateMachine):

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 from spec import FramingError, StreamDecoder
 from spec.command import AsciiReply, BinaryReply, BVReply
 from spec.grammar import GrammarError
+from spec.profile import answer_flag
 from spec.tcp_module import KILL_TEXT
 
 from .inputs import FuzzInput
 
-ANSWER = {"0x31": 0x31, "0x30": 0x30, "silence": None}
 TCP_PIECE_GAP = 0.05  # the TCP suite's limit on gaps inside one answer
 
 
@@ -65,9 +65,9 @@ class SerialOracle:
         self.timeout = sec.get("response_timeout_ms", 100) / 1000
         self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
         self.max_frame_len = sec.get("max_frame_len", 64)
-        self.bad_lrc = ANSWER[sec.get("bad_lrc", "0x31")]
-        self.unknown = ANSWER[sec.get("unknown_command", "0x31")]
-        self.unframeable = ANSWER[sec.get("unframeable", "silence")]
+        self.bad_lrc = answer_flag(sec.get("bad_lrc", "0x31"))
+        self.unknown = answer_flag(sec.get("unknown_command", "0x31"))
+        self.unframeable = answer_flag(sec.get("unframeable", "silence"))
         self.enabled = {c.code for c in grammar.enabled(board)}
         self.probe_code = "AA" if board == "drive" else "PI"
         self.probe = grammar.encode_request(self.probe_code, (), board)
@@ -241,29 +241,30 @@ class SerialOracle:
     # --- state invariants: what was set is read back ---------------------------------------------
 
     def readback(self, inp: FuzzInput):
-        """For a valid setter: (request to read back, check(decoded) -> Problem | None)."""
-        if inp.kind != "valid" or inp.base not in READBACK:
+        """For a valid setter whose grammar declaration names where it reads back (PO -> PI,
+        PE -> PD, XB -> XL): (request to read back, check(decoded) -> Problem | None). One-bit
+        setters (Po, Pe) are left to the state machines, which know the bit's neighbours."""
+        if inp.kind != "valid" or inp.base is None:
             return None
-        d = self.g.decode(inp.data, self.board)
-        code, read_values, get = READBACK[inp.base]
-        want = d.values[-1] if inp.base == "XB" else d.values[0]
-        req = self.g.encode_request(code, read_values(d.values), self.board)
+        rb = self.g.lookup(inp.base, self.board).read_back
+        if rb is None or rb.bit is not None:
+            return None
+        try:
+            d = self.g.decode(inp.data, self.board)
+        except GrammarError:
+            return None  # a "valid" input that shrinking cut down is no longer a frame
+        if d.errors or d.command != inp.base:
+            return None
+        want = rb.expected(d.fields)
+        req = self.g.encode_request(rb.reader, rb.request_values(d.fields), self.board)
 
         def check(answer):
-            got = get(answer)
+            got = rb.shown(answer.fields)
             if got != want:
-                return Problem("state", f"{inp.base}{list(d.values)} answered OK, but {code} reads "
+                return Problem("state", f"{inp.base}{list(d.values)} answered OK, but {rb.reader} reads "
                                         f"back {got}, not {want}")
             return None
-        return FuzzInput("probe", ((req, 0.0),), code), check
-
-
-# setter -> (reader, its request values from the setter's values, what the reader shows)
-READBACK = {
-    "PO": ("PI", lambda v: (), lambda d: d.fields.get("out_bits")),
-    "PE": ("PD", lambda v: (), lambda d: d.fields.get("power_status", 0) & 0x3F),
-    "XB": ("XL", lambda v: (v[0],), lambda d: d.fields.get("value")),
-}
+        return FuzzInput("probe", ((req, 0.0),), rb.reader), check
 
 
 def _timing(pieces, write_end, starts, timeout, gap_limit, answered):

@@ -83,6 +83,35 @@ class BVReply:
 Reply = FlagReply | AsciiReply | BinaryReply | BVReply
 
 
+@dataclass(frozen=True)
+class ReadBack:
+    """Where what a setter sets can be read (§4, §5): the reader command and its answer field.
+    `value` names the setter field holding what was set; `key` a setter field the reader's
+    request takes too (XB's id -> XL's id); `bit` a setter field naming the one bit it sets
+    (Po, Pe); `mask` the bits of the reader's field that carry it (PD's power status holds the
+    regulators in bits 0-5)."""
+    reader: str
+    field: str
+    value: str
+    key: str | None = None
+    bit: str | None = None
+    mask: int | None = None
+
+    def request_values(self, setter: dict) -> tuple:
+        return (setter[self.key],) if self.key else ()
+
+    def shown(self, reader: dict):
+        v = reader.get(self.field)
+        return v & self.mask if self.mask is not None and v is not None else v
+
+    def expected(self, setter: dict, before=None):
+        """What the reader must show after the setter: `before` is its reading, for a one-bit setter."""
+        if self.bit is None:
+            return setter[self.value]
+        b = 1 << setter[self.bit]
+        return (before | b) if setter[self.value] else (before & ~b)
+
+
 @dataclass(frozen=True, repr=False)
 class SerialCommand:
     code: str                 # 'PE', 'Pe', 'AC0': exactly the bytes after STX
@@ -107,6 +136,7 @@ class SerialCommand:
     # Rules across fields, as (text, predicate over the field dict): a request breaking one is
     # understood but refused with 0x32, like a value out of range.
     constraints: Tuple[Tuple[str, object], ...] = ()
+    read_back: ReadBack | None = None  # where what it sets shows (the fuzz oracle checks it)
 
     def __repr__(self):
         return f"<{self.board} {self.code}>"

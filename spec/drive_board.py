@@ -3,7 +3,7 @@
 Speed limits follow drive parameter 8 (maximum speed, 1500 mm/s by default); the parameter
 table itself is not grammar but profile data (it was lost in the OCR, §5).
 """
-from .command import AsciiReply, BVReply, FlagReply, command
+from .command import AsciiReply, BVReply, FlagReply, ReadBack, command
 from .fields import Dec, Digit, Nibble, Padded2, Payload, RawByte, SignMag16, SignMag32, Text10, Word
 
 B = "drive"
@@ -71,6 +71,7 @@ COMMANDS = (
     command("XB", B, "Write one drive parameter", "§5 / manual 1-4-13", "doc, host", persistent=True,
             request=(Padded2("id", table="parameters"),
                      Dec("value", table="parameters", key="id")),
+            read_back=ReadBack("XL", "value", "value", key="id"),
             notes="XB05438: ID 5, value 438"),
     command("XD", B, "Save parameters to flash", "§5 / manual 1-4-14", "doc, host", persistent=True,
             reply=FlagReply(ok=0x34), notes="0x34 on success [host]; refused while servo is on",

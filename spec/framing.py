@@ -19,6 +19,8 @@ import construct as c
 
 from .adapters import SignMagnitude
 
+BAUD = 115200             # §1: 115200 baud, 8N1
+BYTE_TIME = 10 / BAUD      # start + 8 data + stop bits: one byte's wire time
 STX = 0x02
 ETX = 0x03
 STX_B = b"\x02"

@@ -4,7 +4,7 @@ One declaration per command, in the order of the manual. A reviewer can check ea
 row in PROTOCOL.md without running anything. Uncertain values ([?] in PROTOCOL.md) are marked
 `uncertain=True`; a device profile may override them.
 """
-from .command import AsciiReply, BinaryReply, FlagReply, command
+from .command import AsciiReply, BinaryReply, FlagReply, ReadBack, command
 from .fields import Dec, Payload, RawByte, Word
 
 B = "power"
@@ -55,15 +55,18 @@ COMMANDS = (
     command("PE", B, "Regulator power on/off (bitmask)", "§4 / manual 1-3-4", "doc, ex",
             request=(Dec("mask", lo=0, hi=63, uncertain=True,
                          note="bit 0 18.5 V, 1 24 V, 2 12 V, 3 10 V, 4 5 V (4 A), 5 5 V (1.5 A); "
-                              "bits 6-7 unused"),)),
+                              "bits 6-7 unused"),),
+            read_back=ReadBack("PD", "power_status", "mask", mask=0x3F)),
     command("Pe", B, "One regulator on/off", "§4 / manual 1-3-5", "doc, ex",
-            request=(Dec("id", lo=0, hi=5), Dec("value", lo=0, hi=1, note="0 off, 1 on"))),
+            request=(Dec("id", lo=0, hi=5), Dec("value", lo=0, hi=1, note="0 off, 1 on")),
+            read_back=ReadBack("PD", "power_status", "value", bit="id", mask=0x3F)),
     command("PM", B, "Wheel driver board power relay on/off", "§4 / manual 1-3-6", "doc",
             request=(Dec("on", lo=0, hi=1),)),
     command("PO", B, "OUT port on/off (bitmask OUT0-OUT7)", "§4 / manual 1-3-7", "doc",
-            request=(Dec("mask", **BIT8),)),
+            request=(Dec("mask", **BIT8),), read_back=ReadBack("PI", "out_bits", "mask")),
     command("Po", B, "One OUT port on/off", "§4 / manual 1-3-8", "doc",
-            request=(Dec("id", lo=0, hi=7), Dec("value", lo=0, hi=1))),
+            request=(Dec("id", lo=0, hi=7), Dec("value", lo=0, hi=1)),
+            read_back=ReadBack("PI", "out_bits", "value", bit="id")),
     command("PI", B, "IN/OUT port status read", "§4 / manual 1-3-9", "doc, ex",
             reply=BinaryReply(words=(Word("in_bits", **BIT8), Word("out_bits", **BIT8)), count=2)),
     command("PS", B, "Sonar loop enable/disable", "§4 / manual 1-3-10", "doc, ex",

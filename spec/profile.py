@@ -20,6 +20,12 @@ DEFAULT_PROFILE = Path(__file__).with_name("profiles") / "default.toml"
 ANSWERS = ("silence", "0x31", "0x30")
 
 
+def answer_flag(text: str) -> int | None:
+    """A profile's answer to malformed input (`bad_lrc`, `unknown_command`, `unframeable`):
+    the FLAG to send, or None for silence."""
+    return None if text == "silence" else int(text, 16)
+
+
 class ProfileError(ValueError):
     pass
 

@@ -61,6 +61,9 @@ class TcpCommand:
     data_by_param: tuple = ()     # ((param value, data fields), ...) where the answer depends on it
     revisions: tuple = ALL_REVISIONS
     motion: bool = False
+    # changes what the module keeps (maps, locations, its mapping/navigation mode): a fuzz
+    # campaign on a real robot sends it only with --allow-writes
+    changes_state: bool = False
     section: str = "§6"
     board: str = "tcp"
 
@@ -128,14 +131,16 @@ COMMANDS = (
                params=(I("marker_id", 0, 999),
                        I("mode", optional=True, note="1 charging station, 11 conveyor/work station",
                          lo=1, hi=11))),
-    TcpCommand("SLAM", 2, "Start mapping", "doc", answers="none"),
-    TcpCommand("MSV", 2, "Save map", "doc", params=(N("map"),), answers="none"),
-    TcpCommand("KILL", 2, "End mapping / navigation", "doc, host", answers="kill-text"),
-    TcpCommand("NAV", 2, "Start navigation on a map", "doc", params=(N("map"),)),
+    TcpCommand("SLAM", 2, "Start mapping", "doc", answers="none", changes_state=True),
+    TcpCommand("MSV", 2, "Save map", "doc", params=(N("map"),), answers="none", changes_state=True),
+    TcpCommand("KILL", 2, "End mapping / navigation", "doc, host", answers="kill-text",
+               changes_state=True),
+    TcpCommand("NAV", 2, "Start navigation on a map", "doc", params=(N("map"),), changes_state=True),
     TcpCommand("GO2", 2, "Go to coordinates", "doc", params=POSE6[:2] + POSE6[2:], motion=True),
     TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL7, motion=True),
     TcpCommand("GOCXL", 2, "Cancel the move", "doc"),
     TcpCommand("LSV", 2, "Save current pose as a location", "doc", params=(N("location"),),
+               changes_state=True,
                data=(N("location"),)),
     TcpCommand("SPEED", 2, "Set maximum speed", "doc, ex", params=(F("max_speed", "m/s", lo=0.0, hi=2.0),),
                data=(F("max_speed", "m/s"),)),

@@ -182,3 +182,29 @@ def test_bad_fuzz_arguments_exit_2_with_a_message(tmp_path):
                         (("fuzz", "drive", "--target", tmp_path / "no-such-port"), "cannot open")):
         r = cli(*args)
         assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+
+
+def test_the_read_back_oracle_catches_a_board_that_forgets_what_it_was_told():
+    from conformance.reference_impl.power_board import PowerBoard
+    from fuzz.campaign import Campaign
+    from fuzz.oracle import SerialOracle
+    from fuzz.openers import ModelOpener
+    from fuzz.targets import ModelTarget
+
+    class Forgetful(PowerBoard):  # a seeded fault no `--fault` offers: PO answers OK, sets nothing
+        def cmd_PO(self, f, now):
+            return {}
+
+    class Opener(ModelOpener):
+        def __init__(self):
+            self._make = lambda now: Forgetful(profile=PROFILE, now=now)
+
+        def open(self):
+            return ModelTarget(self._make)
+        fresh = open
+
+    g = serial_grammar("manual", PROFILE)
+    s = Campaign(board="power", opener=Opener(), oracle=SerialOracle(g, "power", PROFILE),
+                 generator=SerialGenerator(g, "power", PROFILE), seed=3, cases=2000).run()
+    state = [f for f in s.findings if f.rule == "state"]
+    assert state and "PI reads back" in state[0].detail, [f.detail for f in s.findings]

@@ -18,11 +18,11 @@ from pathlib import Path
 
 from spec import FramingError, StreamDecoder, serial_grammar
 from spec.framing import ETX, STX, Flag, lrc
+from spec.profile import answer_flag
 
 from .faults import check_faults
 
 OK, ERR, FAIL = Flag.OK, Flag.PROTOCOL_ERROR, Flag.PROCESSING_FAIL
-ANSWER = {"0x31": ERR, "0x30": OK, "silence": None}
 
 
 class BoardModel:
@@ -82,7 +82,7 @@ class BoardModel:
         if "hang-after-garbage" in self.faults:
             self.hung = True
             return
-        answer = ANSWER[self.profile.get(self.board, "unframeable", "silence")]
+        answer = answer_flag(self.profile.get(self.board, "unframeable", "silence"))
         if "malformed-0x30" in self.faults and answer is not None:
             answer = OK
         if answer is not None and "timeout" not in ev.reason:
@@ -92,11 +92,11 @@ class BoardModel:
         if self.hung:
             return
         d = self.grammar.decode(raw, self.board)
-        malformed = ANSWER[self.profile.get(self.board, "bad_lrc", "0x31")]
+        malformed = answer_flag(self.profile.get(self.board, "bad_lrc", "0x31"))
         if not d.lrc_ok or not d.syntax_ok or d.command not in self._enabled:
             unknown = d.command not in self._enabled and d.lrc_ok
             if unknown:
-                answer = ANSWER[self.profile.get(self.board, "unknown_command", "0x31")]
+                answer = answer_flag(self.profile.get(self.board, "unknown_command", "0x31"))
                 if "unknown-silent" in self.faults:
                     answer = None
             else:

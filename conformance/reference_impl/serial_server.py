@@ -17,11 +17,11 @@ import tty
 
 import serial
 
+from spec.framing import BAUD, BYTE_TIME
+
 from .drive_board import DriveBoard
 from .power_board import PowerBoard
 
-BAUD = 115200
-BYTE_TIME = 10 / BAUD  # 8N1: start + 8 data + stop bits
 PACE_CHUNK = 12  # bytes per paced write, about 1 ms at 115200 baud
 
 
