@@ -208,3 +208,22 @@ def test_the_read_back_oracle_catches_a_board_that_forgets_what_it_was_told():
                  generator=SerialGenerator(g, "power", PROFILE), seed=3, cases=2000).run()
     state = [f for f in s.findings if f.rule == "state"]
     assert state and "PI reads back" in state[0].detail, [f.detail for f in s.findings]
+
+
+def test_on_a_real_tcp_module_a_campaign_changes_no_maps_or_modes_unless_allowed(tmp_path):
+    from conformance.reference_impl.tcp_server import start_tcp_thread
+    from spec.tcp_module import tcp_grammar
+    server, (host, port), stop = start_tcp_thread(revision="2024-01-25", state_dir=tmp_path, quiet=True)
+    seen = []
+    server.observer = lambda t, d, data, peer: seen.append(data) if d == "rx" else None
+    try:
+        r = cli("fuzz", "tcp", "--target", f"{host}:{port}", "--revision", "2024-01-25", "--cases", 300,
+                "--findings", tmp_path / "f")
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        stop()
+    g = tcp_grammar("2024-01-25")
+    forbidden = {c.code for c in g.commands.values() if c.changes_state or c.motion}
+    assert {"LDL", "MDL", "KILL", "MSV"} <= forbidden
+    sent = [g.decode(m).command for m in g.split(b"".join(seen))]
+    assert sent and not forbidden & set(sent), forbidden & set(sent)
