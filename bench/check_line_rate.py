@@ -12,9 +12,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from conformance.runner import cases_for, open_target, run_cases
-from spec import load_profile
-from spec.framing import BYTE_TIME
+from tetra_conformance.conformance.runner import cases_for, open_target, run_cases
+from tetra_conformance.spec import load_profile
+from tetra_conformance.spec.framing import BYTE_TIME
 
 
 def one_run(board):

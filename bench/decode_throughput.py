@@ -11,7 +11,7 @@ import argparse
 import random
 import time
 
-from spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
 
 
 def make_stream(n: int, seed: int = 1) -> tuple[bytes, int]:

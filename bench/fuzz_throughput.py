@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import argparse
 
-from fuzz.campaign import Campaign
-from fuzz.generate import SerialGenerator
-from fuzz.openers import opener_for
-from fuzz.oracle import SerialOracle
-from spec import default_profile, serial_grammar
-from spec.framing import BYTE_TIME
+from tetra_conformance.fuzz.campaign import Campaign
+from tetra_conformance.fuzz.generate import SerialGenerator
+from tetra_conformance.fuzz.openers import opener_for
+from tetra_conformance.fuzz.oracle import SerialOracle
+from tetra_conformance.spec import default_profile, serial_grammar
+from tetra_conformance.spec.framing import BYTE_TIME
 
 
 PAUSED_KINDS = {"truncate", "byte-by-byte"}  # inputs that wait out (parts of) inter-byte timeouts

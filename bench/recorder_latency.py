@@ -18,7 +18,7 @@ import time
 
 import serial
 
-from spec import serial_grammar
+from tetra_conformance.spec import serial_grammar
 
 
 def round_trips(path, n, req, want):
@@ -45,13 +45,13 @@ def main():
     args = ap.parse_args()
     g = serial_grammar()
     req = g.encode_request("AA")
-    board = subprocess.Popen([sys.executable, "-m", "conformance", "serve", "drive", "--pty"],
+    board = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", "drive", "--pty"],
                              stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
     tmp = tempfile.mkdtemp(prefix="tetra-bench-")
     try:
         path = board.stdout.readline().strip()
         direct = round_trips(path, args.n, req, 12)
-        rec = subprocess.Popen([sys.executable, "-m", "conformance", "record", "drive", "--device", path,
+        rec = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "record", "drive", "--device", path,
                                 "--pty", "-o", os.path.join(tmp, "b.mcap")], stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
         host = rec.stdout.readline().split(": ", 1)[1].strip()

@@ -13,12 +13,12 @@ import os
 import tempfile
 import time
 
-from captures.make_samples import every_command
-from captures.replay import replay_file
-from captures.writer import CaptureWriter
-from conformance.reference_impl.serial_server import make_board
-from spec import default_profile
-from spec.framing import BYTE_TIME
+from tetra_conformance.captures.make_samples import every_command
+from tetra_conformance.captures.replay import replay_file
+from tetra_conformance.captures.writer import CaptureWriter
+from tetra_conformance.conformance.reference_impl.serial_server import make_board
+from tetra_conformance.spec import default_profile
+from tetra_conformance.spec.framing import BYTE_TIME
 
 
 def exchanges(profile):

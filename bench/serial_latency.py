@@ -15,7 +15,7 @@ import time
 
 import serial
 
-from spec import serial_grammar
+from tetra_conformance.spec import serial_grammar
 
 
 def main():
@@ -25,7 +25,7 @@ def main():
     args = ap.parse_args()
     g = serial_grammar()
     req = g.encode_request(args.command)
-    p = subprocess.Popen([sys.executable, "-m", "conformance", "serve", "drive", "--pty"],
+    p = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", "drive", "--pty"],
                          stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
     try:
         port = serial.Serial(p.stdout.readline().strip(), 115200, timeout=1)

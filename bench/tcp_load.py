@@ -9,8 +9,8 @@ import argparse
 import asyncio
 import time
 
-from conformance.reference_impl.tcp_server import start_tcp_thread
-from spec.tcp_module import tcp_grammar
+from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+from tetra_conformance.spec.tcp_module import tcp_grammar
 
 
 async def client(addr, n, lat, errors):

@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from spec.framing import BYTE_TIME
+from tetra_conformance.spec.framing import BYTE_TIME
 
 _SENT = ("<<—", "<<-", "<<–", "<<")
 _RECEIVED = ("—>>", "->>", "–>>", ">>")

@@ -2,7 +2,7 @@
 module and the manual's examples. Deterministic (simulated time), so re-running it changes
 nothing unless the grammar or the models changed.
 
-    python -m captures.make_samples [--vectors ../shared/vectors/seed-examples.json]
+    python -m tetra_conformance.captures.make_samples [--vectors FILE]  (default: spec/vectors/seed-examples.json)
 """
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import json
 from pathlib import Path
 from types import SimpleNamespace
 
-from conformance.cases_serial import _values
-from conformance.context import SETUP
-from conformance.reference_impl.serial_server import make_board
-from conformance.reference_impl.tcp_robot import TcpRobot
-from spec import default_profile, serial_grammar
+from tetra_conformance.conformance.cases_serial import _values
+from tetra_conformance.conformance.context import SETUP
+from tetra_conformance.conformance.reference_impl.serial_server import make_board
+from tetra_conformance.conformance.reference_impl.tcp_robot import TcpRobot
+from tetra_conformance.spec import default_profile, serial_grammar
 
 from .session import model_session, tcp_session
 from .writer import CaptureWriter
@@ -53,7 +53,7 @@ def write(name, board, source, fill, profile):
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--vectors", default=str(Path(__file__).resolve().parents[2] / "shared" /
+    ap.add_argument("--vectors", default=str(Path(__file__).resolve().parents[1] / "spec" /
                                              "vectors" / "seed-examples.json"),
                     help="the seed examples (for the manual's example requests)")
     args = ap.parse_args(argv)

@@ -10,10 +10,10 @@ from bisect import bisect_right
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
-from spec import FramingError, StreamDecoder, serial_grammar
-from spec.framing import BYTE_TIME
-from spec.grammar import GrammarError
-from spec.tcp_module import KILL_TEXT, tcp_grammar
+from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec.framing import BYTE_TIME
+from tetra_conformance.spec.grammar import GrammarError
+from tetra_conformance.spec.tcp_module import KILL_TEXT, tcp_grammar
 
 from . import layout
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture

@@ -2,7 +2,7 @@
 (samples, benchmarks): no pty, no real time; the line's wire time is added to every byte."""
 from __future__ import annotations
 
-from spec.framing import BYTE_TIME
+from tetra_conformance.spec.framing import BYTE_TIME
 
 
 def model_session(writer, link, model, requests, start_ns=1_700_000_000 * 10**9, gap_s=0.002,

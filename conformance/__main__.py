@@ -1,3 +1,3 @@
-from conformance.cli import run
+from tetra_conformance.conformance.cli import run
 
 run()

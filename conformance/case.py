@@ -19,7 +19,7 @@ class CaseSkipped(Exception):
 def case_id(base: str, revisions) -> str:
     """A case of a command declared for some revisions only says so: `TCP-LDL-001@2024-01-25`
     (the first revision it belongs to). Cases of every revision keep their plain id."""
-    from spec.revisions import NAMES
+    from tetra_conformance.spec.revisions import NAMES
     revisions = tuple(revisions)
     if set(revisions) >= set(NAMES):
         return base

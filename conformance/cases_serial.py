@@ -8,8 +8,8 @@ meaning: 001 valid request, 002 lowest values, 003 highest values, 004 out of ra
 from __future__ import annotations
 
 
-from spec.command import SerialCommand
-from spec.fields import WIRE_LIMITS, Digit, Padded2
+from tetra_conformance.spec.command import SerialCommand
+from tetra_conformance.spec.fields import WIRE_LIMITS, Digit, Padded2
 
 from .case import Case, CaseSkipped, case_id, check
 from .context import Context
@@ -122,7 +122,7 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
                 body = raw[1:-2]
                 at = len(cmd.code)
                 body = body[:at] + b"x" + body[at + 1:]
-                from spec.framing import frame_request_fast
+                from tetra_conformance.spec.framing import frame_request_fast
                 return ctx.expect_error_answer(frame_request_fast(body), cmd.code, "0x31",
                                                f"{cmd.code} with a letter where a digit belongs")
             cases.append(mk(6, f"{cmd.code}: a letter where a digit belongs is refused with 0x31 (§3, §7)",
@@ -146,7 +146,7 @@ def behavioural_cases(board: str) -> list[Case]:
                         level, board, fn, motion=motion, needs_reference=needs_reference))
 
     def unknown(ctx):
-        from spec.framing import frame_request_fast
+        from tetra_conformance.spec.framing import frame_request_fast
         return ctx.expect_error_answer(frame_request_fast(b"ZZ"), None,
                                        ctx.profile.get(board, "unknown_command", "0x31"),
                                        "the unknown command ZZ")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
-from spec import ALL_REVISIONS
-from spec.tcp_module import KILL_TEXT, NAK
+from tetra_conformance.spec import ALL_REVISIONS
+from tetra_conformance.spec.tcp_module import KILL_TEXT, NAK
 
 from .case import Case, CaseSkipped, case_id, check
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
-from spec import FramingError, StreamDecoder
+from tetra_conformance.spec import FramingError, StreamDecoder
 
 
 @dataclass

@@ -2,8 +2,8 @@
 and judge the answer the same way for every case."""
 from __future__ import annotations
 
-from spec import FramingError, StreamDecoder
-from spec.command import AsciiReply, BinaryReply, BVReply
+from tetra_conformance.spec import FramingError, StreamDecoder
+from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
 
 from .case import CaseFailed, CaseSkipped, check
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import serial
 
-from spec import FramingError, StreamDecoder
+from tetra_conformance.spec import FramingError, StreamDecoder
 
 
 @dataclass

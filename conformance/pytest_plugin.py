@@ -19,7 +19,7 @@ class _Target:
     """One open target for the whole session, closed (and restored) at its end."""
 
     def __init__(self, config):
-        from spec import load_profile
+        from tetra_conformance.spec import load_profile
         self.board = config.getoption("--tetra-board")
         self.profile = load_profile(config.getoption("--tetra-profile"))
         self.revision = self.profile.revision
@@ -29,7 +29,7 @@ class _Target:
 
     def open(self):
         if self._cm is None:
-            from conformance.runner import open_target
+            from tetra_conformance.conformance.runner import open_target
             self._cm = open_target(self.board, self.target, self.profile, self.revision)
             self.ctx, self.server = self._cm.__enter__()
         return self
@@ -47,7 +47,7 @@ class CaseItem(pytest.Item):
         self.target = target
 
     def runtest(self):
-        from conformance.runner import _run_one
+        from tetra_conformance.conformance.runner import _run_one
         t = self.target.open()
         r = _run_one(t.ctx, self.case, t.server, t.revision, t.no_motion)
         if r.verdict == "skipped":
@@ -75,7 +75,7 @@ class CaseFailure(Exception):
 
 class CaseCollector(pytest.Collector):
     def collect(self):
-        from conformance.runner import cases_for
+        from tetra_conformance.conformance.runner import cases_for
         t = self.config._tetra_target
         for case in cases_for(t.board, t.profile, t.revision):
             yield CaseItem.from_parent(self, name=case.id, case=case, target=t)

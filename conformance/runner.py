@@ -12,8 +12,8 @@ import tempfile
 import time
 from contextlib import contextmanager
 
-from spec import serial_grammar
-from spec.tcp_module import tcp_grammar
+from tetra_conformance.spec import serial_grammar
+from tetra_conformance.spec.tcp_module import tcp_grammar
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
 from .cases_serial import serial_cases

@@ -4,7 +4,7 @@ import sys
 
 import serial
 
-from spec import StreamDecoder, serial_grammar
+from tetra_conformance.spec import StreamDecoder, serial_grammar
 
 BAD = sys.argv[2] if len(sys.argv) > 2 else ""  # seeded misbehaviour for the tests
 g = serial_grammar()

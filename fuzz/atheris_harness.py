@@ -15,11 +15,11 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from captures.reader import CaptureError  # noqa: E402
-from captures.replay import replay_file  # noqa: E402
-from spec import GrammarError, ProfileError, StreamDecoder, default_profile, serial_grammar  # noqa: E402
-from spec.fields import PayloadError  # noqa: E402
-from spec.tcp_module import TcpError, tcp_grammar  # noqa: E402
+from tetra_conformance.captures.reader import CaptureError  # noqa: E402
+from tetra_conformance.captures.replay import replay_file  # noqa: E402
+from tetra_conformance.spec import GrammarError, ProfileError, StreamDecoder, default_profile, serial_grammar  # noqa: E402
+from tetra_conformance.spec.fields import PayloadError  # noqa: E402
+from tetra_conformance.spec.tcp_module import TcpError, tcp_grammar  # noqa: E402
 
 PROJECT_ERRORS = (GrammarError, TcpError, CaptureError, PayloadError, ProfileError)
 PROFILE = default_profile()

@@ -2,8 +2,8 @@
 drive board's communication watchdog), and leaving the wheels stopped."""
 from __future__ import annotations
 
-from spec import FramingError
-from spec.grammar import GrammarError
+from tetra_conformance.spec import FramingError
+from tetra_conformance.spec.grammar import GrammarError
 
 from .inputs import FuzzInput
 from .oracle import Problem

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import random
 
-from spec.fields import WIRE_LIMITS
-from spec.framing import lrc
+from tetra_conformance.spec.fields import WIRE_LIMITS
+from tetra_conformance.spec.framing import lrc
 
 from .inputs import FuzzInput
 

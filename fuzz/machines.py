@@ -2,7 +2,7 @@
 mutations and the passing of time, with the fuzz oracle judging every answer and invariants
 checked after every step (what was set reads back). Run by the tests; usable on their own:
 
-    from fuzz.machines import DriveMachine
+    from tetra_conformance.fuzz.machines import DriveMachine
     DriveMachine.TestCase().runTest()
 """
 from __future__ import annotations
@@ -12,9 +12,9 @@ import random
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 
-from spec import default_profile, serial_grammar
-from spec.strategies import field_values
-from spec.tcp_module import tcp_grammar
+from tetra_conformance.spec import default_profile, serial_grammar
+from tetra_conformance.spec.strategies import field_values
+from tetra_conformance.spec.tcp_module import tcp_grammar
 
 from .generate import SerialGenerator, TcpGenerator
 from .inputs import FuzzInput
@@ -30,7 +30,7 @@ class _BoardMachine(RuleBasedStateMachine):
 
     def __init__(self):
         super().__init__()
-        from conformance.reference_impl.serial_server import make_board
+        from tetra_conformance.conformance.reference_impl.serial_server import make_board
         self.g = serial_grammar(PROFILE.revision, PROFILE)
         self.target = ModelTarget(lambda now: make_board(self.board, profile=PROFILE, now=now,
                                                          faults=self.faults))
@@ -110,7 +110,7 @@ class TcpMachine(RuleBasedStateMachine):
         super().__init__()
         import tempfile
 
-        from conformance.reference_impl.tcp_robot import TcpRobot
+        from tetra_conformance.conformance.reference_impl.tcp_robot import TcpRobot
         self._dir = tempfile.TemporaryDirectory(prefix="tetra-machine-")
         self.g = tcp_grammar("2024-01-25")
         self.robot = TcpRobot("2024-01-25", self._dir.name, faults=self.faults)
@@ -163,7 +163,7 @@ class TcpServerMachine(TcpMachine):
 
     def __init__(self):
         super().__init__()
-        from conformance.reference_impl.tcp_server import start_tcp_thread
+        from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
 
         from .targets import TcpTarget
         self.server, (host, port), self._stop = start_tcp_thread(

@@ -19,7 +19,7 @@ class ModelOpener:
     kind = "model"
 
     def __init__(self, board, profile, revision, faults):
-        from conformance.reference_impl.serial_server import make_board
+        from tetra_conformance.conformance.reference_impl.serial_server import make_board
         self._make = lambda now: make_board(board, profile=profile, faults=faults, revision=revision,
                                             now=now)
 
@@ -56,7 +56,7 @@ class ReferenceSerialOpener:
     def open(self):
         self._dir = tempfile.TemporaryDirectory(prefix="tetra-fuzz-")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "conformance", "serve", *self.args, "--state", self._dir.name],
+            [sys.executable, "-m", "tetra_conformance", "serve", *self.args, "--state", self._dir.name],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         path = self.proc.stdout.readline().strip()
         if not path:
@@ -133,7 +133,7 @@ class ReferenceTcpOpener:
         self._dirs = []
 
     def open(self):
-        from conformance.reference_impl.tcp_server import start_tcp_thread
+        from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
         d = tempfile.TemporaryDirectory(prefix="tetra-fuzz-")
         self._dirs.append(d)
         server, (host, port), stop = start_tcp_thread(state_dir=d.name, **self.kw)

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from spec import FramingError, StreamDecoder
-from spec.command import AsciiReply, BinaryReply, BVReply
-from spec.grammar import GrammarError
-from spec.profile import answer_flag
-from spec.tcp_module import KILL_TEXT
+from tetra_conformance.spec import FramingError, StreamDecoder
+from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
+from tetra_conformance.spec.grammar import GrammarError
+from tetra_conformance.spec.profile import answer_flag
+from tetra_conformance.spec.tcp_module import KILL_TEXT
 
 from .inputs import FuzzInput
 

@@ -13,7 +13,7 @@ import time
 
 import serial
 
-from conformance.links import PortReader
+from tetra_conformance.conformance.links import PortReader
 
 
 

@@ -61,8 +61,8 @@ def _esc(text):
 
 
 def export_markdown(revision=None, profile=None) -> str:
-    from spec import default_profile
-    from spec.framing import FLAG_MEANING
+    from . import default_profile
+    from .framing import FLAG_MEANING
     snap = snapshot(revision)
     rev = snap["revision"]
     profile = profile or default_profile()

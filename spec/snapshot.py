@@ -9,13 +9,22 @@ from __future__ import annotations
 FORMAT = 1
 
 
+def _grammar_module(name):
+    """A module of this grammar: ours in-process, or a git ref's `spec/` loaded as a top-level
+    package in `spec diff`'s subprocess (where this file's text runs as a script)."""
+    import importlib
+    package = __package__ or "spec"
+    return importlib.import_module(f"{package}.{name}" if name else package)
+
+
 def snapshot(revision: str | None = None) -> dict:
-    from spec import serial_grammar
-    from spec import tcp_module
+    serial_grammar = _grammar_module("").serial_grammar
+    tcp_module = _grammar_module("tcp_module")
     try:
-        from spec.revisions import LATEST, NAMES
+        revisions = _grammar_module("revisions")
+        LATEST, NAMES = revisions.LATEST, revisions.NAMES
     except ImportError:  # a checkout from before revisions were a table
-        from spec.command import ALL_REVISIONS as NAMES
+        NAMES = _grammar_module("command").ALL_REVISIONS
         LATEST = NAMES[-1]
     rev = revision or LATEST
     if rev not in NAMES:
@@ -37,7 +46,7 @@ def _clean(d):
     return d
 
 
-if __name__ == "__main__":  # python -m spec.snapshot [REVISION]: used by `spec diff` on git refs
+if __name__ == "__main__":  # python -m tetra_conformance.spec.snapshot [REVISION]: used by `spec diff` on git refs
     import json
     import sys
     print(json.dumps(snapshot(sys.argv[1] if len(sys.argv) > 1 else None)))

@@ -1,6 +1,6 @@
 """Hypothesis strategies derived from the grammar: none is written per command.
 
-    from spec.strategies import requests, replies
+    from tetra_conformance.spec.strategies import requests, replies
     @given(requests(board="drive"))
     def test_my_client(req): ...
 

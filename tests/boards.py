@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import serial
 
-from conformance.reference_impl.clock import ManualClock
-from conformance.reference_impl.serial_server import make_board, start_pty_board
-from spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.conformance.reference_impl.clock import ManualClock
+from tetra_conformance.conformance.reference_impl.serial_server import make_board, start_pty_board
+from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
 
 G = serial_grammar()
 

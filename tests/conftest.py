@@ -6,9 +6,8 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 REPO = Path(__file__).resolve().parent.parent
-# The project's shared material sits beside the checkout (../shared); TETRA_SHARED overrides.
-SHARED = Path(os.environ.get("TETRA_SHARED", REPO.parent / "shared"))
-VECTORS = SHARED / "vectors" / "seed-examples.json"
+# The manual's and the field's byte-exact frames, kept in the repository with their sources.
+VECTORS = REPO / "spec" / "vectors" / "seed-examples.json"
 
 settings.register_profile("ci", max_examples=60, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
@@ -20,5 +19,5 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 @pytest.fixture(scope="session")
 def vectors():
     if not VECTORS.exists():
-        pytest.fail(f"seed vectors not found at {VECTORS} (set TETRA_SHARED to the shared/ folder)")
+        pytest.fail(f"seed vectors not found at {VECTORS}")
     return json.loads(VECTORS.read_text())

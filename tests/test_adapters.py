@@ -3,8 +3,8 @@ import construct as c
 import pytest
 from hypothesis import given, strategies as st
 
-from spec.adapters import AsciiNibble, DecimalAscii, PaddedText, SignMagnitude
-from spec.framing import _xor_fold, lrc
+from tetra_conformance.spec.adapters import AsciiNibble, DecimalAscii, PaddedText, SignMagnitude
+from tetra_conformance.spec.framing import _xor_fold, lrc
 
 SM16 = SignMagnitude(c.Int16ub, 16)
 SM32 = SignMagnitude(c.Int32ub, 32)

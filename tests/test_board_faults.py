@@ -9,7 +9,7 @@ import pytest
 import serial
 
 from boards import G, Sim
-from conformance.reference_impl.faults import FAULTS, faults_for
+from tetra_conformance.conformance.reference_impl.faults import FAULTS, faults_for
 
 SERIAL_FAULTS = sorted({f.name for b in ("power", "drive") for f in faults_for(b)})
 
@@ -92,7 +92,7 @@ def test_fault_misbehaves_as_described_and_only_then(fault):
 
 
 def test_faults_json_lists_every_fault_with_its_boards():
-    r = subprocess.run([sys.executable, "-m", "conformance", "faults", "--json"],
+    r = subprocess.run([sys.executable, "-m", "tetra_conformance", "faults", "--json"],
                        capture_output=True, text=True)
     rows = json.loads(r.stdout)
     assert {x["name"] for x in rows} == {f.name for f in FAULTS}
@@ -101,13 +101,13 @@ def test_faults_json_lists_every_fault_with_its_boards():
 
 
 def test_unknown_fault_is_refused():
-    r = subprocess.run([sys.executable, "-m", "conformance", "serve", "drive", "--fault", "nope"],
+    r = subprocess.run([sys.executable, "-m", "tetra_conformance", "serve", "drive", "--fault", "nope"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "unknown fault 'nope'" in r.stderr
 
 
 def test_serve_prints_the_pty_first_takes_events_and_exits_on_sigterm():
-    p = subprocess.Popen([sys.executable, "-m", "conformance", "serve", "drive", "--pty"],
+    p = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", "drive", "--pty"],
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
     try:

@@ -13,14 +13,14 @@ import pytest
 import serial
 from hypothesis import given, settings, strategies as st
 
-from captures import layout
-from captures.make_samples import every_command
-from captures.reader import CaptureError, Pieces, read_capture
-from captures.replay import RULES, replay_file
-from captures.writer import CaptureWriter
-from conformance.reference_impl.serial_server import start_pty_board
-from conformance.reference_impl.tcp_server import start_tcp_thread
-from spec import FramingError, StreamDecoder, default_profile, serial_grammar
+from tetra_conformance.captures import layout
+from tetra_conformance.captures.make_samples import every_command
+from tetra_conformance.captures.reader import CaptureError, Pieces, read_capture
+from tetra_conformance.captures.replay import RULES, replay_file
+from tetra_conformance.captures.writer import CaptureWriter
+from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
+from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+from tetra_conformance.spec import FramingError, StreamDecoder, default_profile, serial_grammar
 
 PROFILE = default_profile()
 G = serial_grammar()
@@ -28,7 +28,7 @@ SAMPLES = Path(__file__).resolve().parents[1] / "captures" / "samples"
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "conformance", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "tetra_conformance", *map(str, args)],
                           capture_output=True, text=True, timeout=120, **kw)
 
 
@@ -73,7 +73,7 @@ class Recording:
         self.board = start_pty_board(board, profile=PROFILE, **board_kw)
         self.path = tmp_path / "session.mcap"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "conformance", "record", board, "--device", self.board.path,
+            [sys.executable, "-m", "tetra_conformance", "record", board, "--device", self.board.path,
              "--pty", "-o", str(self.path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline()
         assert line.startswith("host port: "), line + self.proc.stderr.read()
@@ -166,7 +166,7 @@ def test_record_refuses_to_overwrite_and_names_a_missing_device(tmp_path):
 def test_the_tcp_recorder_proxies_and_records_each_connection(tmp_path):
     server, (host, port), stop = start_tcp_thread(state_dir=tmp_path, quiet=True)
     out = tmp_path / "tcp.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "conformance", "record", "tcp", "--upstream",
+    proc = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "record", "tcp", "--upstream",
                              f"{host}:{port}", "-o", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -344,7 +344,7 @@ def test_the_decoded_channel_has_a_json_schema_and_one_message_per_frame(tmp_pat
     from mcap.reader import make_reader
     board = start_pty_board("drive", profile=PROFILE)
     out = tmp_path / "dec.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "conformance", "record", "drive", "--device",
+    proc = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "record", "drive", "--device",
                              board.path, "--decoded", "-o", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:

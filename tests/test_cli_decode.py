@@ -7,7 +7,7 @@ import pytest
 
 
 def run(*args, input=None):
-    return subprocess.run([sys.executable, "-m", "conformance", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "tetra_conformance", *args], capture_output=True,
                           text=True, input=input, timeout=60)
 
 

@@ -10,7 +10,7 @@ CLIENT = str(Path(__file__).resolve().parent.parent / "examples" / "good_client.
 
 
 def clientcheck(board, *argv):
-    return subprocess.run([sys.executable, "-m", "conformance", "clientcheck", board, "--",
+    return subprocess.run([sys.executable, "-m", "tetra_conformance", "clientcheck", board, "--",
                            *argv], capture_output=True, text=True, timeout=120)
 
 
@@ -36,7 +36,7 @@ def test_each_broken_rule_is_named_with_its_frame(bad, rule, frame):
 def test_pw_without_pf_on_the_power_board(tmp_path):
     script = tmp_path / "pw.py"
     script.write_text(
-        "import sys, serial\nfrom spec import serial_grammar\ng = serial_grammar()\n"
+        "import sys, serial\nfrom tetra_conformance.spec import serial_grammar\ng = serial_grammar()\n"
         "p = serial.Serial(sys.argv[1], 115200, timeout=1)\n"
         "p.write(g.encode_request('PW', [24, 280])); p.read(4)\n"
         "p.close()\n")
@@ -50,9 +50,9 @@ def test_serve_strict_writes_a_report(tmp_path):
     import json
     import signal
     import serial
-    from spec import serial_grammar
+    from tetra_conformance.spec import serial_grammar
     report = tmp_path / "client.json"
-    p = subprocess.Popen([sys.executable, "-m", "conformance", "serve", "drive", "--pty", "--strict",
+    p = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", "drive", "--pty", "--strict",
                           "--report", str(report)], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
                          text=True)
     port = serial.Serial(p.stdout.readline().strip(), 115200, timeout=1)

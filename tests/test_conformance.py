@@ -7,9 +7,9 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from conformance.reference_impl.faults import FAULTS
-from conformance.runner import cases_for, open_target, run_cases
-from spec import default_profile
+from tetra_conformance.conformance.reference_impl.faults import FAULTS
+from tetra_conformance.conformance.runner import cases_for, open_target, run_cases
+from tetra_conformance.spec import default_profile
 
 PROFILE = default_profile()
 
@@ -48,7 +48,7 @@ def test_every_fault_fails_a_must_case_and_says_why(fault, board):
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "conformance", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "tetra_conformance", *args], capture_output=True,
                           text=True, timeout=600)
 
 
@@ -97,7 +97,7 @@ def test_no_motion_skips_motion_cases(tmp_path):
 
 def test_check_against_a_pyserial_url_target():
     """A board served by `serve --port socket://...` style URL: here, our pty through its path."""
-    from conformance.reference_impl.serial_server import start_pty_board
+    from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
     server = start_pty_board("drive")
     try:
         r = cli("check", "drive", "--target", server.path, "--case", "DRV-AA", "--case", "DRV-FRM")
@@ -117,7 +117,7 @@ def test_pytest_plugin_runs_the_cases_as_items(tmp_path):
 
 def _interrupting(board, steps):
     """A case that changes the device (steps: (code, values) requests) and is then interrupted."""
-    from conformance.case import Case
+    from tetra_conformance.conformance.case import Case
 
     def run(ctx):
         for code, values in steps:

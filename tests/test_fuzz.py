@@ -9,20 +9,20 @@ import sys
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from conformance.reference_impl.faults import FAULTS
-from conformance.reference_impl.serial_server import start_pty_board
-from fuzz import machines
-from fuzz.generate import SerialGenerator, TcpGenerator
-from fuzz.inputs import FuzzInput
-from fuzz.shrink import shrink
-from spec import default_profile, serial_grammar
-from spec.tcp_module import tcp_grammar
+from tetra_conformance.conformance.reference_impl.faults import FAULTS
+from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
+from tetra_conformance.fuzz import machines
+from tetra_conformance.fuzz.generate import SerialGenerator, TcpGenerator
+from tetra_conformance.fuzz.inputs import FuzzInput
+from tetra_conformance.fuzz.shrink import shrink
+from tetra_conformance.spec import default_profile, serial_grammar
+from tetra_conformance.spec.tcp_module import tcp_grammar
 
 PROFILE = default_profile()
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "conformance", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "tetra_conformance", *map(str, args)],
                           capture_output=True, text=True, timeout=600, **kw)
 
 
@@ -160,7 +160,7 @@ def test_on_hardware_a_campaign_sends_no_motion_or_writes_unless_allowed_and_sto
     finally:
         server.shutdown()
     g = serial_grammar()
-    from spec import split_frames, Frame
+    from tetra_conformance.spec import split_frames, Frame
     sent = b"".join(b for d, b in seen if d == "rx")
     frames = [e.raw for e in split_frames(sent, "request") if isinstance(e, Frame)]
     codes = []
@@ -185,11 +185,11 @@ def test_bad_fuzz_arguments_exit_2_with_a_message(tmp_path):
 
 
 def test_the_read_back_oracle_catches_a_board_that_forgets_what_it_was_told():
-    from conformance.reference_impl.power_board import PowerBoard
-    from fuzz.campaign import Campaign
-    from fuzz.oracle import SerialOracle
-    from fuzz.openers import ModelOpener
-    from fuzz.targets import ModelTarget
+    from tetra_conformance.conformance.reference_impl.power_board import PowerBoard
+    from tetra_conformance.fuzz.campaign import Campaign
+    from tetra_conformance.fuzz.oracle import SerialOracle
+    from tetra_conformance.fuzz.openers import ModelOpener
+    from tetra_conformance.fuzz.targets import ModelTarget
 
     class Forgetful(PowerBoard):  # a seeded fault no `--fault` offers: PO answers OK, sets nothing
         def cmd_PO(self, f, now):
@@ -211,8 +211,8 @@ def test_the_read_back_oracle_catches_a_board_that_forgets_what_it_was_told():
 
 
 def test_on_a_real_tcp_module_a_campaign_changes_no_maps_or_modes_unless_allowed(tmp_path):
-    from conformance.reference_impl.tcp_server import start_tcp_thread
-    from spec.tcp_module import tcp_grammar
+    from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+    from tetra_conformance.spec.tcp_module import tcp_grammar
     server, (host, port), stop = start_tcp_thread(revision="2024-01-25", state_dir=tmp_path, quiet=True)
     seen = []
     server.observer = lambda t, d, data, peer: seen.append(data) if d == "rx" else None

@@ -4,11 +4,11 @@ import io
 import construct as c
 from hypothesis import assume, given, strategies as st
 
-from spec import FramingError, StreamDecoder, serial_grammar
-from spec.command import AsciiReply, BinaryReply, BVReply
-from spec.fields import PayloadError
-from spec.framing import fixed_ascii_reply_frame, AsciiReplyFrame, BinaryReplyFrame, BVReplyFrame, BVRequestFrame, RequestFrame
-from spec.strategies import replies, requests
+from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
+from tetra_conformance.spec.fields import PayloadError
+from tetra_conformance.spec.framing import fixed_ascii_reply_frame, AsciiReplyFrame, BinaryReplyFrame, BVReplyFrame, BVRequestFrame, RequestFrame
+from tetra_conformance.spec.strategies import replies, requests
 
 G = serial_grammar()
 

@@ -193,7 +193,7 @@ def test_unknown_command_and_bad_lrc_get_0x31():
 
 
 def test_extension_commands_only_when_the_profile_enables_them(tmp_path):
-    from spec import load_profile
+    from tetra_conformance.spec import load_profile
     assert Sim("power").send("VR").flag == 0x31
     p = tmp_path / "ext.toml"
     p.write_text("[power]\nextensions = true\n")
@@ -201,8 +201,8 @@ def test_extension_commands_only_when_the_profile_enables_them(tmp_path):
 
 
 def test_every_enabled_command_has_a_handler():
-    from spec import load_profile
-    from conformance.reference_impl.serial_server import make_board
+    from tetra_conformance.spec import load_profile
+    from tetra_conformance.conformance.reference_impl.serial_server import make_board
     for board in ("power", "drive"):
         m = make_board(board)
         for cmd in G.commands[board].values():

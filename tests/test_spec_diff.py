@@ -9,19 +9,19 @@ from pathlib import Path
 
 import pytest
 
-from conformance.runner import cases_for
-from spec import default_profile
-from spec import export as export_mod
-from spec.diff import (BREAKING, COMPAT_CLIENTS, COMPAT_DEVICES, apply_approvals, diff,
+from tetra_conformance.conformance.runner import cases_for
+from tetra_conformance.spec import default_profile
+from tetra_conformance.spec import export as export_mod
+from tetra_conformance.spec.diff import (BREAKING, COMPAT_CLIENTS, COMPAT_DEVICES, apply_approvals, diff,
                        unapproved_breaks)
-from spec.revisions import LATEST, NAMES
-from spec.snapshot import snapshot
+from tetra_conformance.spec.revisions import LATEST, NAMES
+from tetra_conformance.spec.snapshot import snapshot
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "conformance", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "tetra_conformance", *map(str, args)], capture_output=True,
                           text=True, timeout=300, **kw)
 
 
@@ -151,7 +151,7 @@ def test_git_refs_of_the_project_are_compared(tmp_path, monkeypatch):
     assert "lo=-1500, hi=1500" in text
     drive.write_text(text.replace("lo=-1500, hi=1500", "lo=-1200, hi=1200", 1))
     subprocess.run(git + ["commit", "-qam", "narrow a speed range"], check=True)
-    import spec.sources as sources
+    import tetra_conformance.spec.sources as sources
     monkeypatch.setattr(sources, "PROJECT", repo)
     a, la = sources.load_side("HEAD~1")
     b, lb = sources.load_side("HEAD@manual")

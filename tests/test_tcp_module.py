@@ -7,9 +7,9 @@ import time
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from conformance.reference_impl.tcp_server import start_tcp_thread
-from spec import REV_240125
-from spec.tcp_module import COMMANDS, tcp_grammar
+from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+from tetra_conformance.spec import REV_240125
+from tetra_conformance.spec.tcp_module import COMMANDS, tcp_grammar
 
 G = tcp_grammar()
 
@@ -107,7 +107,7 @@ def test_bad_markers_get_nak_and_kill_answers_unframed_text(module):
 
 
 def test_navigation_walks_through_goal_status(tmp_path):
-    from conformance.reference_impl.tcp_robot import TcpRobot
+    from tetra_conformance.conformance.reference_impl.tcp_robot import TcpRobot
     r = TcpRobot(REV_240125, tmp_path, now=0.0)
     assert r.handle(b"DS,3,2,SPEED,1.0,XX", 0.0) == b"DS,2,SPEED,1.000,XX"
     r.handle(b"DS,8,2,GO2,2.0,0.0,0.0,0.0,0.0,1.0,XX", 0.0)
@@ -208,7 +208,7 @@ def test_arbitrary_bytes_never_take_the_server_down_for_others(junk):
 
 def test_serve_tcp_prints_listening_and_exits_on_sigterm(tmp_path):
     import signal
-    p = subprocess.Popen([sys.executable, "-m", "conformance", "serve", "tcp", "--port", "0",
+    p = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", "tcp", "--port", "0",
                           "--state", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          stdin=subprocess.PIPE, text=True)
     try:

@@ -1,8 +1,8 @@
 """Every byte-exact example of ../shared/vectors/seed-examples.json decodes as documented."""
 import pytest
 
-from spec import serial_grammar
-from spec.tcp_module import tcp_grammar
+from tetra_conformance.spec import serial_grammar
+from tetra_conformance.spec.tcp_module import tcp_grammar
 
 
 def test_every_serial_vector_decodes(vectors):

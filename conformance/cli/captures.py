@@ -75,8 +75,8 @@ class _Stop:
 def record(board, device, use_pty, upstream, listen, output, force, decoded, profile_path, revision):
     """Record the traffic between host software and a board (or TCP module), forwarding it
     unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file."""
-    from captures.recorder import RecorderError, SerialRecorder, TcpRecorder
-    from captures.writer import CaptureWriter
+    from tetra_conformance.captures.recorder import RecorderError, SerialRecorder, TcpRecorder
+    from tetra_conformance.captures.writer import CaptureWriter
 
     profile = open_profile(profile_path)
     revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
@@ -111,8 +111,8 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
     else:
         dec = None
         if decoded:
-            from captures.recorder import _Decoder
-            from spec import serial_grammar
+            from tetra_conformance.captures.recorder import _Decoder
+            from tetra_conformance.spec import serial_grammar
             dec = _Decoder(writer, board, board, serial_grammar(revision, profile))
         try:
             rec = SerialRecorder(device, writer, board, dec)
@@ -142,8 +142,8 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
 def replay(files, json_path, junit_path, show, profile_path, revision):
     """Replay captures against the grammar and report every violation.
     Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
-    from captures.reader import CaptureError
-    from captures.replay import replay_file
+    from tetra_conformance.captures.reader import CaptureError
+    from tetra_conformance.captures.replay import replay_file
 
     profile = open_profile(profile_path)
     out = Console()
@@ -200,7 +200,7 @@ def _print_report(out, rep, show):
 
 def _write_junit(path, reports):
     import xml.etree.ElementTree as ET
-    from captures.replay import RULES
+    from tetra_conformance.captures.replay import RULES
 
     root = ET.Element("testsuites", name="tetra-conform replay")
     for rep in reports:
@@ -243,8 +243,8 @@ def import_group():
 @revision_option
 def import_hexlog(file, output, board, force, profile_path, revision):
     """Import the vendor test tool's hex log (`<<— [02] 43 47 [03] 07` sent, `—>> ...` received)."""
-    from captures.hexlog import HexlogError, parse_hexlog, write_hexlog_capture
-    from captures.writer import CaptureWriter
+    from tetra_conformance.captures.hexlog import HexlogError, parse_hexlog, write_hexlog_capture
+    from tetra_conformance.captures.writer import CaptureWriter
 
     profile = open_profile(profile_path)
     try:

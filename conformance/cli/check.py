@@ -31,9 +31,9 @@ from .serve import fault_option
 def check(board, target, junit_path, json_path, html_path, baseline_path, no_motion, line_rate,
           only, faults, profile_path, revision):
     """Run the conformance suite for BOARD against a target (default: our reference board)."""
-    from conformance import reports
-    from conformance.reference_impl.faults import FaultError, check_faults
-    from conformance.runner import TargetError, cases_for, open_target, run_cases
+    from tetra_conformance.conformance import reports
+    from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
+    from tetra_conformance.conformance.runner import TargetError, cases_for, open_target, run_cases
 
     profile = open_profile(profile_path)
     revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"

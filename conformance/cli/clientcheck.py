@@ -22,17 +22,17 @@ from .serve import fault_option
 def clientcheck(board, report_path, timeout, faults, profile_path, command):
     """Start a reference BOARD, run COMMAND with {port} replaced by its pty path (or HOST:PORT),
     and report every frame the client sent that breaks the protocol. Exit 1 on a MUST rule."""
-    from conformance.clientcheck import ClientChecker, TcpClientChecker
+    from tetra_conformance.conformance.clientcheck import ClientChecker, TcpClientChecker
     profile = open_profile(profile_path)
     if board == "tcp":
-        from conformance.reference_impl.tcp_server import start_tcp_thread
+        from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
         server, (host, port), stop = start_tcp_thread(faults=faults, quiet=True)
         checker = TcpClientChecker(server.robot.grammar)
         server.observer = checker.observe
         where = f"{host}:{port}"
     else:
-        from conformance.reference_impl.serial_server import start_pty_board
-        from spec import serial_grammar
+        from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
+        from tetra_conformance.spec import serial_grammar
         checker = ClientChecker(board, serial_grammar(profile.revision, profile))
         server = start_pty_board(board, profile=profile, faults=faults, observer=checker.observe)
         stop = server.shutdown

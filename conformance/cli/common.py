@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from spec import GrammarError, ProfileError, load_profile
+from tetra_conformance.spec import GrammarError, ProfileError, load_profile
 
 
 class CliError(Exception):

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from rich.console import Console
 
-from spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
 
 from . import cli
 from .common import CliError, grammar_errors, open_profile, parse_hex, profile_option, revision_option
@@ -22,7 +22,7 @@ def _grammar(revision, profile_path):
 
 
 def _tcp_grammar(revision, profile_path):
-    from spec.tcp_module import tcp_grammar
+    from tetra_conformance.spec.tcp_module import tcp_grammar
     profile = open_profile(profile_path)
     return tcp_grammar(revision or profile.get("tcp", "revision", profile.revision))
 

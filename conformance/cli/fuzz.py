@@ -15,13 +15,13 @@ from .serve import fault_option
 
 
 def _parts(board, target, profile, revision, faults, allow_motion, allow_writes, line_rate):
-    from fuzz.endchecks import end_checks
-    from fuzz.generate import SerialGenerator, TcpGenerator
-    from fuzz.openers import opener_for
-    from fuzz.oracle import SerialOracle, TcpOracle
-    from fuzz.targets import TargetError
-    from spec import serial_grammar
-    from spec.tcp_module import tcp_grammar
+    from tetra_conformance.fuzz.endchecks import end_checks
+    from tetra_conformance.fuzz.generate import SerialGenerator, TcpGenerator
+    from tetra_conformance.fuzz.openers import opener_for
+    from tetra_conformance.fuzz.oracle import SerialOracle, TcpOracle
+    from tetra_conformance.fuzz.targets import TargetError
+    from tetra_conformance.spec import serial_grammar
+    from tetra_conformance.spec.tcp_module import tcp_grammar
 
     ours = target in ("reference", "model")
     # our own boards may be moved and rewritten; a real one only when told
@@ -68,9 +68,9 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
          allow_motion, allow_writes, line_rate, faults, profile_path, revision):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
-    from conformance.reference_impl.faults import FaultError, check_faults
-    from fuzz.campaign import Campaign, read_finding
-    from fuzz.targets import TargetError
+    from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
+    from tetra_conformance.fuzz.campaign import Campaign, read_finding
+    from tetra_conformance.fuzz.targets import TargetError
 
     profile = open_profile(profile_path)
     revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
@@ -138,8 +138,8 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
 
 
 def _replay(recorded, inp, opener, oracle, ends, board, out):
-    from fuzz.campaign import Campaign
-    from fuzz.targets import TargetError
+    from tetra_conformance.fuzz.campaign import Campaign
+    from tetra_conformance.fuzz.targets import TargetError
 
     rule = recorded.get("rule")
     check = None

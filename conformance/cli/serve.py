@@ -15,7 +15,7 @@ import click
 
 from . import cli
 from .common import CliError, OutputPath, open_profile, profile_option, revision_option
-from conformance.reference_impl.faults import FAULTS, FaultError, check_faults
+from tetra_conformance.conformance.reference_impl.faults import FAULTS, FaultError, check_faults
 
 
 def fault_option(f):
@@ -75,7 +75,7 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
     except FaultError as exc:
         raise CliError(str(exc)) from None
     if board == "tcp":
-        from conformance.reference_impl.tcp_server import run_tcp_server
+        from tetra_conformance.conformance.reference_impl.tcp_server import run_tcp_server
         try:
             tcp_port = int(port) if port else 5100
         except ValueError:
@@ -83,7 +83,7 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
         return run_tcp_server(host, tcp_port, profile=profile, revision=revision,
                               state_dir=state_dir, faults=faults, strict=strict,
                               report_path=report_path)
-    from conformance.reference_impl.serial_server import SerialServer, make_board
+    from tetra_conformance.conformance.reference_impl.serial_server import SerialServer, make_board
     try:
         model = make_board(board, profile=profile, faults=faults, state_dir=state_dir,
                            revision=revision, now=time.monotonic())
@@ -91,7 +91,7 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
         raise CliError(str(exc)) from None
     checker = None
     if strict:
-        from conformance.clientcheck import ClientChecker
+        from tetra_conformance.conformance.clientcheck import ClientChecker
         checker = ClientChecker(board, model.grammar)
     server = SerialServer(model, line_rate=line_rate,
                           observer=checker.observe if checker else None)

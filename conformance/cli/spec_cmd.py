@@ -7,7 +7,7 @@ import click
 from rich.console import Console
 from rich.table import Table
 
-from spec import BOARDS, serial_grammar
+from tetra_conformance.spec import BOARDS, serial_grammar
 
 from . import cli
 from .common import OutputPath, grammar_errors, open_profile, profile_option, revision_option
@@ -23,7 +23,7 @@ def listing(revision, profile_path, boards):
             if b in boards:
                 out += [c.describe() for c in g.commands[b].values()]
     if "tcp" in boards:
-        from spec.tcp_module import tcp_grammar
+        from tetra_conformance.spec.tcp_module import tcp_grammar
         t = tcp_grammar(revision or profile.get("tcp", "revision", profile.revision))
         out += [c.describe() for c in t.commands.values()]
     return out
@@ -75,8 +75,8 @@ def spec(ctx, as_json, board, profile_path, revision):
 @grammar_errors
 def export(fmt, output, revision):
     """Print the protocol reference for a revision, from the grammar (default: the latest)."""
-    from spec.export import export_json, export_markdown
-    from spec.revisions import LATEST, NAMES
+    from tetra_conformance.spec.export import export_json, export_markdown
+    from tetra_conformance.spec.revisions import LATEST, NAMES
     from .common import CliError
 
     if revision and revision not in NAMES:
@@ -105,9 +105,9 @@ def diff_cmd(a, b, as_json, junit_path, fmt, approve_path, docs, revision):
 
     A and B: a revision (manual, 2024-01-25), a grammar file (`spec export --format json`), or a
     git ref of this project, optionally REF@REVISION."""
-    from spec.diff import (ApprovalError, BREAKING, CLASSES, apply_approvals, diff,
+    from tetra_conformance.spec.diff import (ApprovalError, BREAKING, CLASSES, apply_approvals, diff,
                            load_approvals, unapproved_breaks)
-    from spec.sources import SourceError, load_side
+    from tetra_conformance.spec.sources import SourceError, load_side
     from .common import CliError
 
     try:

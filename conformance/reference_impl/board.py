@@ -16,9 +16,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from spec import FramingError, StreamDecoder, serial_grammar
-from spec.framing import ETX, STX, Flag, lrc
-from spec.profile import answer_flag
+from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec.framing import ETX, STX, Flag, lrc
+from tetra_conformance.spec.profile import answer_flag
 
 from .faults import check_faults
 
@@ -30,7 +30,7 @@ class BoardModel:
 
     def __init__(self, profile=None, faults=(), state_dir: str | Path | None = None,
                  revision: str | None = None, now: float = 0.0):
-        from spec import default_profile
+        from tetra_conformance.spec import default_profile
         self._init_args = dict(profile=profile, faults=faults, state_dir=state_dir, revision=revision)
         self.profile = profile or default_profile()
         self.grammar = serial_grammar(revision or self.profile.revision, self.profile)

@@ -17,7 +17,7 @@ import tty
 
 import serial
 
-from spec.framing import BAUD, BYTE_TIME
+from tetra_conformance.spec.framing import BAUD, BYTE_TIME
 
 from .drive_board import DriveBoard
 from .power_board import PowerBoard

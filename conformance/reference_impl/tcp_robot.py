@@ -12,7 +12,7 @@ import json
 import math
 from pathlib import Path
 
-from spec.tcp_module import NAK, NAME_RE, TcpGrammar, tcp_grammar
+from tetra_conformance.spec.tcp_module import NAK, NAME_RE, TcpGrammar, tcp_grammar
 
 PENDING, ACTIVE, PREEMPTED, SUCCEEDED, ABORTED = 0, 1, 2, 3, 4
 

@@ -111,14 +111,14 @@ class TcpServer:
 
 def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faults=(),
                    strict=False, report_path=None) -> int:
-    from spec import default_profile
+    from tetra_conformance.spec import default_profile
     profile = profile or default_profile()
     tcp = profile.board("tcp")
     robot = TcpRobot(revision or tcp.get("revision", "manual"), state_dir, faults, time.monotonic(),
                      tcp.get("max_name_len", 64))
     checker = None
     if strict:
-        from conformance.clientcheck import TcpClientChecker
+        from tetra_conformance.conformance.clientcheck import TcpClientChecker
         checker = TcpClientChecker(robot.grammar)
     server = TcpServer(robot, tcp.get("max_request_len", 4096), tcp.get("idle_timeout_s", 300),
                        observer=checker.observe if checker else None)

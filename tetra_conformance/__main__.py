@@ -1,0 +1,3 @@
+from tetra_conformance.conformance.cli import run
+
+run()
