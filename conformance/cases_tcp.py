@@ -13,7 +13,7 @@ SAFE_PARAMS = {  # values that are valid and harmless on a real robot
     "ODOM": ("1",), "SPEED": ("0.5",), "OUT": ("0",) * 8, "SOUT": ("0", "0"), "MSV": ("tcmap",),
     "NAV": ("tcmap",), "LSV": ("tcloc",), "GO1": ("tcloc",), "LDL": ("tcloc",), "MDL": ("tcmap",),
     "GO2": ("0.0", "0.0", "0.0", "0.0", "0.0", "1.0"), "JOG": ("0.0", "0.0"), "MM": ("0.1", "0.0"),
-    "DOC": ("1",),
+    "DOC": ("1", "1"),
 }
 SKIP_ON_HARDWARE = {"SLAM": "starts mapping on a real robot", "KILL": "ends mapping/navigation"}
 

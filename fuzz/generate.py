@@ -207,7 +207,9 @@ class TcpGenerator:
         for f in cmd.params:
             if f.optional and rnd.random() < 0.5:
                 break
-            if f.type == "name":
+            if f.values:
+                out.append(rnd.choice(f.values)[0])
+            elif f.type == "name":
                 out.append("".join(rnd.choice(NAME_CHARS) for _ in range(rnd.randint(1, 12))))
             elif f.type == "int":
                 lo, hi = (f.lo, f.hi) if f.lo is not None else (-1000, 1000)

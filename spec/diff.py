@@ -124,6 +124,8 @@ def _fields(key, where, fa, fb, response=False):
         r1, r2 = _rng(x), _rng(y)
         if r1 != r2:
             out.append(_range_change(fid, key, where, y["name"], r1, r2, response))
+        if x.get("values") != y.get("values"):
+            out.append(_values_change(fid, key, where, y["name"], x.get("values"), y.get("values")))
         if bool(x.get("optional")) != bool(y.get("optional")):
             now_optional = bool(y.get("optional"))
             out.append(Change(f"{fid}:{'now-optional' if now_optional else 'now-required'}",
@@ -131,6 +133,18 @@ def _fields(key, where, fa, fb, response=False):
                               "field optionality changed",
                               f"'{y['name']}' is {'optional' if now_optional else 'required'} now"))
     return out
+
+
+def _values_change(fid, key, where, name, va, vb):
+    """A field whose values gained their meaning (the manual names DOC's mode, 2024-01-25 says
+    what 1 and 11 are): clients of the older revision could send nothing it defined, so naming
+    the values takes nothing from them. Dropping or changing named values breaks their users."""
+    if not va:
+        return Change(f"{fid}:values-defined", COMPAT_CLIENTS, key, "values defined",
+                      f"{where} field '{name}' now names its values: "
+                      + ", ".join(f"{v} {m}" for v, m in vb.items()))
+    return Change(f"{fid}:values-changed", BREAKING, key, "values changed",
+                  f"{where} field '{name}': {dict(va)} -> {dict(vb or {})}")
 
 
 def _range_change(fid, key, where, name, r1, r2, response):

@@ -22,6 +22,8 @@ def _field(f, encoding=True):
         bits.append(f"{f['range'][0]}..{f['range'][1]}")
     if "range_from" in f:
         bits.append(f["range_from"])
+    if f.get("values"):
+        bits.append(" or ".join(f"{v} {m}" for v, m in f["values"].items()))
     if f.get("unit"):
         bits.append(f["unit"])
     if f.get("optional"):

@@ -20,7 +20,7 @@ REVISIONS = (
     Revision("manual", "The vendor manual (TETRA-DS V control protocol, OCR in seeds/)",
              "PROTOCOL.md §1-§6 [doc]", None),
     Revision("2024-01-25", "The vendor's TCP/IP module revision of 2024-01-25: LDL, MDL, JOG, MM, "
-             "and a mode for DOC", "PROTOCOL.md §6 [rev240125]", "manual"),
+             "and what DOC's modes mean", "PROTOCOL.md §6 [rev240125]", "manual"),
 )
 
 BY_NAME = {r.name: r for r in REVISIONS}

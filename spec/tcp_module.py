@@ -34,6 +34,10 @@ class TField:
     optional: bool = False       # may be left off the end (DOC's mode, added in 2024-01-25)
     repeat: bool = False         # zero or more (MAPLIST's names)
     note: str = ""
+    values: tuple = ()           # ((value, meaning), ...) where a revision names what values mean
+
+    def allows(self, v) -> bool:
+        return not self.values or any(v == x for x, _ in self.values)
 
     def describe(self):
         out = {"name": self.name, "type": self.type}
@@ -46,6 +50,8 @@ class TField:
             out["optional"] = True
         if self.repeat:
             out["repeat"] = True
+        if self.values:
+            out["values"] = {str(v): meaning for v, meaning in self.values}
         return out
 
 
@@ -110,7 +116,9 @@ POSE6 = (F("pos_x", "m"), F("pos_y", "m"), F("quat_x"), F("quat_y"), F("quat_z")
 STATUS5 = (I("battery", 0, 100, unit="%"), I("emg", 0, 1), I("bumper", 0, 255),
            I("charging", 0, 12, note="1 driving, 3 on the charging station, 11/12 conveyor station"),
            I("running", 0, 9, note="GoalStatus: 0 PENDING .. 9 LOST"))
-GOAL7 = tuple(TField(f"goal_{f.name}", "float", f.unit) for f in POSE7)
+# GO1 answers the goal as x, y and the quaternion: 6 values, LEN 7 (§6; the manual's response
+# chart lists goal_positionX/Y and goal_quarterX/Y/Z/W, no z)
+GOAL6 = tuple(TField(f"goal_{f.name}", "float", f.unit) for f in POSE6)
 BOTH = ALL_REVISIONS
 NEW = (REV_240125,)
 
@@ -124,20 +132,20 @@ COMMANDS = (
     TcpCommand("DATA", 1, "Pose and status", "doc", data=POSE6 + STATUS5),
     TcpCommand("GPIO", 1, "GPIO inputs and outputs", "doc, ex",
                data=tuple(I(f"in{i}", 0, 1) for i in range(8)) + tuple(I(f"out{i}", 0, 1) for i in range(8))),
-    # The manual's DOC takes a marker ID; 2024-01-25 adds the mode (1 charging, 11 conveyor).
-    TcpCommand("DOC", 2, "Docking", "doc", params=(I("marker_id", 0, 999),), answers="none",
-               revisions=(MANUAL,), motion=True),
+    # The manual's request chart already has DOC's mode (`DS,4,2,DOC,MarkerID,Mode,XX`) but not
+    # what its values mean; 2024-01-25 names them (1 charging station, 11 conveyor/work station).
+    TcpCommand("DOC", 2, "Docking", "doc", params=(I("marker_id", 0, 999), I("mode")),
+               answers="none", revisions=(MANUAL,), motion=True),
     TcpCommand("DOC", 2, "Docking", "doc, rev240125", answers="none", revisions=NEW, motion=True,
                params=(I("marker_id", 0, 999),
-                       I("mode", optional=True, note="1 charging station, 11 conveyor/work station",
-                         lo=1, hi=11))),
+                       I("mode", values=((1, "charging station"), (11, "conveyor/work station"))))),
     TcpCommand("SLAM", 2, "Start mapping", "doc", answers="none", changes_state=True),
     TcpCommand("MSV", 2, "Save map", "doc", params=(N("map"),), answers="none", changes_state=True),
     TcpCommand("KILL", 2, "End mapping / navigation", "doc, host", answers="kill-text",
                changes_state=True),
     TcpCommand("NAV", 2, "Start navigation on a map", "doc", params=(N("map"),), changes_state=True),
     TcpCommand("GO2", 2, "Go to coordinates", "doc", params=POSE6[:2] + POSE6[2:], motion=True),
-    TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL7, motion=True),
+    TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL6, motion=True),
     TcpCommand("GOCXL", 2, "Cancel the move", "doc"),
     TcpCommand("LSV", 2, "Save current pose as a location", "doc", params=(N("location"),),
                changes_state=True,
@@ -238,6 +246,9 @@ class TcpGrammar:
             v = float(text)
         if f.lo is not None and not f.lo <= v <= f.hi:
             errors.append(f"{where} '{f.name}': {v} is outside {f.lo}..{f.hi}")
+        if not f.allows(v):
+            errors.append(f"{where} '{f.name}': {v} is not one of "
+                          f"{', '.join(f'{x} ({m})' for x, m in f.values)}")
         return v
 
     def _fields(self, spec, texts, where, response, errors):

@@ -30,7 +30,7 @@ def test_manual_to_2024_01_25_is_exactly_the_additions_of_section_6():
     assert r.returncode == 0, r.stderr
     changes = json.loads(r.stdout)["changes"]
     assert {c["id"] for c in changes} == {"tcp.LDL:added", "tcp.MDL:added", "tcp.JOG:added", "tcp.MM:added",
-                                          "tcp.DOC.request.mode:optional-field-added"}
+                                          "tcp.DOC.request.mode:values-defined"}
     assert {c["class"] for c in changes} == {COMPAT_CLIENTS}
     back = cli("spec", "diff", "2024-01-25", "manual", "--format", "github")
     assert back.returncode == 1 and back.stdout.count("::error") == 5

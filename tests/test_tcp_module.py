@@ -160,7 +160,9 @@ def _values(spec):
         if f.repeat:
             return st.lists(st.text(NAME_CHARS[:-1], min_size=1, max_size=12), max_size=4).map(
                 lambda names, head=tuple(out): head + tuple(names))
-        if f.type == "name":
+        if f.values:
+            out.append(st.sampled_from([v for v, _ in f.values]))
+        elif f.type == "name":
             out.append(st.text(NAME_CHARS, min_size=1, max_size=20))
         elif f.type == "int":
             out.append(st.integers(int(f.lo if f.lo is not None else -1000),
@@ -297,3 +299,35 @@ def test_tcp_fault_misbehaves_and_only_then(fault):
         finally:
             c.close()
             stop()
+
+
+# The manual's charts (docs/manual-ocr.txt, "2-1 Request Chart" and "2-2 Response Chart"): the
+# LEN of each request and of each answer. The grammar is checked against the source here, so a
+# field the grammar invents (GO1's goal_pos_z once) fails.
+REQUEST_CHART_LEN = {"ODOM": 3, "AMCL": 2, "STATUS": 2, "MAPLIST": 2, "LOCLIST": 2, "DATA": 2, "DOC": 4,
+                     "SLAM": 2, "MSV": 3, "KILL": 2, "NAV": 3, "GO2": 8, "GO1": 3, "GOCXL": 2, "LSV": 3,
+                     "SPEED": 3, "OUT": 10, "SOUT": 4, "GPIO": 2}
+RESPONSE_CHART_LEN = {("ODOM", "1"): 8, ("ODOM", "2"): 3, "AMCL": 7, "STATUS": 6, "DATA": 12, "NAV": 1,
+                      "GO2": 1, "GO1": 7, "GOCXL": 1, "LSV": 2, "SPEED": 2, "OUT": 1, "GPIO": 17}
+
+
+@pytest.mark.parametrize("revision", ["manual", REV_240125])
+def test_every_request_and_response_has_the_field_count_of_the_manuals_charts(revision):
+    g = tcp_grammar(revision)
+    for code, want in REQUEST_CHART_LEN.items():
+        assert 2 + len(g.lookup(code).params) == want, code
+    for key, want in RESPONSE_CHART_LEN.items():
+        code, param = key if isinstance(key, tuple) else (key, None)
+        cmd = g.lookup(code)
+        assert cmd.answers == "framed", code
+        assert 1 + len(cmd.data_for([param] if param else [])) == want, key
+    assert [f.name for f in g.lookup("GO1").data] == ["goal_pos_x", "goal_pos_y", "goal_quat_x",
+                                                      "goal_quat_y", "goal_quat_z", "goal_quat_w"]
+
+
+def test_the_reference_answers_go1_with_six_values(module):
+    c = module()
+    assert c.ask("DS,3,2,LSV,dock,XX") == b"DS,2,LSV,dock,XX"
+    answer = c.ask("DS,3,2,GO1,dock,XX")
+    d = tcp_grammar(REV_240125).decode(answer)
+    assert answer.startswith(b"DS,7,GO1,") and len(d.values) == 6 and not d.errors, answer

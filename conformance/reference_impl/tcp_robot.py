@@ -199,7 +199,7 @@ class TcpRobot:
         return tuple(self.gpio_in) + tuple(self.gpio_out)
 
     def cmd_DOC(self, f, v):
-        mode = f.get("mode", 1)
+        mode = f["mode"]
         self.goal = (0.0, 0.0, 0.0)
         self.running = ACTIVE
         self.charging = 3 if mode == 1 else 11
@@ -233,7 +233,7 @@ class TcpRobot:
         if loc is None:
             raise NameError_(f"no location called {f['location']!r}")
         self._goto(loc["x"], loc["y"], loc["yaw"])
-        return (loc["x"], loc["y"], 0.0, 0.0, 0.0, math.sin(loc["yaw"] / 2), math.cos(loc["yaw"] / 2))
+        return (loc["x"], loc["y"], 0.0, 0.0, math.sin(loc["yaw"] / 2), math.cos(loc["yaw"] / 2))
 
     def cmd_GOCXL(self, f, v):
         if self.goal is not None:
