@@ -70,7 +70,19 @@ class Profile:
     def timeout_s(self, board: str) -> float:
         return self.get(board, "response_timeout_ms", 100) / 1000.0
 
+    def tcp_silent(self) -> frozenset:
+        """TCP commands this module does not answer (`[tcp] silent`): its declared deviations."""
+        return frozenset(self.get("tcp", "silent", ()))
+
     def _validate(self):
+        tcp = self.board("tcp")
+        if tcp.get("unknown_command", "NAK") not in ("NAK", "silence"):
+            raise ProfileError(f"{self.source}: [tcp] unknown_command = {tcp['unknown_command']!r}: "
+                               f"expected NAK or silence")
+        silent = tcp.get("silent", [])
+        if not isinstance(silent, list) or not all(isinstance(c, str) for c in silent):
+            raise ProfileError(f"{self.source}: [tcp] silent = {silent!r}: expected a list of "
+                               f"command names, e.g. [\"NAV\"]")
         for board in ("power", "drive"):
             sec = self.board(board)
             for key in ("unframeable", "bad_lrc", "unknown_command"):

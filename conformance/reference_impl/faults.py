@@ -24,7 +24,8 @@ FAULTS = (
           "values out of range are accepted with 0x30 instead of refused with 0x32"),
     Fault("malformed-0x30", SERIAL,
           "malformed frames (bad LRC, bad field syntax, unknown command) are answered 0x30, not 0x31"),
-    Fault("unknown-silent", SERIAL, "unknown commands get no answer instead of 0x31"),
+    Fault("unknown-silent", SERIAL + ("tcp",),
+          "unknown commands get no answer instead of 0x31 (TCP: instead of NAK)"),
     Fault("late-answer", SERIAL, "every answer comes 50 ms after the profile's response timeout"),
     Fault("split-answer", SERIAL + ("tcp",),
           "answers are written in three pieces with 80 ms gaps (longer than the inter-byte timeout)"),
@@ -40,6 +41,21 @@ FAULTS = (
     Fault("one-read-one-request", ("tcp",),
           "the server handles each TCP read as one request: split or batched requests break"),
     Fault("long-field-crash", ("tcp",), "a field longer than 32 characters closes the connection"),
+    # the hazards of a server built the way the vendor built its own (PROTOCOL.md §8)
+    Fault("token-table-16", ("tcp",),
+          "requests go into a table of 16 tokens of 16 bytes: a token is cut to 15 characters (a "
+          "long name is saved and answered cut) and a request of more than 16 tokens kills its "
+          "connection's handler"),
+    Fault("lenient-len", ("tcp",), "LEN is never checked: a request with a wrong LEN is answered as if right"),
+    Fault("accept-sleep", ("tcp",),
+          "the accept loop sleeps a second per connection: a new connection waits past the timeout"),
+    Fault("leak-connections", ("tcp",),
+          "client sockets are never closed: after 1000 connections no new one is served"),
+    Fault("null-param-crash", ("tcp",),
+          "a request with too few parameters (a NULL read) kills the server process"),
+    Fault("overflow-4096", ("tcp",), "a request of more than 4096 bytes kills the server process"),
+    Fault("odom-variants-swapped", ("tcp",),
+          "ODOM,1 is answered with the velocities and ODOM,2 with the odometry"),
 )
 BY_NAME = {f.name: f for f in FAULTS}
 

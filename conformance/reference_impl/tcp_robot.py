@@ -21,6 +21,14 @@ class NameError_(ValueError):
     pass
 
 
+def _len_made_right(message: bytes) -> bytes:
+    """The `lenient-len` fault: the vendor's server never reads LEN, so any LEN passes."""
+    parts = message.split(b",")
+    if len(parts) >= 4 and parts[0].strip() == b"DS":
+        parts[1] = str(len(parts) - 3).encode()
+    return b",".join(parts)
+
+
 class TcpRobot:
     def __init__(self, revision="manual", state_dir=None, faults=(), now=0.0, max_name_len=64):
         self.grammar: TcpGrammar = tcp_grammar(revision)
@@ -90,9 +98,13 @@ class TcpRobot:
 
     def handle(self, message: bytes, now: float) -> bytes | None:
         self.advance(now)
+        if "lenient-len" in self.faults:
+            message = _len_made_right(message)
         d = self.grammar.decode(message)
         if d.kind == "invalid":
             return None if "no-nak" in self.faults else NAK
+        if "unknown-silent" in self.faults and d.command not in self.grammar.commands:
+            return None
         if d.kind != "request" or d.errors:
             self.rejections.append(f"{message[:80]!r}: {'; '.join(d.errors) or 'not a request'}")
             return None if "no-nak" in self.faults else NAK
@@ -107,7 +119,10 @@ class TcpRobot:
         self.answered += 1
         if "drop-answer" in self.faults and self.answered % 3 == 0:
             return None
-        out = self.grammar.encode_response(d.command, data or (), list(d.values))
+        params = list(d.values)
+        if "odom-variants-swapped" in self.faults and d.command == "ODOM":
+            params = [3 - d.values[0]]
+        out = self.grammar.encode_response(d.command, data or (), params)
         if "len-off-by-one" in self.faults and out.startswith(b"DS,"):
             parts = out.split(b",")
             parts[1] = str(int(parts[1]) + 1).encode()
@@ -176,7 +191,7 @@ class TcpRobot:
         return (self.battery, self.emg, self.bumper, self.charging, self.running)
 
     def cmd_ODOM(self, f, v):
-        if f["what"] == 2:
+        if (f["what"] == 2) != ("odom-variants-swapped" in self.faults):
             return (self.linear, self.angular)
         return (self.x, self.y, 0.0) + self.quat()
 

@@ -1,13 +1,18 @@
 """asyncio server for the reference TCP/IP module: many clients, one robot (tcp_robot.py).
 
 A request ends at its ',XX': one read may hold part of a request or several, and both work.
+A request that never ends (a wrong end marker) is closed out and answered NAK, as the vendor's
+server does (§8): at once when its LEN says the end marker's place holds something else, else
+after `partial_timeout` of quiet (longer than a client's pause inside one request).
 Safety: a request longer than `max_request_len`, or a client silent for `idle_timeout` seconds,
 is dropped without harming the others. Faults that are about the transport (split answers, one
-read taken as one request, a crash on a long field) live here; the rest live in the robot.
+read taken as one request, the vendor's 16-token table, its accept loop, crashes) live here;
+the rest live in the robot.
 """
 from __future__ import annotations
 
 import asyncio
+import os
 import signal
 import sys
 import time
@@ -15,19 +20,28 @@ import time
 from .tcp_robot import TcpRobot
 
 TERMINATOR = b",XX"
+VENDOR_TOKENS, VENDOR_TOKEN_LEN = 16, 15  # the vendor's table: 16 tokens of 16 bytes (§8)
+LEAK_LIMIT = 1000    # connections a server that never closes a socket survives (its fd limit)
+VENDOR_READ = 4096   # the vendor's read buffer
 
 
 class TcpServer:
     def __init__(self, robot: TcpRobot, max_request_len=4096, idle_timeout=300.0,
-                 clock=time.monotonic, observer=None):
+                 clock=time.monotonic, observer=None, partial_timeout=0.5, on_crash=None):
         self.robot = robot
         self.max_request_len = max_request_len
         self.idle_timeout = idle_timeout
+        self.partial_timeout = partial_timeout
         self.clock = clock
         self.observer = observer
         self.faults = robot.faults
         self.clients = 0
+        self.accepted = 0
+        self.dead = False
+        self._on_crash = on_crash   # what "the process dies" means here (serve: it exits)
         self._writers: set = set()
+        self._leaked: list = []
+        self._accept_lock = None
         self.server = None
 
     async def start(self, host="127.0.0.1", port=5100):
@@ -36,21 +50,40 @@ class TcpServer:
         return sock[0], sock[1]
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter):
+        if "accept-sleep" in self.faults:  # the vendor's accept loop sleeps a second each time
+            self._accept_lock = self._accept_lock or asyncio.Lock()
+            async with self._accept_lock:
+                await asyncio.sleep(1.0)
+        self.accepted += 1
+        if "leak-connections" in self.faults and self.accepted > LEAK_LIMIT:
+            # out of file descriptors: the kernel completed the handshake, nobody reads
+            self._leaked.append(writer)
+            return
         self.clients += 1
         self._writers.add(writer)
         peer = writer.get_extra_info("peername")
         buf = b""
         try:
-            while True:
+            while not self.dead:
+                waiting = bool(buf.strip(b" \r\n\t"))
                 try:
-                    data = await asyncio.wait_for(reader.read(4096), self.idle_timeout)
+                    data = await asyncio.wait_for(reader.read(4096),
+                                                  self.partial_timeout if waiting else self.idle_timeout)
                 except asyncio.TimeoutError:
+                    if waiting:  # a request that never ended: closed out, NAK (§8)
+                        if not await self._handle(writer, peer, buf):
+                            return
+                        buf = b""
+                        continue
                     self._log(f"{peer}: silent for {self.idle_timeout:g} s, dropped")
                     return
                 if not data:
                     return
                 if self.observer:
                     self.observer(self.clock(), "rx", data, peer)
+                if "overflow-4096" in self.faults and len(buf) + len(data) > VENDOR_READ:
+                    self._crash(f"{peer}: {len(buf) + len(data)} bytes overflow the 4096-byte buffer")
+                    return
                 if "one-read-one-request" in self.faults:
                     messages, buf = [data], b""
                 else:
@@ -62,25 +95,65 @@ class TcpServer:
                             break
                         messages.append(buf[:end + 3])
                         buf = buf[end + 3:]
+                    if self.robot.grammar.unterminated(buf):
+                        messages.append(buf)  # its end marker is wrong: NAK now (§8)
+                        buf = b""
                     if len(buf) > self.max_request_len:
                         self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
                         return
                 for msg in messages:
-                    msg = msg.strip(b" \r\n\t")
-                    if "long-field-crash" in self.faults and any(len(f) > 32 for f in msg.split(b",")):
+                    if not await self._handle(writer, peer, msg):
                         return
-                    answer = self.robot.handle(msg, self.clock())
-                    for r in self.robot.rejections:
-                        self._log(f"{peer}: rejected {r}")
-                    self.robot.rejections.clear()
-                    if answer is not None:
-                        await self._write(writer, answer, peer)
         except (ConnectionError, asyncio.IncompleteReadError):
             return
         finally:
             self.clients -= 1
             self._writers.discard(writer)
-            writer.close()
+            if "leak-connections" in self.faults:
+                self._leaked.append(writer)  # never closed: the descriptor stays taken
+            else:
+                writer.close()
+
+    async def _handle(self, writer, peer, msg) -> bool:
+        """Answer one request; False when the connection (or the server) is gone."""
+        msg = msg.strip(b" \r\n\t")
+        if "long-field-crash" in self.faults and any(len(f) > 32 for f in msg.split(b",")):
+            return False
+        if "token-table-16" in self.faults:
+            tokens = msg.split(b",")
+            if len(tokens) > VENDOR_TOKENS:  # written past the table: the handler dies
+                self._log(f"{peer}: {len(tokens)} tokens overrun the 16-token table")
+                return False
+            msg = b",".join(t[:VENDOR_TOKEN_LEN] for t in tokens)  # each slot keeps 15 characters
+        if "null-param-crash" in self.faults and self._too_few_params(msg):
+            self._crash(f"{peer}: {msg[:60]!r} has too few parameters: NULL read")
+            return False
+        answer = self.robot.handle(msg, self.clock())
+        for r in self.robot.rejections:
+            self._log(f"{peer}: rejected {r}")
+        self.robot.rejections.clear()
+        if answer is not None:
+            await self._write(writer, answer, peer)
+        return True
+
+    def _too_few_params(self, msg) -> bool:
+        parts = msg.decode("latin-1").split(",")
+        if len(parts) < 4 or parts[0] != "DS":
+            return False
+        cmd = self.robot.grammar.commands.get(parts[3])
+        if cmd is None:
+            return False
+        required = sum(1 for f in cmd.params if not f.optional and not f.repeat)
+        return len(parts) - 5 < required
+
+    def _crash(self, why):
+        """The server process dies: every connection and the listening socket go at once."""
+        self._log(f"crash (fault): {why}")
+        self.dead = True
+        self.close()
+        self.drop_clients()
+        if self._on_crash:
+            self._on_crash()
 
     async def _write(self, writer, answer, peer):
         if self.observer:
@@ -105,8 +178,9 @@ class TcpServer:
 
     def drop_clients(self):
         """Close every client connection: their handlers see the end and return."""
-        for w in list(self._writers):
+        for w in list(self._writers) + self._leaked:
             w.close()
+        self._leaked.clear()
 
 
 def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faults=(),
@@ -121,7 +195,9 @@ def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faul
         from tetra_conformance.conformance.clientcheck import TcpClientChecker
         checker = TcpClientChecker(robot.grammar)
     server = TcpServer(robot, tcp.get("max_request_len", 4096), tcp.get("idle_timeout_s", 300),
-                       observer=checker.observe if checker else None)
+                       observer=checker.observe if checker else None,
+                       partial_timeout=tcp.get("partial_request_ms", 500) / 1000,
+                       on_crash=lambda: os._exit(139))  # as a segfault ends the vendor's server
 
     async def main():
         try:
