@@ -1,13 +1,19 @@
-"""TCP/IP module cases (§6): generated per command of the revision, plus the LEN rule, the float
-format, NAK, split and batched requests, and the safety of names."""
+"""TCP/IP module cases (§6, §8): generated per command of the revision, plus the LEN rule, the
+float format, NAK, split and batched requests, the safety of names, and the hazards of a server
+built the way the vendor built its own (§8: a 16-token table of 16-byte tokens, one read taken
+as one request, LEN never read, an accept loop that sleeps and leaks sockets, a NULL read on a
+short request). After every case the module must still answer, on the same connection and on a
+new one: a case after which it does not fails, whatever it saw before."""
 from __future__ import annotations
 
+import socket
 import time
 
 from tetra_conformance.spec import ALL_REVISIONS
-from tetra_conformance.spec.tcp_module import KILL_TEXT, NAK
+from tetra_conformance.spec.tcp_module import COMMANDS, KILL_TEXT, NAK
 
-from .case import Case, CaseSkipped, case_id, check
+from .case import Case, CaseFailed, CaseSkipped, case_id, check
+from .links import LinkError, TcpLink
 
 SAFE_PARAMS = {  # values that are valid and harmless on a real robot
     "ODOM": ("1",), "SPEED": ("0.5",), "OUT": ("0",) * 8, "SOUT": ("0", "0"), "MSV": ("tcmap",),
@@ -16,6 +22,8 @@ SAFE_PARAMS = {  # values that are valid and harmless on a real robot
     "DOC": ("1", "1"),
 }
 SKIP_ON_HARDWARE = {"SLAM": "starts mapping on a real robot", "KILL": "ends mapping/navigation"}
+PROBE = b"DS,2,1,STATUS,XX"
+CHURN = 1200   # connections opened and closed one after another (the vendor's dies near 1000)
 
 
 class TcpContext:
@@ -26,13 +34,25 @@ class TcpContext:
         self.reference = reference
         self.no_motion = no_motion
         self.timeout = profile.get("tcp", "request_timeout_ms", 1000) / 1000
+        self.silent = profile.tcp_silent()
+        self.unknown = profile.get("tcp", "unknown_command", "NAK")
+        self.unreachable = None   # why the module is gone, once it is
+        self.probe_new = True     # liveness also tries a new connection
 
     def ask(self, text, expect_answer=True, frames=1, drain=True):
-        ex = self.link.exchange(text.encode() if isinstance(text, str) else text,
-                                self.timeout if expect_answer else 0.3, frames=frames, drain=drain)
-        return ex
+        self._reachable()
+        data = text.encode() if isinstance(text, str) else text
+        try:
+            return self.link.exchange(data, self.timeout if expect_answer else 0.3, frames=frames,
+                                      drain=drain)
+        except OSError as exc:
+            raise CaseFailed(f"the connection broke while sending: {exc.strerror or exc}") from None
 
-    def judge(self, ex, code):
+    def _reachable(self):
+        if self.unreachable:
+            raise CaseFailed(f"the module is unreachable ({self.unreachable})")
+
+    def judge(self, ex, code, params=None):
         check(ex.received, f"{code}: no answer within {self.timeout * 1e3:.0f} ms")
         check(ex.max_gap <= 0.05, f"{code}: the answer came in pieces {ex.max_gap * 1e3:.0f} ms apart")
         msgs = self.grammar.split(ex.received)
@@ -41,9 +61,99 @@ class TcpContext:
         check(d.kind == "response" and d.command == code,
               f"{code}: expected a {code} response, got {msgs[0][:80]!r}")
         check(not d.errors, f"{code}: {msgs[0][:80]!r}: " + "; ".join(d.errors))
+        cmd = self.grammar.lookup(code)
+        if params is not None and cmd.data_by_param:
+            want = cmd.data_for(list(params))
+            check(len(d.values) == len(want),
+                  f"{code},{','.join(map(str, params))}: answered {len(d.values)} value(s), the "
+                  f"variant for this parameter has {len(want)} ({', '.join(f.name for f in want)})")
         return d
 
+    def expect_nak(self, text, what):
+        ex = self.ask(text)
+        check(ex.received.strip() == NAK, f"{what}: expected NAK, got {ex.received[:80]!r}"
+              if ex.received else f"{what}: expected NAK, got no answer within "
+                                  f"{self.timeout * 1e3:.0f} ms")
+        return ex
+
+    def expect_unknown(self, text, what):
+        """An unknown command: NAK or silence, as the profile says (`[tcp] unknown_command`)."""
+        if self.unknown == "silence":
+            ex = self.ask(text, expect_answer=False)
+            check(not ex.received, f"{what}: expected no answer (profile), got {ex.received[:80]!r}")
+            return "no answer, as the profile says"
+        self.expect_nak(text, what)
+        return "NAK"
+
+    # --- is the module still there? ------------------------------------------------------------
+
+    def new_link(self):
+        return TcpLink(*self.link.addr)
+
+    def liveness(self, may_drop=False):
+        """A probe on this connection and on a new one. -> what is wrong, or None. A module that
+        does not answer a new connection is gone: later cases say so instead of timing out."""
+        if self.unreachable:
+            return None
+        same = None
+        try:
+            ex = self.link.exchange(PROBE, self.timeout)
+            if not self.grammar.split(ex.received):
+                same = (f"no answer to STATUS on the same connection within "
+                        f"{self.timeout * 1e3:.0f} ms" + (f" (got {ex.received[:40]!r})" if ex.received else ""))
+        except OSError as exc:
+            same = f"the connection broke ({exc.strerror or exc})"
+        fresh = self._probe_new() if self.probe_new else None
+        if fresh and not same:
+            # alive on this connection, not for a new client: said once (an accept loop that
+            # stalls would make every later probe wait out its timeout)
+            self.probe_new = False
+            return (f"the module does not answer a new connection after this request: {fresh} "
+                    f"(later cases probe the open connection only)")
+        if fresh:
+            self.unreachable = f"stopped answering: {fresh}"
+            try:
+                self.link.reconnect()   # the next case may find it back
+                self.unreachable = None if self._probe_link() else self.unreachable
+            except OSError:
+                pass
+            return f"the server stopped answering after this request: {same}; {fresh}"
+        if same:
+            try:
+                self.link.reconnect()
+            except OSError:
+                pass
+            if not may_drop:
+                return (f"the module stopped answering on this connection after this request: "
+                        f"{same} (a new connection is answered)")
+        return None
+
+    def _probe_link(self):
+        try:
+            return bool(self.grammar.split(self.link.exchange(PROBE, self.timeout).received))
+        except OSError:
+            return False
+
+    def _probe_new(self):
+        t0 = time.monotonic()   # a new client's wait counts from its connect
+        try:
+            link = self.new_link()
+        except LinkError as exc:
+            return f"a new connection is refused ({exc})"
+        try:
+            ex = link.exchange(PROBE, max(0.0, t0 + self.timeout - time.monotonic()))
+            if not self.grammar.split(ex.received):
+                return (f"a new connection gets no answer to STATUS within {self.timeout * 1e3:.0f} ms "
+                        f"of connecting")
+        except OSError as exc:
+            return f"a new connection broke ({exc.strerror or exc})"
+        finally:
+            link.close()
+        return None
+
     def stop_motion(self):
+        if self.unreachable:
+            return
         for text in ("DS,2,2,GOCXL,XX",):
             try:
                 self.link.exchange(text.encode(), 0.3)
@@ -51,13 +161,32 @@ class TcpContext:
                 pass
 
 
+def _with_liveness(fn, may_drop=False):
+    def run(ctx):
+        try:
+            detail = fn(ctx)
+        except CaseFailed as exc:
+            dead = ctx.liveness(may_drop)
+            raise CaseFailed(f"{dead}; before that: {exc}" if dead else str(exc)) from None
+        except CaseSkipped:
+            raise
+        dead = ctx.liveness(may_drop)
+        check(dead is None, dead or "")
+        return detail
+    return run
+
+
 def tcp_cases(grammar, profile) -> list[Case]:
     out = []
 
-    def add(id_, title, section, fn, level="MUST", motion=False, command=None, revisions=None):
+    def add(id_, title, section, fn, level="MUST", motion=False, command=None, revisions=None,
+            may_drop=False, live=True):
+        """live: the case expects silence, an error or NAK, or may hurt a server: the module
+        must answer afterwards (a case that judges an answer has seen it alive already)."""
         revisions = tuple(revisions or ALL_REVISIONS)
         out.append(Case(case_id(f"TCP-{id_}", revisions), title + (" [moves the robot]" if motion else ""),
-                        section, level, "tcp", fn, motion=motion, command=command, revisions=revisions))
+                        section, level, "tcp", _with_liveness(fn, may_drop) if live else fn,
+                        motion=motion, command=command, revisions=revisions))
 
     for cmd in grammar.commands.values():
         params = SAFE_PARAMS.get(cmd.code, ())
@@ -75,14 +204,16 @@ def tcp_cases(grammar, profile) -> list[Case]:
                 check(ex.received == KILL_TEXT.encode(),
                       f"KILL: expected the unframed text {KILL_TEXT!r}, got {ex.received[:80]!r}")
                 return "the unframed KILL text"
-            if cmd.answers == "none":
+            if cmd.answers == "none" or cmd.code in ctx.silent:
                 ex = ctx.ask(req, expect_answer=False)
-                check(not ex.received, f"{cmd.code} answers nothing (§6), got {ex.received[:80]!r}")
-                return "no answer, as declared"
-            d = ctx.judge(ctx.ask(req), cmd.code)
+                why = "§6" if cmd.answers == "none" else "the profile's [tcp] silent"
+                check(not ex.received, f"{cmd.code} answers nothing ({why}), got {ex.received[:80]!r}")
+                return "no answer, as declared" + ("" if cmd.answers == "none" else " by the profile")
+            d = ctx.judge(ctx.ask(req), cmd.code, params)
             return f"{d.command} {d.fields}"
         add(f"{cmd.code}-001", f"{cmd.code}: a valid request gets the declared answer", "§6", valid,
-            motion=cmd.motion, command=cmd.code, revisions=cmd.revisions)
+            motion=cmd.motion, command=cmd.code, revisions=cmd.revisions,
+            live=cmd.answers != "framed" or cmd.code in profile.tcp_silent())
 
         if cmd.params:
             def bad_len(ctx, cmd=cmd, params=params):
@@ -95,19 +226,136 @@ def tcp_cases(grammar, profile) -> list[Case]:
             add(f"{cmd.code}-002", f"{cmd.code}: a request whose LEN is wrong gets NAK", "§6", bad_len,
                 command=cmd.code, revisions=cmd.revisions)
 
+            def too_few(ctx, cmd=cmd, params=params):
+                short = list(params[:-1])   # one parameter short, LEN counting what is there
+                req = ",".join(["DS", str(2 + len(short)), str(cmd.mod), cmd.code, *short, "XX"])
+                ctx.expect_nak(req, f"{cmd.code} with {len(short)} of {len(cmd.params)} parameter(s)")
+                return "NAK, and the module answers on"
+            add(f"{cmd.code}-003", f"{cmd.code}: a request with too few parameters gets NAK, and the "
+                f"module lives on", "§6, §8", too_few, command=cmd.code, revisions=cmd.revisions)
+
+    for cmd in COMMANDS:  # commands of another revision are unknown here: never a crash
+        if cmd.code in grammar.commands:
+            continue
+        others = tuple(r for r in ALL_REVISIONS if r not in cmd.revisions)
+
+        def lacking(ctx, cmd=cmd):
+            req = ",".join(["DS", str(2 + len(SAFE_PARAMS.get(cmd.code, ()))), str(cmd.mod), cmd.code,
+                            *SAFE_PARAMS.get(cmd.code, ()), "XX"])
+            return ctx.expect_unknown(req, f"{cmd.code} (not in revision {ctx.grammar.revision})")
+        add(f"{cmd.code}-UNK", f"{cmd.code}: a command this revision lacks is an unknown command "
+            f"(NAK or silence per the profile), never a crash", "§6, §7", lacking, command=cmd.code,
+            revisions=others)
+
     def status_len_and_floats(ctx):
         for code, req in (("STATUS", "DS,2,1,STATUS,XX"), ("AMCL", "DS,2,1,AMCL,XX"),
                           ("SPEED", "DS,3,2,SPEED,0.5,XX"), ("DATA", "DS,2,1,DATA,XX")):
             d = ctx.judge(ctx.ask(req), code)  # judge checks LEN and three-decimal floats
         return "LEN matches the fields; floats have three decimals"
-    add("LEN-001", "responses carry the right LEN and three-decimal floats", "§6", status_len_and_floats)
+    add("LEN-001", "responses carry the right LEN and three-decimal floats", "§6", status_len_and_floats, live=False)
 
     def nak(ctx):
-        ex = ctx.ask("XS,2,1,STATUS,XX")
-        check(ex.received.strip() == NAK, f"wrong start marker: expected NAK, got {ex.received[:80]!r}")
-        ex = ctx.ask("DS,2,1,STATUS,YY,XX")
+        ctx.expect_nak("XS,2,1,STATUS,XX", "wrong start marker")
         return "NAK for a wrong start marker"
     add("NAK-001", "a request with a wrong start marker gets NAK", "§6", nak)
+
+    def nak_end(ctx):
+        ctx.expect_nak("DS,2,1,STATUS,YY", "wrong end marker (DS,2,1,STATUS,YY)")
+        return "NAK for a wrong end marker, not a request held open"
+    add("NAK-002", "a request with a wrong end marker gets NAK, it is not held open", "§8", nak_end)
+
+    def nak_unended(ctx):
+        ctx.expect_nak("DS,2,1,STATUS,", "a request that never ends (no end marker)")
+        return "NAK for a request that never ends"
+    add("NAK-003", "a request that never ends is closed out with NAK within the timeout", "§8",
+        nak_unended, level="SHOULD")
+
+    def len_rule(deltas, what):
+        def run(ctx):
+            for n in deltas:
+                ctx.expect_nak(f"DS,{n},1,STATUS,XX", f"STATUS with LEN {n} ({what})")
+            return f"NAK for LEN {', '.join(map(str, deltas))}"
+        return run
+    add("LEN-002", "a LEN larger than the fields gets NAK", "§6", len_rule((3, 7), "too large"))
+    add("LEN-003", "a LEN smaller than the fields gets NAK", "§6", len_rule((1, 0), "too small"))
+    add("LEN-004", "a negative or huge LEN gets NAK", "§6", len_rule((-2, 99999), "out of range"))
+
+    def unknown(ctx):
+        for req in ("DS,2,1,FOO,XX", "DS,2,2,ZZTOP,XX"):
+            got = ctx.expect_unknown(req, f"unknown command {req}")
+        return got
+    add("UNK-001", "an unknown command gets NAK or silence, as the profile says, never a crash",
+        "§6, §7", unknown)
+
+    def odom_variants(ctx):
+        for p in ("1", "2"):
+            ctx.judge(ctx.ask(f"DS,3,1,ODOM,{p},XX"), "ODOM", (p,))
+        return "ODOM,1 answers the odometry, ODOM,2 the velocities"
+    add("ODOM-VAR", "ODOM answers the variant its parameter asks for", "§6", odom_variants,
+        command="ODOM", live=False)
+
+    def many_tokens(ctx):
+        zeros = ",".join(["0"] * 16)   # OUT with 16 outputs: 20 tokens
+        ctx.expect_nak(f"DS,18,2,OUT,{zeros},XX", "OUT with 16 values (20 tokens)")
+        return "NAK for a request of 20 tokens"
+    add("TOK-001", "a request of more than 16 tokens gets NAK, and the module lives on", "§8",
+        many_tokens)
+
+    def long_token(ctx):
+        name = "tcloc_abcdefghijkl"   # 18 characters: past the vendor's 15-character slots
+        ex = ctx.ask(f"DS,3,2,LSV,{name},XX")
+        if ex.received.strip() == NAK:
+            return f"a {len(name)}-character name is refused with NAK"
+        d = ctx.judge(ex, "LSV")
+        check(d.fields.get("location") == name,
+              f"LSV {name}: answered {d.fields.get('location')!r}: the name came back cut")
+        d = ctx.judge(ctx.ask("DS,2,1,LOCLIST,XX"), "LOCLIST")
+        names = d.fields.get("locations", [])
+        check(name in names, f"LOCLIST lists {names} after LSV {name}: the saved name is not intact")
+        if "LDL" in ctx.grammar.commands:
+            ctx.ask(f"DS,3,2,LDL,{name},XX")
+        return f"a {len(name)}-character name is saved and listed intact"
+    add("TOK-002", "a name longer than 15 characters comes back intact or is refused, never cut",
+        "§8", long_token)
+
+    def split_pause(ctx):
+        for pause in (0.02, 0.3):
+            ctx._reachable()
+            ctx.link.drain()
+            ctx.link._write(PROBE[:7])
+            ctx.link.pause(pause)
+            ex = ctx.ask(PROBE[7:], drain=False)
+            check(ex.received.strip() != NAK and not ex.received.startswith(b"NAK"),
+                  f"DS,2,1 | {pause * 1e3:.0f} ms | STATUS,XX: answered {ex.received[:40]!r}: "
+                  f"each segment was read as a request of its own")
+            ctx.judge(ex, "STATUS")
+        return "a request in two segments 20 ms and 300 ms apart is answered once"
+    add("SPL-003", "a request split over two TCP segments with a 20-300 ms pause is answered once",
+        "§8", split_pause)
+
+    def big(ctx):
+        name = "n" * 4200
+        ex = ctx.ask(f"DS,3,2,LSV,{name},XX")
+        check(not ex.received or ex.received.strip() == NAK,
+              f"a 4,200-character name: expected NAK or the connection closed, got {ex.received[:60]!r}")
+        return "a request of more than 4 KB is refused, and the module lives on"
+    add("BIG-001", "a request of more than 4096 bytes is refused (NAK or a closed connection), and "
+        "the module lives on", "§8", big, may_drop=True)
+
+    def churn(ctx):
+        ctx._reachable()
+        t0 = time.monotonic()
+        for i in range(CHURN):
+            try:
+                s = socket.create_connection(ctx.link.addr, timeout=ctx.timeout)
+            except OSError as exc:
+                raise CaseFailed(f"connection {i + 1} of {CHURN} refused: {exc.strerror or exc}") from None
+            s.close()
+        fresh = ctx._probe_new()
+        check(fresh is None, f"after {CHURN} connections opened and closed: {fresh}")
+        return f"{CHURN} connections opened and closed in {time.monotonic() - t0:.1f} s; the module answers on"
+    add("CON-001", f"{CHURN} connections opened and closed one after another: the module still "
+        f"answers, and answers a new connection within the timeout", "§8", churn)
 
     def split(ctx):
         req = b"DS,2,1,STATUS,XX"
@@ -117,20 +365,20 @@ def tcp_cases(grammar, profile) -> list[Case]:
             time.sleep(0.001)
         d = ctx.judge(ctx.ask(req[-1:], drain=False), "STATUS")
         return "a request sent byte by byte was answered"
-    add("SPL-001", "a request split across writes is answered", "§6", split)
+    add("SPL-001", "a request split across writes is answered", "§6", split, live=False)
 
     def batched(ctx):
         ex = ctx.ask(b"DS,2,1,STATUS,XX" * 5, frames=5)
         msgs = ctx.grammar.split(ex.received)
         check(len(msgs) == 5, f"five requests in one write: {len(msgs)} answer(s)")
         return "five requests in one write, five answers"
-    add("SPL-002", "several requests in one write are all answered", "§6", batched)
+    add("SPL-002", "several requests in one write are all answered", "§6", batched, live=False)
 
     def unanswered(ctx):
         for i in range(6):
             ctx.judge(ctx.ask("DS,2,1,STATUS,XX"), "STATUS")
         return "six STATUS requests, six answers"
-    add("ANS-001", "every request that answers is answered, every time", "§6", unanswered)
+    add("ANS-001", "every request that answers is answered, every time", "§6", unanswered, live=False)
 
     def long_name(ctx):
         name = "m" * 40

@@ -203,8 +203,16 @@ class TcpLink(Link):
         self.sock.sendall(data)
 
     def _pending(self):
-        import select
-        return bool(select.select([self.sock], [], [], 0)[0])
+        # (a peek, not select(): select fails on descriptors past 1024)
+        old = self.sock.gettimeout()
+        self.sock.settimeout(0)   # (with a timeout set, Python waits for data even in a peek)
+        try:
+            self.sock.recv(1, socket.MSG_PEEK)
+            return True   # data, or b"" from a closed peer
+        except OSError:   # BlockingIOError: nothing waiting
+            return False
+        finally:
+            self.sock.settimeout(old)
 
     def _read(self, timeout):
         self.sock.settimeout(max(0.0005, timeout))

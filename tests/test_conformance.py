@@ -39,9 +39,31 @@ def test_at_least_150_cases_each_traceable_and_unique():
 MATRIX = [(f.name, b) for f in FAULTS for b in f.boards]
 
 
+class _FirstMustFailure(Exception):
+    pass
+
+
+def run_until_a_must_case_fails(board, faults):
+    """The suite with a fault, ended at its first failed MUST case (all this test needs: a
+    fault that makes every later case wait out its timeout would cost a minute otherwise)."""
+    seen = []
+
+    def progress(case, r):
+        if r is not None:
+            seen.append(r)
+            if r.verdict == "fail" and case.level == "MUST":
+                raise _FirstMustFailure
+    with open_target(board, "reference", PROFILE, "manual", faults) as (ctx, server):
+        try:
+            run_cases(ctx, cases_for(board, PROFILE, "manual"), server, "manual", progress=progress)
+        except _FirstMustFailure:
+            pass
+    return seen
+
+
 @pytest.mark.parametrize("fault,board", MATRIX, ids=[f"{f}-{b}" for f, b in MATRIX])
 def test_every_fault_fails_a_must_case_and_says_why(fault, board):
-    results = run_suite(board, [fault])
+    results = run_until_a_must_case_fails(board, [fault])
     failed = [r for r in results if r.verdict == "fail" and r.case.level == "MUST"]
     assert failed, f"{fault} on {board}: the suite did not notice"
     assert all(len(r.detail) > 10 for r in failed)

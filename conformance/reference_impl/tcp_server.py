@@ -41,19 +41,29 @@ class TcpServer:
         self._on_crash = on_crash   # what "the process dies" means here (serve: it exits)
         self._writers: set = set()
         self._leaked: list = []
+        self._sleepers: set = set()
         self._accept_lock = None
         self.server = None
 
     async def start(self, host="127.0.0.1", port=5100):
-        self.server = await asyncio.start_server(self._client, host, port)
+        # a deep backlog: a client may open many connections faster than they are served
+        self.server = await asyncio.start_server(self._client, host, port, backlog=2048)
         sock = self.server.sockets[0].getsockname()
         return sock[0], sock[1]
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter):
         if "accept-sleep" in self.faults:  # the vendor's accept loop sleeps a second each time
             self._accept_lock = self._accept_lock or asyncio.Lock()
-            async with self._accept_lock:
-                await asyncio.sleep(1.0)
+            me = asyncio.current_task()
+            self._sleepers.add(me)
+            try:
+                async with self._accept_lock:
+                    await asyncio.sleep(1.0)
+            except asyncio.CancelledError:   # the server stops: a queue of sleepers goes with it
+                writer.close()
+                return
+            finally:
+                self._sleepers.discard(me)
         self.accepted += 1
         if "leak-connections" in self.faults and self.accepted > LEAK_LIMIT:
             # out of file descriptors: the kernel completed the handshake, nobody reads
@@ -181,6 +191,8 @@ class TcpServer:
         for w in list(self._writers) + self._leaked:
             w.close()
         self._leaked.clear()
+        for t in list(self._sleepers):
+            t.cancel()
 
 
 def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faults=(),
