@@ -9,12 +9,16 @@ from __future__ import annotations
 
 
 from tetra_conformance.spec.command import SerialCommand
+from tetra_conformance.spec.exchange import REFUSED_ANSWER
 from tetra_conformance.spec.fields import WIRE_LIMITS, Digit, Padded2
+from tetra_conformance.spec.framing import frame_request_fast
+from tetra_conformance.spec.procedures import MOTION_READY, PROBE
 
 from .case import Case, CaseSkipped, case_id, check
 from .context import Context
 
 PREFIX = {"power": "PWR", "drive": "DRV"}
+GARBAGE = bytes((0xFF, 0x00, 0x55))  # bytes before a request that start no frame
 
 
 def _values(ctx: Context, cmd: SerialCommand, pick: str):
@@ -103,17 +107,18 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
                     raise CaseSkipped("no field with a range that can be exceeded on the wire")
                 vals, name, v = bad
                 ctx.setup(cmd.requires)
-                ex = ctx.send(ctx.frame(cmd.code, vals), cmd.code)
-                ctx.judge(ex, cmd.code, 0x32)
-                return f"{name} = {v} refused with 0x32"
+                raw = ctx.frame(cmd.code, vals)
+                ex = ctx.send(raw, cmd.code)
+                flag = ctx.expected(raw).flag
+                ctx.judge(ex, cmd.code, flag)
+                return f"{name} = {v} refused with 0x{flag:02X}"
             cases.append(mk(4, f"{cmd.code}: a value out of range is refused with 0x32", out_of_range,
                             motion=False))
 
         def bad_lrc(ctx, cmd=cmd):
             raw = bytearray(ctx.frame(cmd.code, _values(ctx, cmd, "mid")))
             raw[-1] ^= 0x5A
-            return ctx.expect_error_answer(bytes(raw), cmd.code, ctx.profile.get(board, "bad_lrc", "0x31"),
-                                           f"{cmd.code} with a bad LRC")
+            return ctx.expect_error_answer(bytes(raw), cmd.code, f"{cmd.code} with a bad LRC")
         cases.append(mk(5, f"{cmd.code}: a frame with a bad LRC is refused (§3)", bad_lrc, motion=False))
 
         if cmd.request.fields and not cmd.binary_request:
@@ -122,8 +127,7 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
                 body = raw[1:-2]
                 at = len(cmd.code)
                 body = body[:at] + b"x" + body[at + 1:]
-                from tetra_conformance.spec.framing import frame_request_fast
-                return ctx.expect_error_answer(frame_request_fast(body), cmd.code, "0x31",
+                return ctx.expect_error_answer(frame_request_fast(body), cmd.code,
                                                f"{cmd.code} with a letter where a digit belongs")
             cases.append(mk(6, f"{cmd.code}: a letter where a digit belongs is refused with 0x31 (§3, §7)",
                             bad_syntax, motion=False))
@@ -133,7 +137,7 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
 # --- behavioural cases -------------------------------------------------------------------------
 
 def _read_code(board):
-    return "AA" if board == "drive" else "PI"
+    return PROBE[board]
 
 
 def behavioural_cases(board: str) -> list[Case]:
@@ -146,10 +150,7 @@ def behavioural_cases(board: str) -> list[Case]:
                         level, board, fn, motion=motion, needs_reference=needs_reference))
 
     def unknown(ctx):
-        from tetra_conformance.spec.framing import frame_request_fast
-        return ctx.expect_error_answer(frame_request_fast(b"ZZ"), None,
-                                       ctx.profile.get(board, "unknown_command", "0x31"),
-                                       "the unknown command ZZ")
+        return ctx.expect_error_answer(frame_request_fast(b"ZZ"), None, "the unknown command ZZ")
     add("GEN-001", "an unknown command gets 0x31 (§3, §7)", "§3, §7", unknown)
 
     def answered_after(ctx, prefix, what):
@@ -159,7 +160,7 @@ def behavioural_cases(board: str) -> list[Case]:
               f"{what}: no clean {R} answer ({ex.received.hex(' ') or 'nothing'})")
 
     def garbage_first(ctx):
-        answered_after(ctx, b"\xff\x00\x55", "garbage before STX")
+        answered_after(ctx, GARBAGE, "garbage before STX")
         return "answered after the garbage"
     add("FRM-001", "garbage before STX does not stop the next request being answered", "§2.1, §7",
         garbage_first)
@@ -184,13 +185,13 @@ def behavioural_cases(board: str) -> list[Case]:
     add("FRM-003", "two requests back to back get two answers", "§1, §2.1", back_to_back)
 
     def new_stx(ctx):
-        answered_after(ctx, b"\x02PE6", "a new STX inside a frame")
+        answered_after(ctx, frame_request_fast(b"PE6")[:-2], "a new STX inside a frame")
         return "the restarted frame was answered"
     add("FRM-004", "a new STX inside a frame restarts the frame (§7)", "§7", new_stx)
 
     def unframeable(ctx):
-        r = ctx.expect_error_answer(b"\x02" + b"A" * 80, None, ctx.profile.get(board, "unframeable", "silence"),
-                                    "80 bytes without ETX")
+        raw = frame_request_fast(b"A" * 80)[:-2]  # a request cut before its ETX
+        r = ctx.expect_error_answer(raw, None, f"{len(raw)} bytes without ETX")
         d, _ = ctx.ask(R)  # and the board still answers
         return r + "; still answering"
     add("FRM-005", "a frame with no ETX is answered as the profile says, and the board keeps answering",
@@ -228,13 +229,13 @@ def behavioural_cases(board: str) -> list[Case]:
         add("STA-001", "what PO and Po set, PI reads back", "§4 (PO, Po, PI)", pe_po_pi)
 
         def pe_pd(ctx):
-            d, _ = ctx.ask("PD")
-            before = d.fields["power_status"] & 0x3F
+            rb = ctx.grammar.lookup("PE", "power").read_back  # PD's power status, bits 0-5
+            d, _ = ctx.ask(rb.reader)
+            before = rb.shown(d.fields)
             try:
-                ctx.ask("PE", (0x2A,))
-                d, _ = ctx.ask("PD")
-                check(d.fields["power_status"] & 0x3F == 0x2A,
-                      f"PE42 then PD: power bits 0x{d.fields['power_status'] & 0x3F:02X}")
+                ctx.ask("PE", (42,))
+                d, _ = ctx.ask(rb.reader)
+                check(rb.shown(d.fields) == 42, f"PE42 then PD: power bits 0x{rb.shown(d.fields):02X}")
             finally:
                 ctx.ask("PE", (before,))
             return "PE reads back in PD's power status"
@@ -273,7 +274,7 @@ def behavioural_cases(board: str) -> list[Case]:
             boots_in_position, motion=True)
 
         def moves(ctx):
-            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.setup(MOTION_READY)
             e0 = ctx.ask("AC0")[0].fields
             ctx.ask("BE", (100, 100))
             ctx.link.pause(0.3)
@@ -288,7 +289,7 @@ def behavioural_cases(board: str) -> list[Case]:
             timeout = ctx.ask("XL", (30,))[0].fields["value"] / 1000
             if not 0 < timeout <= 10:
                 raise CaseSkipped(f"parameter 30 is {timeout * 1e3:.0f} ms: too long to wait for")
-            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.setup(MOTION_READY)
             ctx.ask("BE", (50, 50))
             ctx.link.pause(timeout + 0.3)
             # An AC0 is itself a command, so it would feed the watchdog: read twice, apart.
@@ -304,14 +305,14 @@ def behavioural_cases(board: str) -> list[Case]:
         def xd_servo(ctx):
             ctx.setup(("servo_on",))
             ex = ctx.send(ctx.frame("XD"), "XD")
-            ctx.judge(ex, "XD", 0x32)
+            ctx.judge(ex, "XD", REFUSED_ANSWER)
             ctx.setup(("servo_off",))
-            return "XD refused with 0x32 while the servo is on"
+            return f"XD refused with 0x{REFUSED_ANSWER:02X} while the servo is on"
         add("STA-004", "XD is refused while the servo is on", "§5 (XD)", xd_servo)
 
         def cx_servo(ctx):
             ctx.setup(("servo_on",))
-            ctx.judge(ctx.send(ctx.frame("CX", (0, 0, 900)), "CX"), "CX", 0x32)
+            ctx.judge(ctx.send(ctx.frame("CX", (0, 0, 900)), "CX"), "CX", REFUSED_ANSWER)
             ctx.setup(("servo_off",))
             ctx.ask("CX", (0, 0, 900))
             d, _ = ctx.ask("AC1")
@@ -320,12 +321,11 @@ def behavioural_cases(board: str) -> list[Case]:
         add("STA-005", "CX is refused with the servo on and works with it off", "§5 (CX, AC1)", cx_servo)
 
         def estop(ctx):
-            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.setup(MOTION_READY)
             ctx.event("estop", "on")
             try:
                 ex = ctx.send(ctx.frame("BV", (100, 100)), "BV")
-                check(ex.received == bytes.fromhex("02 32 03 31"),
-                      f"BV under E-stop: expected 02 32 03 31, got {ex.received.hex(' ') or 'nothing'}")
+                ctx.judge(ex, "BV", REFUSED_ANSWER)  # §2.4: only the bare FLAG, no state
                 d, _ = ctx.ask("AA")
                 check(d.fields["estop"] == 1, "AA DATA6 does not show the E-stop")
             finally:

@@ -3,14 +3,10 @@ and judge the answer the same way for every case."""
 from __future__ import annotations
 
 from tetra_conformance.spec import FramingError, StreamDecoder
-from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
+from tetra_conformance.spec.exchange import Expect, SerialJudge, Timing
+from tetra_conformance.spec.procedures import safe_stop, setup_steps
 
 from .case import CaseFailed, CaseSkipped, check
-
-SETUP = {  # how to reach the state a command `requires` (spec/command.py), §5
-    "velocity_mode": ("CZ", (1, 1)), "position_mode": ("CZ", (0, 0)),
-    "servo_on": ("DB", (1, 1)), "servo_off": ("DB", (0, 0)),
-}
 
 
 class Context:
@@ -21,9 +17,8 @@ class Context:
         self.profile = profile
         self.reference = reference  # the in-process reference server, for events (E-stop)
         self.no_motion = no_motion
-        sec = profile.board(board)
-        self.timeout = sec.get("response_timeout_ms", 100) / 1000
-        self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
+        self.judge_ = SerialJudge(grammar, board, profile)
+        self.timeout, self.inter_byte = self.judge_.timeout, self.judge_.inter_byte
         self.wait = self.timeout + 0.2  # how long we listen: late answers are seen as late
         link.silence_window = self.timeout
 
@@ -59,52 +54,42 @@ class Context:
         return self.judge(ex, code, expect_flag), ex
 
     def judge(self, ex, code, expect_flag="ok"):
-        code = code or "the request"
-        check(ex.received, f"no answer to {code} within {self.wait * 1e3:.0f} ms")
-        check(ex.first_byte <= self.timeout,
-              f"{code}: first byte after {ex.first_byte * 1e3:.1f} ms, the profile allows "
-              f"{self.timeout * 1e3:.0f} ms")
-        check(ex.max_gap <= self.inter_byte,
-              f"{code}: the answer came in pieces, {ex.max_gap * 1e3:.1f} ms between them "
-              f"(inter-byte timeout {self.inter_byte * 1e3:.0f} ms)")
-        frames, strays = self.replies(ex, code if code != "the request" else None)
-        check(not strays, f"{code}: {strays[0]}" if strays else "")
-        check(len(frames) == 1, f"{code}: expected one answer frame, got {len(frames)}")
-        d = frames[0]
-        check(d.lrc_ok, f"{code}: answer {d.raw.hex(' ')}: " + "; ".join(d.errors))
-        check(not d.errors, f"{code}: answer {d.raw.hex(' ')}: " + "; ".join(d.errors))
+        """Ask spec.exchange whether `ex` got the answer: "ok" (the command's success shape),
+        an int FLAG, or None (any clean answer). The first thing wrong fails the case."""
+        what = code or "the request"
+        check(ex.received, f"no answer to {what} within {self.wait * 1e3:.0f} ms")
+        j = self.judge_
         if expect_flag == "ok":
-            cmd = self.grammar.lookup(code, self.board)
-            if isinstance(cmd.reply, BinaryReply):
-                check(d.kind == "binary", f"{code}: expected a binary answer, got {d.kind} "
-                                          f"{'FLAG 0x%02X' % d.flag if d.flag is not None else ''}")
-            elif isinstance(cmd.reply, BVReply):
-                check(d.kind == "bv", f"{code}: expected the 16-byte BV answer, got {d.raw.hex(' ')}")
-            else:
-                check(d.flag == cmd.reply.ok, f"{code}: expected FLAG 0x{cmd.reply.ok:02X}, got "
-                                              f"{'0x%02X' % d.flag if d.flag is not None else d.kind}")
-                if isinstance(cmd.reply, AsciiReply):
-                    check(d.fields, f"{code}: the answer lacks its payload fields")
-        elif expect_flag is not None:
-            check(d.flag == expect_flag, f"{code}: expected FLAG 0x{expect_flag:02X}, got "
-                                         f"{'0x%02X' % d.flag if d.flag is not None else d.kind}"
-                                         f" ({d.raw.hex(' ')})")
-        return d
+            e = j.expect_flag(code, None)
+        elif expect_flag is None:
+            e = Expect("any", code)
+        else:
+            e = j.expect_flag(code, expect_flag)
+        v = j.judge(e, ex.received, Timing(ex.first_byte, ex.max_gap))
+        check(v.ok, f"{what}: " + "; ".join(v.errors))
+        return v.decoded
 
-    def expect_error_answer(self, raw, code, answer: str, what: str):
-        """For malformed input: `answer` is the profile's "0x31", "0x30" or "silence"."""
+    def expect_error_answer(self, raw, code, what: str):
+        """For malformed input: spec says what the board answers (the profile's FLAG, the
+        grammar's 0x31 or 0x32, or silence)."""
+        e = self.expected(raw)
+        answer = e.flag if e is not None and e.what == "flag" else None
         # A silence is judged after the response timeout: waiting longer only slows the run.
-        ex = self.send(raw, code, wait=self.timeout if answer == "silence" else None)
-        if answer == "silence":
+        ex = self.send(raw, code, wait=self.timeout if answer is None else None)
+        if answer is None:
             check(not ex.received, f"{what}: expected no answer (profile), got {ex.received.hex(' ')}")
             return "no answer, as the profile says"
-        flag = int(answer, 16)
-        self.judge(ex, code, flag)
-        return f"answered 0x{flag:02X}"
+        self.judge(ex, code, answer)
+        return f"answered 0x{answer:02X}"
+
+    def expected(self, raw):
+        """What spec says a board must answer to `raw` (one frame, or bytes that make none)."""
+        dec = StreamDecoder("request", max_frame_len=self.judge_.max_frame_len)
+        events = dec.feed(raw) + dec.flush()
+        return self.judge_.expected_answer(events[0]) if events else None
 
     def setup(self, requires):
-        for req in requires:
-            code, vals = SETUP[req]
+        for code, vals in setup_steps(requires):
             self.ask(code, vals)
 
     def event(self, name, *args):
@@ -114,12 +99,11 @@ class Context:
         self.link.drain(0.03)
 
     def stop_motion(self):
-        if self.board == "drive":
-            for code, vals in (("BE", (0, 0)), ("DB", (0, 0)), ("CZ", (0, 0))):
-                try:
-                    self.link.exchange(self.frame(code, vals), self.wait)
-                except OSError:
-                    pass
+        for code, vals in safe_stop(self.board):
+            try:
+                self.link.exchange(self.frame(code, vals), self.wait)
+            except OSError:
+                pass
 
 
 __all__ = ["Context", "CaseFailed", "CaseSkipped", "check"]

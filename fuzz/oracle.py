@@ -10,48 +10,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tetra_conformance.spec import FramingError, StreamDecoder
-from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
+from tetra_conformance.spec.exchange import Expect, SerialJudge, TcpJudge, piece_errors
 from tetra_conformance.spec.grammar import GrammarError
-from tetra_conformance.spec.profile import answer_flag
-from tetra_conformance.spec.tcp_module import KILL_TEXT
+from tetra_conformance.spec.procedures import probe_request
+from tetra_conformance.spec.rules import Rule
+from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage, split_messages
 
 from .inputs import FuzzInput
 
-TCP_PIECE_GAP = 0.05  # the TCP suite's limit on gaps inside one answer
+__all__ = ["Expect", "Problem", "SerialOracle", "TcpOracle"]
 
-
-@dataclass(frozen=True)
-class Expect:
-    what: str                   # serial: ok | flag | silence; tcp: framed | nak | kill | silence
-    code: str | None = None
-    flag: int | None = None
-    also: tuple = ()            # other FLAGs allowed (a state the fuzzer cannot know refuses)
-    fixed_len: int | None = None
-    why: str = ""
-
-    @property
-    def key(self):
-        """Findings of one rule differ by this: the answer kind that was expected."""
-        return self.what if self.what != "flag" else f"flag 0x{self.flag:02X}"
-
-    def describe(self):
-        if self.what == "ok":
-            return f"the {self.code} answer" + (f" (or FLAG {', '.join('0x%02X' % f for f in self.also)})"
-                                                 if self.also else "")
-        if self.what == "flag":
-            return f"FLAG 0x{self.flag:02X} ({self.why})"
-        if self.what == "framed":
-            return f"a {self.code} response" + (" or NAK" if self.also else "")
-        if self.what == "nak":
-            return f"NAK ({self.why})"
-        if self.what == "kill":
-            return "the KILL text"
-        return f"no answer ({self.why})"
+# The oracle's report vocabulary for what spec.exchange found wrong in one answer frame.
+_FRAME_RULE = {Rule.WRONG_ANSWER: Rule.WRONG_ANSWER, Rule.MALFORMED_ANSWER: Rule.MALFORMED_ANSWER,
+               Rule.UNEXPECTED_ANSWER: Rule.EXTRA_ANSWER}
 
 
 @dataclass(frozen=True)
 class Problem:
-    rule: str    # no-answer, late-answer, answer-in-pieces, bad-answer, wrong-answer,
+    rule: Rule   # no-answer, late-answer, answer-in-pieces, bad-answer, wrong-answer,
                  # extra-answer, stray-bytes, malformed-answer, connection-closed, state
     detail: str
     key: str = ""  # what was expected, where that tells findings of one rule apart
@@ -61,16 +37,10 @@ class SerialOracle:
     def __init__(self, grammar, board, profile):
         self.g = grammar
         self.board = board
-        sec = profile.board(board)
-        self.timeout = sec.get("response_timeout_ms", 100) / 1000
-        self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
-        self.max_frame_len = sec.get("max_frame_len", 64)
-        self.bad_lrc = answer_flag(sec.get("bad_lrc", "0x31"))
-        self.unknown = answer_flag(sec.get("unknown_command", "0x31"))
-        self.unframeable = answer_flag(sec.get("unframeable", "silence"))
-        self.enabled = {c.code for c in grammar.enabled(board)}
-        self.probe_code = "AA" if board == "drive" else "PI"
-        self.probe = grammar.encode_request(self.probe_code, (), board)
+        self.judge_ = j = SerialJudge(grammar, board, profile)
+        self.timeout, self.inter_byte, self.max_frame_len = j.timeout, j.inter_byte, j.max_frame_len
+        self.enabled = j.enabled
+        self.probe_code, self.probe = probe_request(grammar, board)
         self.listen = self.timeout + 0.2
         self._exp_cache: dict = {}
         self._answer_cache: dict = {}
@@ -116,31 +86,7 @@ class SerialOracle:
         return out
 
     def _expect(self, ev) -> Expect:
-        if isinstance(ev, FramingError):
-            if "timeout" in ev.reason:
-                return Expect("silence", why="a partial frame dropped after the inter-byte timeout")
-            if self.unframeable is None:
-                return Expect("silence", why=f"{ev.reason} (profile: unframeable = silence)")
-            return Expect("flag", flag=self.unframeable, why=f"{ev.reason} (profile: unframeable)")
-        try:
-            d = self.g.decode(ev.raw, self.board)
-        except GrammarError as exc:
-            return Expect("flag", flag=0x31, why=str(exc))
-        if not d.lrc_ok:
-            return self._flag(self.bad_lrc, "a bad LRC (profile: bad_lrc)")
-        if d.command not in self.enabled:
-            return self._flag(self.unknown, f"unknown command {d.command or ev.raw[1:3]!r} "
-                                            f"(profile: unknown_command)")
-        if not d.syntax_ok:
-            return Expect("flag", flag=0x31, why="; ".join(d.errors) or "bad field syntax")
-        if d.errors:
-            return Expect("flag", flag=0x32, why="; ".join(d.errors))
-        cmd = self.g.lookup(d.command, self.board)
-        also = (0x32,) if cmd.requires or cmd.motion else ()
-        return Expect("ok", cmd.code, also=also, fixed_len=cmd.ok_reply_len)
-
-    def _flag(self, flag, why):
-        return Expect("silence", why=why) if flag is None else Expect("flag", flag=flag, why=why)
+        return self.judge_.expected_answer(ev)
 
     # --- did it --------------------------------------------------------------------------------
 
@@ -163,14 +109,7 @@ class SerialOracle:
         return check
 
     def _next_frame(self, stream, pos, e):
-        dec = StreamDecoder("reply", max_frame_len=4096, max_binary_len=0x2FFF)
-        if e.what == "ok" and e.fixed_len:
-            dec.expect(e.fixed_len)
-        for ev in dec.feed(stream[pos:]):
-            if isinstance(ev, FramingError) and "stray" in ev.reason:
-                continue  # counted by the frame's offset
-            return ev
-        return None
+        return next_frame(self.judge_, stream, pos, e)
 
     def judge(self, exps, pieces, write_end) -> list[Problem]:
         stream = b"".join(d for _, d in pieces)
@@ -192,51 +131,29 @@ class SerialOracle:
         for e in want:
             ev = self._next_frame(stream, pos, e)
             if ev is None:
-                problems.append(Problem("no-answer", f"expected {e.describe()}, got "
+                problems.append(Problem(Rule.NO_ANSWER, f"expected {e.describe()}, got "
                                         f"{stream[pos:].hex(' ') or 'nothing'} within "
                                         f"{self.listen * 1e3:.0f} ms", e.key))
                 break
             if isinstance(ev, FramingError):
-                problems.append(Problem("malformed-answer", f"expected {e.describe()}: {ev}"))
+                problems.append(Problem(Rule.MALFORMED_ANSWER, f"expected {e.describe()}: {ev}"))
                 break
             if ev.offset:
-                problems.append(Problem("stray-bytes", f"{ev.offset} byte(s) before the answer: "
+                problems.append(Problem(Rule.STRAY_BYTES, f"{ev.offset} byte(s) before the answer: "
                                         f"{stream[pos:pos + ev.offset].hex(' ')}"))
             starts.add(pos + ev.offset)
             pos += ev.offset + len(ev.raw)
             problems += self._check(e, ev.raw)
         else:
             if pos < len(stream):
-                problems.append(Problem("extra-answer", f"{len(stream) - pos} byte(s) beyond the "
+                problems.append(Problem(Rule.EXTRA_ANSWER, f"{len(stream) - pos} byte(s) beyond the "
                                         f"{len(want)} answer(s) expected: {stream[pos:pos + 24].hex(' ')}"))
         return tuple(problems), frozenset(starts)
 
     def _check(self, e, raw):
-        try:
-            d = self.g.decode(raw, self.board, e.code if e.what == "ok" else None)
-        except GrammarError as exc:
-            return [Problem("malformed-answer", f"{raw.hex(' ')}: {exc}")]
-        if not d.lrc_ok:
-            return [Problem("bad-answer", f"answer {raw.hex(' ')}: {'; '.join(d.errors)}")]
-        if e.what == "flag":
-            if d.kind != "ascii" or d.flag != e.flag or d.payload:
-                return [Problem("wrong-answer", f"expected {e.describe()}, got {raw.hex(' ')}", e.key)]
-            return []
-        cmd = self.g.lookup(e.code, self.board)
-        if d.kind == "ascii" and d.flag in e.also and not d.payload:
-            return []
-        if isinstance(cmd.reply, BinaryReply):
-            ok = d.kind == "binary"
-        elif isinstance(cmd.reply, BVReply):
-            ok = d.kind == "bv"
-        else:
-            ok = d.kind == "ascii" and d.flag == cmd.reply.ok and (
-                not isinstance(cmd.reply, AsciiReply) or bool(d.fields))
-        if not ok:
-            return [Problem("wrong-answer", f"expected {e.describe()}, got {raw.hex(' ')}", e.key)]
-        if d.errors:
-            return [Problem("bad-answer", f"{e.code} answer {raw.hex(' ')}: {'; '.join(d.errors)}")]
-        return []
+        v = self.judge_.judge_frame(e, raw)
+        return [Problem(_FRAME_RULE.get(x.rule, Rule.BAD_ANSWER), x.text,
+                        e.key if x.rule is Rule.WRONG_ANSWER else "") for x in v.errors]
 
     # --- state invariants: what was set is read back ---------------------------------------------
 
@@ -261,36 +178,35 @@ class SerialOracle:
         def check(answer):
             got = rb.shown(answer.fields)
             if got != want:
-                return Problem("state", f"{inp.base}{list(d.values)} answered OK, but {rb.reader} reads "
+                return Problem(Rule.STATE, f"{inp.base}{list(d.values)} answered OK, but {rb.reader} reads "
                                         f"back {got}, not {want}")
             return None
         return FuzzInput("probe", ((req, 0.0),), rb.reader), check
 
 
 def _timing(pieces, write_end, starts, timeout, gap_limit, answered):
-    out = []
-    if not pieces or not answered:
-        return out
-    first = pieces[0][0] - write_end
-    if first > timeout:
-        out.append(Problem("late-answer", f"first byte {first * 1e3:.1f} ms after the request, the "
-                                          f"profile allows {timeout * 1e3:.0f} ms"))
-    off = 0
-    for (t0, d0), (t1, _) in zip(pieces, pieces[1:]):
-        off += len(d0)
-        if off not in starts and t1 - t0 > gap_limit:
-            out.append(Problem("answer-in-pieces", f"{(t1 - t0) * 1e3:.1f} ms between two pieces of "
-                                                   f"one answer (limit {gap_limit * 1e3:.0f} ms)"))
-            break
-    return out
+    return [Problem(e.rule, e.text) for e in
+            piece_errors(pieces, write_end, starts, timeout, gap_limit, answered)]
+
+
+def next_frame(judge, stream, pos, e):
+    """The next frame (or framing error) of the answers from `pos`, stray bytes skipped (they
+    are counted by the frame's offset)."""
+    dec = judge.reply_decoder(e)
+    for ev in dec.feed(stream[pos:]):
+        if isinstance(ev, FramingError) and ev.rule is Rule.STRAY_BYTES:
+            continue
+        return ev
+    return None
 
 
 class TcpOracle:
     def __init__(self, grammar, profile):
         self.g = grammar
-        tcp = profile.board("tcp")
-        self.timeout = tcp.get("request_timeout_ms", 1000) / 1000
-        self.probe = b"DS,2,1,STATUS,XX"
+        self.judge_ = TcpJudge(grammar, profile)
+        self.timeout = self.judge_.timeout
+        self.piece_gap = self.judge_.piece_gap
+        self.probe = probe_request(grammar, "tcp")[1]
         self.listen = min(self.timeout, 0.3)
 
     def with_probe(self, inp):
@@ -302,28 +218,10 @@ class TcpOracle:
         return full, self.expectations(full)
 
     def expectations(self, inp, write_times=None):
-        buf, out = inp.data, []
-        while True:
-            end = buf.find(b",XX")
-            if end < 0:
-                break
-            msg, buf = buf[:end + 3].strip(b" \r\n\t"), buf[end + 3:]
-            out.append(self._expect(msg))
-        return out
+        return [self._expect(msg) for msg in split_messages(inp.data)]
 
     def _expect(self, msg):
-        d = self.g.decode(msg)
-        if d.kind == "kill":
-            return Expect("kill")
-        if d.kind != "request" or d.errors:
-            return Expect("nak", why="; ".join(d.errors) or f"not a request ({d.kind})")
-        cmd = self.g.lookup(d.command)
-        if cmd.answers == "none":
-            return Expect("silence", cmd.code, why=f"{cmd.code} answers nothing (§6)")
-        if cmd.answers == "kill-text":
-            return Expect("kill", cmd.code)
-        # a command (MOD 2) may be refused with NAK for a state we do not track (no such map)
-        return Expect("framed", cmd.code, also=("NAK",) if cmd.mod == 2 else ())
+        return self.judge_.expected_answer(msg)
 
     def done(self, exps):
         def check(stream):
@@ -331,40 +229,26 @@ class TcpOracle:
         return check
 
     def _parse(self, exps, stream, problems):
-        pos, starts = 0, set()
+        framer = TcpFramer("response", max_len=len(stream) + 1)
+        msgs = [m for m in framer.feed(stream) if isinstance(m, TcpMessage)]
+        pos, starts, i = 0, set(), 0
         for e in exps:
             if e.what == "silence":
                 continue
             starts.add(pos)
-            if e.what == "nak" or (e.also and stream.startswith(b"NAK", pos)):
-                if not stream.startswith(b"NAK", pos):
-                    if len(stream) - pos < 3:
-                        problems.append(Problem("no-answer", f"expected {e.describe()}, got nothing"))
-                        return pos, False, starts
-                    problems.append(Problem("wrong-answer", f"expected {e.describe()}, got "
-                                                            f"{stream[pos:pos + 40]!r}"))
-                    return pos, True, starts
-                pos += 3
-            elif e.what == "kill":
-                k = KILL_TEXT.encode()
-                if not stream.startswith(k, pos):
-                    problems.append(Problem("no-answer" if len(stream) - pos < len(k) else "wrong-answer",
-                                            f"expected the KILL text, got {stream[pos:pos + 40]!r}"))
-                    return pos, len(stream) - pos >= len(k), starts
-                pos += len(k)
-            else:
-                end = stream.find(b",XX", pos)
-                if end < 0:
-                    problems.append(Problem("no-answer", f"expected {e.describe()}, got "
-                                                         f"{stream[pos:pos + 40]!r}"))
-                    return pos, False, starts
-                msg = stream[pos:end + 3]
-                pos = end + 3
-                d = self.g.decode(msg)
-                if d.errors:
-                    problems.append(Problem("bad-answer", f"{msg[:80]!r}: {'; '.join(d.errors)}"))
-                elif d.kind != "response" or d.command != e.code:
-                    problems.append(Problem("wrong-answer", f"expected {e.describe()}, got {msg[:80]!r}"))
+            if i >= len(msgs):
+                problems.append(Problem(Rule.NO_ANSWER, f"expected {e.describe()}, got "
+                                                        f"{stream[pos:pos + 40]!r}"))
+                return pos, False, starts
+            m = msgs[i]
+            i += 1
+            pos = m.end
+            v = self.judge_.judge_message(e, m.raw)
+            for x in v.errors:
+                problems.append(Problem(Rule.WRONG_ANSWER if x.rule is Rule.WRONG_ANSWER
+                                        else Rule.BAD_ANSWER, x.text))
+            if v.errors and e.what in ("nak", "kill"):
+                return pos, True, starts
         return pos, True, starts
 
     def judge(self, exps, pieces, write_end, closed=False):
@@ -372,11 +256,11 @@ class TcpOracle:
         problems = []
         pos, complete, starts = self._parse(exps, stream, problems)
         if complete and pos < len(stream):
-            problems.append(Problem("extra-answer", f"{len(stream) - pos} byte(s) beyond the answers "
+            problems.append(Problem(Rule.EXTRA_ANSWER, f"{len(stream) - pos} byte(s) beyond the answers "
                                                     f"expected: {stream[pos:pos + 40]!r}"))
         if closed:
-            problems.append(Problem("connection-closed", "the module closed the connection"))
-        problems += _timing(pieces, write_end, starts, self.timeout, TCP_PIECE_GAP,
+            problems.append(Problem(Rule.CONNECTION_CLOSED, "the module closed the connection"))
+        problems += _timing(pieces, write_end, starts, self.timeout, self.piece_gap,
                             any(e.what != "silence" for e in exps))
         return problems
 

@@ -18,6 +18,7 @@ from .fields import Field, PayloadError
 from .framing import (BV_REPLY_LEN, BV_REQUEST_LEN, ETX, FLAG_VALUES, STX, frame_ascii_reply_fast,
                       frame_binary_reply_fast, frame_request_fast, lrc)
 from .profile import Profile, default_profile
+from .rules import Error, Rule
 
 BOARDS = ("power", "drive")
 ALL_COMMANDS: tuple[SerialCommand, ...] = power_board.COMMANDS + drive_board.COMMANDS
@@ -123,12 +124,14 @@ class SerialGrammar:
             if f.table and f.key is None:
                 table = self.profile.table(cmd.board, f.table)
                 if v not in table:
-                    errors.append(f"field '{f.name}': {v} is not a known ID of {f.table} "
-                                  f"(profile {self.profile.name})")
+                    errors.append(Error(Rule.OUT_OF_RANGE, None, f.name,
+                                        f"field '{f.name}': {v} is not a known ID of {f.table} "
+                                        f"(profile {self.profile.name})"))
                 continue
             rng = self.field_range(cmd, f, values)
             if rng and not rng[0] <= v <= rng[1]:
-                errors.append(f"field '{f.name}': {v} is outside {rng[0]}..{rng[1]}")
+                errors.append(Error(Rule.OUT_OF_RANGE, None, f.name,
+                                    f"field '{f.name}': {v} is outside {rng[0]}..{rng[1]}"))
         return errors
 
     # --- decode ----------------------------------------------------------------------------------
@@ -155,17 +158,19 @@ class SerialGrammar:
             body = raw[1:etx_at]
         errors = []
         if raw[etx_at] != ETX:
-            errors.append(f"byte {etx_at}: expected ETX 0x03, got 0x{raw[etx_at]:02X}")
+            errors.append(Error(Rule.MALFORMED, etx_at, "etx",
+                                f"byte {etx_at}: expected ETX 0x03, got 0x{raw[etx_at]:02X}"))
         expected = lrc(raw[1:etx_at + 1])
         lrc_ok = raw[-1] == expected
         if not lrc_ok:
-            errors.append(f"byte {len(raw) - 1}: LRC is 0x{raw[-1]:02X}, expected 0x{expected:02X} "
-                          f"(XOR of bytes 1..{etx_at})")
+            errors.append(Error(Rule.BAD_LRC, len(raw) - 1, "lrc",
+                                f"byte {len(raw) - 1}: LRC is 0x{raw[-1]:02X}, expected "
+                                f"0x{expected:02X} (XOR of bytes 1..{etx_at})"))
         cmd = self.match_code(body, board)
         if cmd is None:
             code = body[:2].decode("latin-1")
-            errors.append(f"bytes 1-2: unknown command {code!r}"
-                          + (f" on the {board} board" if board else ""))
+            errors.append(Error(Rule.UNKNOWN_COMMAND, 1, "code", f"bytes 1-2: unknown command {code!r}"
+                                + (f" on the {board} board" if board else "")))
             return Decoded(raw, "request", code, board, None, (), {}, lrc_ok, tuple(errors),
                            body[2:], syntax_ok=False)
         payload = body[len(cmd.code):]
@@ -174,13 +179,15 @@ class SerialGrammar:
         try:
             values = cmd.request.parse_fast(payload)
         except PayloadError as exc:
-            errors.append(f"byte {offset + exc.offset} (field '{exc.field}'): {exc.message}")
+            errors.append(Error(Rule.FIELD_SYNTAX, offset + exc.offset, exc.field,
+                                f"byte {offset + exc.offset} (field '{exc.field}'): {exc.message}"))
             values = []
             syntax_ok = False
         fields = dict(zip(cmd.request.names, values))
         if syntax_ok:
             errors.extend(self.range_errors(cmd, cmd.request.fields, fields))
-            errors.extend(f"fields: {text}" for text, ok in cmd.constraints if not ok(fields))
+            errors.extend(Error(Rule.CONSTRAINT, None, None, f"fields: {text}")
+                          for text, ok in cmd.constraints if not ok(fields))
         return Decoded(raw, "request", cmd.code, cmd.board, None, tuple(values), fields, lrc_ok,
                        tuple(errors), payload, syntax_ok)
 
@@ -189,14 +196,16 @@ class SerialGrammar:
         payload = raw[2:-2]
         errors = []
         if raw[-2] != ETX:
-            errors.append(f"byte {len(raw) - 2}: expected ETX 0x03, got 0x{raw[-2]:02X}")
+            errors.append(Error(Rule.MALFORMED, len(raw) - 2, "etx",
+                                f"byte {len(raw) - 2}: expected ETX 0x03, got 0x{raw[-2]:02X}"))
         expected = lrc(raw[1:-1])
         lrc_ok = raw[-1] == expected
         if not lrc_ok:
-            errors.append(f"byte {len(raw) - 1}: LRC is 0x{raw[-1]:02X}, expected 0x{expected:02X} "
-                          f"(XOR of FLAG..ETX)")
+            errors.append(Error(Rule.BAD_LRC, len(raw) - 1, "lrc",
+                                f"byte {len(raw) - 1}: LRC is 0x{raw[-1]:02X}, expected "
+                                f"0x{expected:02X} (XOR of FLAG..ETX)"))
         if flag not in FLAG_VALUES:
-            errors.append(f"byte 1: 0x{flag:02X} is not a FLAG of §3")
+            errors.append(Error(Rule.MALFORMED, 1, "flag", f"byte 1: 0x{flag:02X} is not a FLAG of §3"))
         values, fields = (), {}
         cmd = self._answered(answer_to, board, errors)
         if cmd is not None:
@@ -207,13 +216,16 @@ class SerialGrammar:
                     fields = dict(zip(reply.payload.names, values))
                     errors.extend(self.range_errors(cmd, reply.payload.fields, fields))
                 except PayloadError as exc:
-                    errors.append(f"byte {2 + exc.offset} (field '{exc.field}'): {exc.message}")
+                    errors.append(Error(Rule.FIELD_SYNTAX, 2 + exc.offset, exc.field,
+                                        f"byte {2 + exc.offset} (field '{exc.field}'): {exc.message}"))
             elif payload and not isinstance(reply, AsciiReply):
-                errors.append(f"bytes 2-{len(raw) - 3}: {cmd.code} answers a bare FLAG, "
-                              f"got {len(payload)} payload byte(s)")
+                errors.append(Error(Rule.WRONG_SHAPE, 2, "payload",
+                                    f"bytes 2-{len(raw) - 3}: {cmd.code} answers a bare FLAG, "
+                                    f"got {len(payload)} payload byte(s)"))
             elif isinstance(reply, BinaryReply):
                 if flag == 0x30:
-                    errors.append(f"byte 1: {cmd.code} answers a binary frame, got FLAG 0x30")
+                    errors.append(Error(Rule.WRONG_SHAPE, 1, "flag",
+                                        f"byte 1: {cmd.code} answers a binary frame, got FLAG 0x30"))
         return Decoded(raw, "ascii", cmd.code if cmd else None, cmd.board if cmd else board, flag,
                        values, fields, lrc_ok, tuple(errors), payload)
 
@@ -222,28 +234,34 @@ class SerialGrammar:
         num = (raw[1] << 8) | raw[2]
         data = raw[3:-2]
         if num != len(data):
-            errors.append(f"bytes 1-2: NUM says {num} data byte(s), the frame holds {len(data)}")
+            errors.append(Error(Rule.BAD_LENGTH, 1, "num",
+                                f"bytes 1-2: NUM says {num} data byte(s), the frame holds {len(data)}"))
         if raw[-2] != ETX:
-            errors.append(f"byte {len(raw) - 2}: expected ETX 0x03, got 0x{raw[-2]:02X}")
+            errors.append(Error(Rule.MALFORMED, len(raw) - 2, "etx",
+                                f"byte {len(raw) - 2}: expected ETX 0x03, got 0x{raw[-2]:02X}"))
         expected = lrc(data)
         lrc_ok = raw[-1] == expected
         if not lrc_ok:
-            errors.append(f"byte {len(raw) - 1}: LRC is 0x{raw[-1]:02X}, expected 0x{expected:02X} "
-                          f"(XOR of the data bytes only)")
+            errors.append(Error(Rule.BAD_LRC, len(raw) - 1, "lrc",
+                                f"byte {len(raw) - 1}: LRC is 0x{raw[-1]:02X}, expected "
+                                f"0x{expected:02X} (XOR of the data bytes only)"))
         if len(data) % 2:
-            errors.append(f"bytes 3-{len(raw) - 3}: {len(data)} data bytes is not a whole number of words")
+            errors.append(Error(Rule.BAD_LENGTH, 3, "data", f"bytes 3-{len(raw) - 3}: {len(data)} "
+                                f"data bytes is not a whole number of words"))
         words = struct.unpack(f">{len(data) // 2}H", data[: len(data) // 2 * 2])
         fields = {}
         cmd = self._answered(answer_to, board, errors)
         if cmd is not None:
             reply = cmd.reply
             if not isinstance(reply, BinaryReply):
-                errors.append(f"{cmd.code} does not answer in binary ({reply.describe()['kind']})")
+                errors.append(Error(Rule.WRONG_SHAPE, 1, None,
+                                    f"{cmd.code} does not answer in binary ({reply.describe()['kind']})"))
             else:
                 want = self.word_count(cmd)
                 if len(words) != want:
-                    errors.append(f"{cmd.code} answers {want} word(s) (profile {self.profile.name}), "
-                                  f"got {len(words)}")
+                    errors.append(Error(Rule.WRONG_SHAPE, 1, "num",
+                                        f"{cmd.code} answers {want} word(s) (profile "
+                                        f"{self.profile.name}), got {len(words)}"))
                 for i, w in enumerate(words):
                     f = reply.word(i) if len(reply.words) > 1 else reply.words[0]
                     if f is None:
@@ -251,8 +269,9 @@ class SerialGrammar:
                     name = f.name if len(reply.words) > 1 else f"{f.name}_{i}"
                     fields[name] = w
                     if f.lo is not None and not f.lo <= w <= f.hi:
-                        errors.append(f"bytes {3 + 2 * i}-{4 + 2 * i} (word D{i} '{name}'): "
-                                      f"{w} is outside {f.lo}..{f.hi}")
+                        errors.append(Error(Rule.OUT_OF_RANGE, 3 + 2 * i, name,
+                                            f"bytes {3 + 2 * i}-{4 + 2 * i} (word D{i} '{name}'): "
+                                            f"{w} is outside {f.lo}..{f.hi}"))
         return Decoded(raw, "binary", cmd.code if cmd else None, cmd.board if cmd else board, None,
                        words, fields, lrc_ok, tuple(errors), data)
 
@@ -260,11 +279,12 @@ class SerialGrammar:
         errors = []
         cmd = self.lookup("BV", "drive")
         if raw[14] != ETX:
-            errors.append(f"byte 14: expected ETX 0x03, got 0x{raw[14]:02X}")
+            errors.append(Error(Rule.MALFORMED, 14, "etx", f"byte 14: expected ETX 0x03, got 0x{raw[14]:02X}"))
         expected = lrc(raw[1:15])
         lrc_ok = raw[15] == expected
         if not lrc_ok:
-            errors.append(f"byte 15: LRC is 0x{raw[15]:02X}, expected 0x{expected:02X} (XOR of FLAG..ETX)")
+            errors.append(Error(Rule.BAD_LRC, 15, "lrc",
+                                f"byte 15: LRC is 0x{raw[15]:02X}, expected 0x{expected:02X} (XOR of FLAG..ETX)"))
         pos, values = 2, []
         for f in cmd.reply.fields:
             values.append(f.decode_bytes(raw[pos:pos + f.width]))
@@ -278,7 +298,7 @@ class SerialGrammar:
             return None
         cmd = self.match_code(answer_to.encode(), board)
         if cmd is None:
-            errors.append(f"--answer-to {answer_to!r}: unknown command")
+            errors.append(Error(Rule.UNKNOWN_COMMAND, None, None, f"--answer-to {answer_to!r}: unknown command"))
         return cmd
 
     # --- encode ----------------------------------------------------------------------------------

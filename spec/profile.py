@@ -26,8 +26,17 @@ def answer_flag(text: str) -> int | None:
     return None if text == "silence" else int(text, 16)
 
 
+ANSWER_DEFAULTS = {"bad_lrc": "0x31", "unknown_command": "0x31", "unframeable": "silence"}
+
+
 class ProfileError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class BoardTiming:
+    response_timeout: float   # s from the request's last byte to the answer's first
+    inter_byte: float         # s: the longest gap inside one frame (a partial one is dropped)
 
 
 @dataclass(frozen=True)
@@ -68,7 +77,32 @@ class Profile:
         return self._tables[key]
 
     def timeout_s(self, board: str) -> float:
-        return self.get(board, "response_timeout_ms", 100) / 1000.0
+        return self.timing(board).response_timeout
+
+    # --- typed accessors: every reader of the profile's timing, revision and answers asks here --
+
+    def timing(self, board: str) -> "BoardTiming":
+        """The board's time limits in seconds. The TCP module's key is `request_timeout_ms`,
+        the serial boards' `response_timeout_ms`: one place knows which."""
+        if board == "tcp":
+            return BoardTiming(self.get("tcp", "request_timeout_ms", 1000) / 1000.0,
+                               self.get("tcp", "piece_gap_ms", 50) / 1000.0)
+        return BoardTiming(self.get(board, "response_timeout_ms", 100) / 1000.0,
+                           self.get(board, "inter_byte_timeout_ms", 50) / 1000.0)
+
+    def revision_for(self, board: str) -> str:
+        """The revision a board of this profile speaks: the TCP module may name its own."""
+        if board == "tcp":
+            return self.get("tcp", "revision", self.revision)
+        return self.revision
+
+    def answer(self, board: str, key: str) -> int | None:
+        """The FLAG a board answers malformed input with (`bad_lrc`, `unknown_command`,
+        `unframeable`), or None for silence."""
+        return answer_flag(self.get(board, key, ANSWER_DEFAULTS[key]))
+
+    def max_frame_len(self, board: str) -> int:
+        return self.get(board, "max_frame_len", 64)
 
     def _validate(self):
         for board in ("power", "drive"):

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .framing import BV_REPLY_LEN, BV_REQUEST_LEN
+from .rules import Rule
 
 STX = 0x02
 ETX = 0x03
@@ -34,6 +35,7 @@ class FramingError:
     raw: bytes         # the bytes given up
     offset: int
     time: float | None = None
+    rule: Rule = Rule.MALFORMED   # what kind of framing error (told apart by this, not `reason`)
 
     def __str__(self):
         return f"stream byte {self.offset}: {self.reason} ({self.raw[:16].hex(' ')}" \
@@ -79,7 +81,7 @@ class StreamDecoder:
                 and self.inter_byte_timeout is not None
                 and now - self._last_time > self.inter_byte_timeout):
             events.append(FramingError("partial frame dropped after the inter-byte timeout",
-                                       self._buf, self._base, now))
+                                       self._buf, self._base, now, Rule.PARTIAL_DROPPED))
             self._base += len(self._buf)
             self._buf = b""
         if data:
@@ -94,7 +96,7 @@ class StreamDecoder:
                 start = find(b"\x02", pos)
                 end = n if start < 0 else start
                 events.append(FramingError(f"{end - pos} stray byte(s) outside a frame",
-                                           buf[pos:end], base + pos, now))
+                                           buf[pos:end], base + pos, now, Rule.STRAY_BYTES))
                 pos = end
                 continue
             if n - pos < 2:
@@ -121,7 +123,8 @@ class StreamDecoder:
         """End of stream: whatever is held is an incomplete frame."""
         if not self._buf:
             return []
-        err = FramingError("incomplete frame at end of stream", self._buf, self._base, now)
+        err = FramingError("incomplete frame at end of stream", self._buf, self._base, now,
+                           Rule.INCOMPLETE)
         self._base += len(self._buf)
         self._buf = b""
         return [err]
@@ -168,12 +171,12 @@ class StreamDecoder:
         stx = buf.find(b"\x02", pos + 1, etx if etx >= 0 else limit)
         if stx >= 0:
             events.append(FramingError("new STX inside a frame: the partial frame is dropped",
-                                       buf[pos:stx], base + pos, now))
+                                       buf[pos:stx], base + pos, now, Rule.RESTARTED))
             return stx
         if etx < 0:
             if n - pos >= self.max_frame_len:
                 events.append(FramingError(f"no ETX within {self.max_frame_len} bytes",
-                                           buf[pos:limit], base + pos, now))
+                                           buf[pos:limit], base + pos, now, Rule.OVERLONG))
                 return limit
             return None
         if etx + 1 >= n:
@@ -187,14 +190,16 @@ class StreamDecoder:
         num = (buf[pos + 1] << 8) | buf[pos + 2]
         if num > self.max_binary_len:
             events.append(FramingError(f"binary frame: NUM {num} is longer than any reply "
-                                       f"({self.max_binary_len})", buf[pos:pos + 3], base + pos, now))
+                                       f"({self.max_binary_len})", buf[pos:pos + 3], base + pos, now,
+                                       Rule.OVERLONG))
             return pos + 1
         end = pos + num + 5
         if end > n:
             return None
         if buf[end - 2] != ETX:
             events.append(FramingError(f"binary frame: NUM {num} puts ETX at byte {num + 3}, "
-                                       f"found 0x{buf[end - 2]:02X}", buf[pos:pos + 3], base + pos, now))
+                                       f"found 0x{buf[end - 2]:02X}", buf[pos:pos + 3], base + pos, now,
+                                       Rule.BAD_LENGTH))
             return pos + 1
         events.append(Frame(buf[pos:end], base + pos, now))
         return end
@@ -205,6 +210,16 @@ def _xor(buf, start, stop):
     for b in buf[start:stop]:
         x ^= b
     return x
+
+
+def capture_decoder(direction: str, **kw) -> StreamDecoder:
+    """A decoder for reading what others sent (replay, the recorder, the fuzz oracle's view of
+    answers): it accepts frames as long as the framing itself allows (binary NUM up to
+    MAX_BINARY_DATA), so an over-long answer is judged by the grammar, not lost by the cutter."""
+    kw.setdefault("max_frame_len", 4096)
+    if direction != "request":
+        kw.setdefault("max_binary_len", MAX_BINARY_DATA)
+    return StreamDecoder(direction, **kw)
 
 
 def split_frames(data: bytes, direction: str = "any", **kw) -> list[Event]:

@@ -15,9 +15,12 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 from .command import ALL_REVISIONS, MANUAL, REV_240125
+from .rules import Error, Rule
 
 KILL_TEXT = " MAPPING / NAV MODE EXIT "
 NAK = b"NAK"
+START_MARKER = b"DS"
+END_MARKER = b",XX"      # a request or framed response ends here
 NAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 INT_RE = re.compile(r"^-?\d+$")
 FLOAT_RE = re.compile(r"^-?\d+(\.\d+)?$")
@@ -158,6 +161,10 @@ COMMANDS = (
 )
 
 
+def _err(rule, f, text):
+    return Error(rule, None, f.name, text)
+
+
 class TcpError(ValueError):
     pass
 
@@ -208,36 +215,36 @@ class TcpGrammar:
     def split(data: bytes) -> list[bytes]:
         out, rest = [], data
         while True:
-            end = rest.find(b",XX")
+            end = rest.find(END_MARKER)
             if end < 0:
                 return out
-            msg = rest[:end + 3].strip(b" \r\n\t")
+            msg = rest[:end + len(END_MARKER)].strip(b" \r\n\t")
             out.append(msg)
-            rest = rest[end + 3:]
+            rest = rest[end + len(END_MARKER):]
 
     # --- parsing values -----------------------------------------------------------------------
 
     def _value(self, f: TField, text: str, where: str, response: bool, errors: list):
         if f.type == "name":
             if not NAME_RE.match(text) or len(text) > self.max_name_len:
-                errors.append(f"{where} '{f.name}': {text!r} is not a plain name "
-                              f"(letters, digits, _ and -, at most {self.max_name_len})")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} is not a plain name "
+                              f"(letters, digits, _ and -, at most {self.max_name_len})"))
             return text
         if f.type == "int":
             if not INT_RE.match(text):
-                errors.append(f"{where} '{f.name}': {text!r} is not a whole number")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} is not a whole number"))
                 return None
             v = int(text)
         else:
             if not FLOAT_RE.match(text):
-                errors.append(f"{where} '{f.name}': {text!r} is not a number")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} is not a number"))
                 return None
             if response and not FLOAT3_RE.match(text):
-                errors.append(f"{where} '{f.name}': {text!r} must be printed with exactly three "
-                              f"decimals (§6)")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} must be printed "
+                                   f"with exactly three decimals (§6)"))
             v = float(text)
         if f.lo is not None and not f.lo <= v <= f.hi:
-            errors.append(f"{where} '{f.name}': {v} is outside {f.lo}..{f.hi}")
+            errors.append(_err(Rule.OUT_OF_RANGE, f, f"{where} '{f.name}': {v} is outside {f.lo}..{f.hi}"))
         return v
 
     def _fields(self, spec, texts, where, response, errors):
@@ -247,8 +254,9 @@ class TcpGrammar:
         required = [f for f in fixed if not f.optional]
         if len(texts) < len(required) or (not repeat and len(texts) > len(fixed)):
             n = f"{len(required)}" + (f"-{len(fixed)}" if len(required) != len(fixed) else "")
-            errors.append(f"{where}s: expected {n}{'+' if repeat else ''} value(s) "
-                          f"({', '.join(f.name for f in spec) or 'none'}), got {len(texts)}")
+            errors.append(Error(Rule.BAD_LENGTH, None, None,
+                                f"{where}s: expected {n}{'+' if repeat else ''} value(s) "
+                                f"({', '.join(f.name for f in spec) or 'none'}), got {len(texts)}"))
         for i, t in enumerate(texts):
             f = spec[i] if i < len(fixed) else (spec[-1] if repeat else None)
             if f is None:
@@ -270,11 +278,13 @@ class TcpGrammar:
         parts = text.split(",")
         if len(parts) < 3 or parts[0] != "DS" or parts[-1] != "XX":
             return TcpDecoded(raw, "invalid", None, None, (), {},
-                              ("start marker must be 'DS' and end marker 'XX'",))
+                              (Error(Rule.MALFORMED, 0, "markers",
+                                     "start marker must be 'DS' and end marker 'XX'"),))
         body = parts[1:-1]
         errors = []
         if not INT_RE.match(body[0]):
-            return TcpDecoded(raw, "invalid", None, None, (), {}, (f"field 2 (LEN): {body[0]!r} is not a number",))
+            return TcpDecoded(raw, "invalid", None, None, (), {}, (Error(Rule.FIELD_SYNTAX, None, "LEN",
+                                                                   f"field 2 (LEN): {body[0]!r} is not a number"),))
         length = int(body[0])
         rest = body[1:]
         if rest and INT_RE.match(rest[0]) and len(rest) >= 2 and rest[1] in self.commands:
@@ -284,19 +294,21 @@ class TcpGrammar:
             kind, mod, code, vals = "response", None, rest[0] if rest else "", rest[1:]
             want = 1 + len(vals)
         if length != want:
-            errors.append(f"field 2 (LEN): {length}, but the message carries {want} field(s) "
-                          f"after it (§6 LEN rule)")
+            errors.append(Error(Rule.BAD_LENGTH, None, "LEN",
+                                f"field 2 (LEN): {length}, but the message carries {want} field(s) "
+                                f"after it (§6 LEN rule)"))
         cmd = self.commands.get(code)
         if cmd is None:
-            errors.append(f"unknown command {code!r} at revision {self.revision}")
+            errors.append(Error(Rule.UNKNOWN_COMMAND, None, "CMD",
+                                f"unknown command {code!r} at revision {self.revision}"))
             return TcpDecoded(raw, kind, code or None, mod, tuple(vals), {}, tuple(errors))
         if kind == "request":
             if mod != cmd.mod:
-                errors.append(f"field 3 (MOD): {code} is MOD {cmd.mod}, got {mod}")
+                errors.append(Error(Rule.MALFORMED, None, "MOD", f"field 3 (MOD): {code} is MOD {cmd.mod}, got {mod}"))
             values, fields = self._fields(cmd.params, vals, "param", False, errors)
         else:
             if cmd.answers != "framed":
-                errors.append(f"{code} does not answer with a framed message")
+                errors.append(Error(Rule.WRONG_SHAPE, None, None, f"{code} does not answer with a framed message"))
             values, fields = self._fields(cmd.data, vals, "data", True, errors) if not cmd.data_by_param \
                 else self._variant(cmd, vals, errors)
         return TcpDecoded(raw, kind, code, mod, values, fields, tuple(errors))
@@ -306,7 +318,7 @@ class TcpGrammar:
             if len(spec) == len(vals):
                 return self._fields(spec, vals, "data", True, errors)
         sizes = " or ".join(str(len(s)) for _, s in cmd.data_by_param)
-        errors.append(f"data: {cmd.code} answers {sizes} value(s), got {len(vals)}")
+        errors.append(Error(Rule.BAD_LENGTH, None, None, f"data: {cmd.code} answers {sizes} value(s), got {len(vals)}"))
         return tuple(vals), {}
 
     # --- building -----------------------------------------------------------------------------
