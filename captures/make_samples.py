@@ -9,13 +9,10 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from types import SimpleNamespace
-
-from tetra_conformance.conformance.cases_serial import _values
-from tetra_conformance.conformance.context import SETUP
 from tetra_conformance.conformance.reference_impl.serial_server import make_board
 from tetra_conformance.conformance.reference_impl.tcp_robot import TcpRobot
 from tetra_conformance.spec import default_profile, serial_grammar
+from tetra_conformance.spec.procedures import safe_stop, sample_values, setup_steps
 
 from .session import model_session, tcp_session
 from .writer import CaptureWriter
@@ -27,19 +24,16 @@ FIXED_START_NS = 1_765_000_000 * 10**9  # a fixed wall time keeps the files repr
 def every_command(board, profile):
     """Setup, then each enabled command with its 'mid', 'lo' and 'hi' values."""
     g = serial_grammar(profile.revision, profile)
-    ctx = SimpleNamespace(profile=profile, grammar=g)
     out = []
     for cmd in g.enabled(board):
-        for req in cmd.requires:
-            code, vals = SETUP[req]
+        for code, vals in setup_steps(cmd.requires):
             out.append(g.encode_request(code, vals, board))
         for pick in ("mid", "lo", "hi"):
-            vals = _values(ctx, cmd, pick)
+            vals = sample_values(g, profile, cmd, pick)
             out.append(g.encode_request(cmd.code, vals, board))
             if cmd.code in ("PW", "XB"):  # leave the parameters as they were
-                out.append(g.encode_request(cmd.code, _values(ctx, cmd, "mid"), board))
-    if board == "drive":
-        out += [g.encode_request(c, v, board) for c, v in (("BE", (0, 0)), ("DB", (0, 0)), ("CZ", (0, 0)))]
+                out.append(g.encode_request(cmd.code, sample_values(g, profile, cmd, "mid"), board))
+    out += [g.encode_request(c, v, board) for c, v in safe_stop(board)]
     return out
 
 

@@ -19,6 +19,10 @@ import serial
 
 from tetra_conformance.conformance.reference_impl.serial_server import _write_all
 
+from tetra_conformance.spec import FramingError
+from tetra_conformance.spec.grammar import GrammarError
+from tetra_conformance.spec.stream import capture_decoder
+
 from .writer import CaptureWriter
 
 
@@ -30,15 +34,12 @@ class _Decoder:
     """For the optional decoded channel: frames cut and decoded per direction, as they pass."""
 
     def __init__(self, writer, link, board, grammar):
-        from tetra_conformance.spec import StreamDecoder
         self.writer, self.link, self.board, self.g = writer, link, board, grammar
-        self.dec = {"host_to_board": StreamDecoder("request", max_frame_len=4096),
-                    "board_to_host": StreamDecoder("reply", max_frame_len=4096, max_binary_len=0x2FFF)}
+        self.dec = {"host_to_board": capture_decoder("request"),
+                    "board_to_host": capture_decoder("reply")}
         self.last_code = None
 
     def __call__(self, direction, data, t):
-        from tetra_conformance.spec import FramingError
-        from tetra_conformance.spec.grammar import GrammarError
         for ev in self.dec[direction].feed(data):
             if isinstance(ev, FramingError):
                 msg = {"direction": direction, "kind": "framing-error", "command": None,

@@ -10,26 +10,32 @@ from bisect import bisect_right
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
-from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec import FramingError, serial_grammar
+from tetra_conformance.spec.exchange import SerialJudge, TcpJudge, Timing
 from tetra_conformance.spec.framing import BYTE_TIME
 from tetra_conformance.spec.grammar import GrammarError
-from tetra_conformance.spec.tcp_module import KILL_TEXT, tcp_grammar
+from tetra_conformance.spec.rules import Rule, first_rule
+from tetra_conformance.spec.stream import capture_decoder
+from tetra_conformance.spec.tcp_module import tcp_grammar
+from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
 from . import layout
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 
 RULES = {
-    "bad-lrc": "a frame whose LRC does not match",
-    "malformed": "bytes that do not make a frame of the grammar (syntax, incomplete frame)",
-    "unknown-command": "a request for a command the grammar (at this revision and profile) lacks",
-    "out-of-range": "a value outside the range the grammar declares",
-    "wrong-shape": "an answer that is not of the shape the request's command declares",
-    "unanswered": "a request that got no answer before the next request or the end",
-    "late-answer": "an answer that began after the profile's response timeout",
-    "unsolicited-answer": "an answer with no request waiting for it",
-    "stray-bytes": "bytes outside any frame",
+    Rule.BAD_LRC: "a frame whose LRC does not match",
+    Rule.MALFORMED: "bytes that do not make a frame of the grammar (syntax, incomplete frame)",
+    Rule.UNKNOWN_COMMAND: "a request for a command the grammar (at this revision and profile) lacks",
+    Rule.OUT_OF_RANGE: "a value outside the range the grammar declares",
+    Rule.WRONG_SHAPE: "an answer that is not the one the request must get (spec.exchange)",
+    Rule.UNANSWERED: "a request that got no answer before the next request or the end",
+    Rule.LATE_ANSWER: "an answer that began after the profile's response timeout",
+    Rule.UNSOLICITED_ANSWER: "an answer with no request waiting for it",
+    Rule.STRAY_BYTES: "bytes outside any frame",
 }
+# How replay names what spec.exchange and the grammar found (its report vocabulary).
+_NAMED = (Rule.UNKNOWN_COMMAND, Rule.OUT_OF_RANGE)
 
 
 @dataclass
@@ -80,8 +86,8 @@ class _Context:
         self.waiting.append(v)
 
 
-def _framing_rule(e: FramingError) -> str:
-    return "stray-bytes" if "stray" in e.reason else "malformed"
+def _framing_rule(e: FramingError) -> Rule:
+    return Rule.STRAY_BYTES if e.rule is Rule.STRAY_BYTES else Rule.MALFORMED
 
 
 class SerialReplay:
@@ -92,9 +98,10 @@ class SerialReplay:
         self.grammar = grammar
         self.timeout = timeout_s
         self.ctx = _Context(link, t0)
-        self.requests = StreamDecoder("request", max_frame_len=4096)
-        self.replies = StreamDecoder("reply", max_frame_len=4096, max_binary_len=0x2FFF)
-        self.pending = None          # (time, code or None, raw) of the request awaiting an answer
+        self.judge = SerialJudge(grammar, board, grammar.profile)
+        self.requests = capture_decoder("request")
+        self.replies = capture_decoder("reply")
+        self.pending = None          # (time, code or None, raw, Expect) of the request awaiting an answer
         self.reply_first = None      # arrival of the first piece of the answer being read
         self.commands = Counter()
         # Fast path: (request piece, answer piece) -> (code, latest answer time in ns) for
@@ -160,18 +167,16 @@ class SerialReplay:
         except GrammarError as exc:
             return exc
 
-    def _judge_frame(self, d, t, direction, raw, shape_rule="malformed"):
+    def _judge_frame(self, d, t, direction, raw, shape_rule=Rule.MALFORMED):
         if isinstance(d, Exception):
-            self.ctx.violate("malformed", t, direction, raw, str(d))
+            self.ctx.violate(Rule.MALFORMED, t, direction, raw, str(d))
             return False
         if not d.lrc_ok:
-            self.ctx.violate("bad-lrc", t, direction, raw, "; ".join(d.errors))
+            self.ctx.violate(Rule.BAD_LRC, t, direction, raw, "; ".join(d.errors))
             return False
         if d.errors:
-            text = "; ".join(d.errors)
-            rule = ("unknown-command" if "unknown command" in text or "no command" in text
-                    else "out-of-range" if d.syntax_ok and "outside" in text else shape_rule)
-            self.ctx.violate(rule, t, direction, raw, text)
+            rule = first_rule(d.errors, _NAMED if d.syntax_ok else _NAMED[:1], shape_rule)
+            self.ctx.violate(rule, t, direction, raw, "; ".join(d.errors))
             return False
         return True
 
@@ -182,8 +187,8 @@ class SerialReplay:
         raw = e.raw
         self.ctx.frame(t, "host_to_board", raw)
         if self.pending is not None:
-            pt, code, praw = self.pending
-            self.ctx.violate("unanswered", pt, "host_to_board", praw,
+            pt, code, praw, _ = self.pending
+            self.ctx.violate(Rule.UNANSWERED, pt, "host_to_board", praw,
                              f"{code or 'request'} got no answer before the next request "
                              f"{(t - pt) * 1e3:.1f} ms later")
         d = self._decode(raw)
@@ -192,9 +197,10 @@ class SerialReplay:
             code = d.command
             self.commands[code or "?"] += 1
         self._judge_frame(d, t, "host_to_board", raw)
-        self.pending = (t, code, raw)
-        cmd = self.grammar.commands[self.board].get(code) if code else None
-        self.replies.expect(cmd.ok_reply_len if cmd is not None else None)
+        expect = self.judge.expected_answer(e)
+        # a request the profile answers with silence (a bad LRC, say) waits for nothing
+        self.pending = (t, code, raw, expect) if expect.answers else None
+        self.replies.expect(expect.fixed_len if expect.what == "ok" else None)
 
     def _reply(self, e, t):
         if isinstance(e, FramingError):
@@ -205,22 +211,26 @@ class SerialReplay:
         self.reply_first = t if self.replies.pending else None
         self.ctx.frame(t, "board_to_host", raw)
         if self.pending is None:
-            self.ctx.violate("unsolicited-answer", t, "board_to_host", raw,
+            self.ctx.violate(Rule.UNSOLICITED_ANSWER, t, "board_to_host", raw,
                              "an answer with no request waiting for it")
-            self._judge_frame(self._decode(raw), t, "board_to_host", raw, "wrong-shape")
+            self._judge_frame(self._decode(raw), t, "board_to_host", raw, Rule.WRONG_SHAPE)
             return
-        pt, code, _ = self.pending
+        pt, code, _, expect = self.pending
         self.pending = None
         self.replies.expect(None)
         candidate, self._candidate = self._candidate, None
         # A pty read sees the answer at once; on a real line the first byte came a wire time
         # earlier than the last: judge the first byte, the moment the timeout is about.
         latency = max(0.0, min(first, t - len(raw) * BYTE_TIME) - pt)
-        if latency > self.timeout:
-            self.ctx.violate("late-answer", t, "board_to_host", raw,
-                             f"answer to {code or 'the request'} began {latency * 1e3:.1f} ms after "
-                             f"it, the profile allows {self.timeout * 1e3:.0f} ms")
-        self._judge_frame(self._decode(raw, code), t, "board_to_host", raw, "wrong-shape")
+        for err in self.judge.timing_errors(Timing(latency)):
+            self.ctx.violate(Rule.LATE_ANSWER, t, "board_to_host", raw,
+                             f"answer to {code or 'the request'}: {err}")
+        v = self.judge.judge_frame(expect, raw)
+        if not v.ok:
+            err = v.errors[0]
+            rule = {Rule.BAD_LRC: Rule.BAD_LRC, Rule.MALFORMED_ANSWER: Rule.MALFORMED}.get(
+                err.rule, err.rule if err.rule in _NAMED else Rule.WRONG_SHAPE)
+            self.ctx.violate(rule, t, "board_to_host", raw, err.text)
         if (candidate is not None and candidate[1] == len(self.ctx.violations)
                 and first == t and not self.replies._buf):
             # judged clean, the answer read in one piece: the same bytes again are clean too
@@ -233,8 +243,8 @@ class SerialReplay:
         for e in self.replies.flush(t):
             self._reply(e, t)
         if self.pending is not None:
-            pt, code, praw = self.pending
-            self.ctx.violate("unanswered", pt, "host_to_board", praw,
+            pt, code, praw, _ = self.pending
+            self.ctx.violate(Rule.UNANSWERED, pt, "host_to_board", praw,
                              f"{code or 'request'} got no answer before the capture ends")
             self.pending = None
 
@@ -242,33 +252,24 @@ class SerialReplay:
 class TcpReplay:
     """One TCP connection: client_to_module requests, module_to_client responses (§6)."""
 
-    def __init__(self, link, grammar, timeout_s, t0):
+    def __init__(self, link, grammar, timeout_s, t0, judge_profile=None):
         self.grammar = grammar
         self.timeout = timeout_s
         self.ctx = _Context(link, t0)
-        self.buf = {"client_to_module": b"", "module_to_client": b""}
+        self.judge = TcpJudge(grammar, judge_profile)
+        self.framers = {"client_to_module": TcpFramer("request"),
+                        "module_to_client": TcpFramer("response")}
         self.pending: deque = deque()   # (time, code, raw) awaiting a framed answer
         self.commands = Counter()
 
     def feed(self, t, direction, data):
-        buf = self.buf[direction] + data
-        if direction == "module_to_client" and KILL_TEXT.encode() in buf:
-            buf = buf.replace(KILL_TEXT.encode(), b"", 1)
-        while True:
-            end = buf.find(b",XX")
-            nak = buf.find(b"NAK") if direction == "module_to_client" else -1
-            if nak >= 0 and (end < 0 or nak < end):
-                end, cut = nak, nak + 3
-            elif end >= 0:
-                cut = end + 3
+        for m in self.framers[direction].feed(data):
+            if isinstance(m, TcpOverflow):
+                self.ctx.violate(Rule.MALFORMED, t, direction, m.raw[:64], m.reason)
+            elif direction == "module_to_client" and self.grammar.decode(m.raw).kind == "kill":
+                continue  # KILL's unframed text answers no framed request
             else:
-                break
-            msg, buf = buf[:cut].strip(b" \r\n\t"), buf[cut:]
-            self._message(t, direction, msg)
-        if len(buf) > 4096:
-            self.ctx.violate("malformed", t, direction, buf[:64], f"{len(buf)} bytes without an end marker")
-            buf = b""
-        self.buf[direction] = buf
+                self._message(t, direction, m.raw)
 
     def feed_batch(self, items):
         for t, is_answer, data in items:
@@ -280,42 +281,44 @@ class TcpReplay:
         if direction == "client_to_module":
             if d.kind == "request" and d.command:
                 self.commands[d.command] += 1
-                cmd = self.grammar.commands.get(d.command)
-                if cmd is not None and cmd.answers == "framed":
-                    self.pending.append((t, d.command, raw))
+            expect = self.judge.expected_answer(raw)
+            if expect.what in ("framed", "nak"):
+                self.pending.append((t, d.command, raw, expect))
             if d.errors:
                 self._error(d, t, direction, raw)
             elif d.kind not in ("request", "kill"):
-                self.ctx.violate("malformed", t, direction, raw, f"a {d.kind} message from the client")
+                self.ctx.violate(Rule.MALFORMED, t, direction, raw, f"a {d.kind} message from the client")
             return
         if not self.pending:
-            self.ctx.violate("unsolicited-answer", t, direction, raw, "a response with no request waiting")
+            self.ctx.violate(Rule.UNSOLICITED_ANSWER, t, direction, raw, "a response with no request waiting")
             return
-        pt, code, _ = self.pending.popleft()
+        pt, code, _, expect = self.pending.popleft()
         if t - pt > self.timeout:
-            self.ctx.violate("late-answer", t, direction, raw,
+            self.ctx.violate(Rule.LATE_ANSWER, t, direction, raw,
                              f"response to {code} {(t - pt) * 1e3:.1f} ms after it, the profile "
                              f"allows {self.timeout * 1e3:.0f} ms")
-        if d.kind == "nak":
+        v = self.judge.judge_message(expect, raw)
+        if v.ok:
             return
         if d.errors:
             self._error(d, t, direction, raw)
-        elif d.command != code:
-            self.ctx.violate("wrong-shape", t, direction, raw, f"a {d.command} response to a {code} request")
+        else:
+            self.ctx.violate(Rule.WRONG_SHAPE, t, direction, raw,
+                             f"a {d.command or d.kind} response to a {code or 'malformed'} request: "
+                             f"{v.errors[0]}")
 
     def _error(self, d, t, direction, raw):
-        text = "; ".join(d.errors)
-        rule = "unknown-command" if "unknown command" in text else \
-            "out-of-range" if "outside" in text else "malformed"
-        self.ctx.violate(rule, t, direction, raw, text)
+        self.ctx.violate(first_rule(d.errors, _NAMED, Rule.MALFORMED), t, direction, raw,
+                         "; ".join(d.errors))
 
     def end(self, t):
-        for direction, rest in self.buf.items():
+        for direction, framer in self.framers.items():
+            rest = framer.flush()
             if rest.strip():
-                self.ctx.violate("malformed", t, direction, rest[:64], "bytes without an end marker at the end")
+                self.ctx.violate(Rule.MALFORMED, t, direction, rest[:64], "bytes without an end marker at the end")
         while self.pending:
-            pt, code, raw = self.pending.popleft()
-            self.ctx.violate("unanswered", pt, "client_to_module", raw, f"{code} got no response")
+            pt, code, raw, _ = self.pending.popleft()
+            self.ctx.violate(Rule.UNANSWERED, pt, "client_to_module", raw, f"{code} got no response")
 
 
 @dataclass
@@ -374,13 +377,12 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
     def _make_link(name):
         rev = revision or report.meta.get("revision") or profile.revision
         if name.startswith("tcp"):
-            tcp = profile.board("tcp")
-            return TcpReplay(name, tcp_grammar(rev), tcp.get("response_timeout_ms", 1000) / 1000, t0)
+            return TcpReplay(name, tcp_grammar(rev), profile.timing("tcp").response_timeout, t0, profile)
         board = name if name in ("power", "drive") else report.meta.get("board", "drive")
         if board not in ("power", "drive"):
             raise ValueError(f"link {name!r} is no board this grammar knows")
         r = SerialReplay(name, board, serial_grammar(rev, profile),
-                         profile.board(board).get("response_timeout_ms", 100) / 1000, t0)
+                         profile.timing(board).response_timeout, t0)
         if not fast:
             r.clean = _NeverClean()
         return r

@@ -12,7 +12,7 @@ from tetra_conformance.spec.command import SerialCommand
 from tetra_conformance.spec.exchange import REFUSED_ANSWER
 from tetra_conformance.spec.fields import WIRE_LIMITS, Digit, Padded2
 from tetra_conformance.spec.framing import frame_request_fast
-from tetra_conformance.spec.procedures import MOTION_READY, PROBE
+from tetra_conformance.spec.procedures import MOTION_READY, PROBE, sample_values
 
 from .case import Case, CaseSkipped, case_id, check
 from .context import Context
@@ -22,24 +22,8 @@ GARBAGE = bytes((0xFF, 0x00, 0x55))  # bytes before a request that start no fram
 
 
 def _values(ctx: Context, cmd: SerialCommand, pick: str):
-    """Values for every request field: 'mid', 'lo' or 'hi' of its range."""
-    vals = {}
-    for f in cmd.request.fields:
-        if f.table and f.key is None:
-            table = ctx.profile.table(cmd.board, f.table)
-            certain = [i for i, p in sorted(table.items()) if not p.uncertain] or sorted(table)
-            vals[f.name] = certain[-1] if pick == "hi" else certain[0]
-            continue
-        lo, hi = ctx.grammar.field_range(cmd, f, vals) or (0, 0)
-        if pick == "mid":
-            # a small, safe value: 0 where allowed (no motion), else the range's low end
-            vals[f.name] = 0 if lo <= 0 <= hi else int(lo)
-            if f.table:
-                p = ctx.profile.table(cmd.board, f.table).get(vals.get(f.key))
-                vals[f.name] = p.default if p else int(lo)
-        else:
-            vals[f.name] = int(lo if pick == "lo" else hi)
-    return list(vals.values())
+    """Values for every request field: 'mid', 'lo' or 'hi' of its range (spec.procedures)."""
+    return sample_values(ctx.grammar, ctx.profile, cmd, pick)
 
 
 def _out_of_range(ctx, cmd):

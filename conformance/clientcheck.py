@@ -12,12 +12,15 @@ import json
 from dataclasses import dataclass
 
 from tetra_conformance.spec import FramingError, StreamDecoder
+from tetra_conformance.spec.procedures import SETUP
+from tetra_conformance.spec.rules import Rule
+from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 
 
 @dataclass
 class Violation:
     time: float
-    rule: str
+    rule: Rule
     frame: str
     detail: str
 
@@ -45,27 +48,29 @@ class ClientChecker:
             return
         for ev in self.dec.feed(data, t):
             if isinstance(ev, FramingError):
-                self._add(t, "framing", ev.raw, ev.reason)
+                self._add(t, Rule.FRAMING, ev.raw, ev.reason)
                 continue
             self.frames += 1
             self._frame(t, ev.raw)
 
     def _frame(self, t, raw):
         if self.outstanding is not None:
-            self._add(t, "one-request-at-a-time", raw,
+            self._add(t, Rule.ONE_REQUEST_AT_A_TIME, raw,
                       f"sent before the answer to {self.outstanding} arrived (§1)")
         d = self.grammar.decode(raw, self.board)
         self.outstanding = d.command or "?"
         if d.errors:
-            self._add(t, "grammar", raw, "; ".join(d.errors))
+            self._add(t, Rule.GRAMMAR, raw, "; ".join(d.errors))
             return
         if d.command not in self.enabled:
-            self._add(t, "grammar", raw, f"{d.command} is not a command of this profile")
+            self._add(t, Rule.GRAMMAR, raw, f"{d.command} is not a command of this profile")
             return
-        if d.command == "CZ":
-            self.velocity_mode = d.values == (1, 1)
-        elif d.command in ("BE", "BV") and not self.velocity_mode and any(d.values):
-            self._add(t, "velocity-before-mode", raw,
+        mode_code, mode_values = SETUP["velocity_mode"]
+        if d.command == mode_code:
+            self.velocity_mode = d.values == mode_values
+        elif "velocity_mode" in self.grammar.lookup(d.command, self.board).requires \
+                and not self.velocity_mode and any(d.values):
+            self._add(t, Rule.VELOCITY_BEFORE_MODE, raw,
                       f"{d.command} before CZ11: the board is in position mode and will not move (§5)")
         elif d.command == "PW":
             self.pending_pw = (t, raw)
@@ -78,7 +83,7 @@ class ClientChecker:
     def finish(self, report_path=None):
         if self.pending_pw is not None:
             t, raw = self.pending_pw
-            self._add(t, "pw-without-pf", raw, "PW was never followed by PF: lost at power off (§4)")
+            self._add(t, Rule.PW_WITHOUT_PF, raw, "PW was never followed by PF: lost at power off (§4)")
             self.pending_pw = None
         if report_path:
             with open(report_path, "w") as fh:
@@ -105,12 +110,12 @@ class TcpClientChecker(ClientChecker):
         self.t0 = t if self.t0 is None else self.t0
         if direction == "tx":
             return
-        buf = self.bufs.get(peer, b"") + data
-        while b",XX" in buf:
-            end = buf.index(b",XX") + 3
-            msg, buf = buf[:end].strip(), buf[end:]
+        framer = self.bufs.setdefault(peer, TcpFramer("request", max_len=1 << 20))
+        for m in framer.feed(data):
+            if not isinstance(m, TcpMessage):
+                continue
+            msg = m.raw
             self.frames += 1
             d = self.grammar.decode(msg)
             if d.errors or d.kind != "request":
-                self._add(t, "grammar", msg, "; ".join(d.errors) or "not a request")
-        self.bufs[peer] = buf
+                self._add(t, Rule.GRAMMAR, msg, "; ".join(d.errors) or "not a request")

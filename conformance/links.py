@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import serial
 
 from tetra_conformance.spec import FramingError, StreamDecoder
+from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 
 
 @dataclass
@@ -173,14 +174,13 @@ class SerialLink(Link):
 
 
 class _TcpCounter:
+    """Counts whole answers as spec.tcp_stream cuts them (framed, NAK, KILL's text)."""
+
     def __init__(self):
-        self.buf = b""
+        self.framer = TcpFramer("response", max_len=1 << 20)
 
     def feed(self, chunk):
-        self.buf += chunk
-        n = self.buf.count(b",XX") + self.buf.count(b"NAK") + self.buf.count(b"EXIT ")
-        self.buf = self.buf[-4:] if n == 0 else b""
-        return n
+        return sum(1 for m in self.framer.feed(chunk) if isinstance(m, TcpMessage))
 
 
 class TcpLink(Link):

@@ -13,6 +13,7 @@ import time
 from contextlib import contextmanager
 
 from tetra_conformance.spec import serial_grammar
+from tetra_conformance.spec.procedures import PARAM_TABLES, probe_request, saved_from, snapshot_plan
 from tetra_conformance.spec.tcp_module import tcp_grammar
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
@@ -83,24 +84,23 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
 def _warm_up(ctx):
     """One unrecorded exchange with a freshly started reference target, so that its thread's
     start-up is not counted against the first case's response time."""
-    probe = b"DS,2,1,STATUS,XX" if ctx.__class__ is TcpContext else \
-        ctx.frame("AA" if ctx.board == "drive" else "PI")
-    ctx.link.exchange(probe, 2.0)
+    board = "tcp" if ctx.__class__ is TcpContext else ctx.board
+    ctx.link.exchange(probe_request(ctx.grammar, board)[1], 2.0)
     ctx.link.log.clear()
     ctx.link.bytes_sent = ctx.link.bytes_received = 0
 
 
 def _snapshot(ctx):
-    """What the cases may change, read before they run (serial boards)."""
-    snap = {}
+    """What the cases may change, read before they run (serial boards): every setter's
+    read-back (spec.procedures, from the grammar's ReadBack) and the power board's parameters."""
+    snap = {"saved": [], "params": None}
     try:
-        if ctx.board == "power":
-            snap["out"] = ctx.ask("PI")[0].fields["out_bits"]
-            snap["regulators"] = ctx.ask("PD")[0].fields["power_status"] & 0x3F
-            snap["params"] = list(ctx.ask("PR")[0].values)
-        elif ctx.board == "drive":
-            snap["params"] = {i: ctx.ask("XL", (i,))[0].fields["value"]
-                              for i in sorted(ctx.profile.table("drive", "parameters"))}
+        for cmd, reader, values, key in snapshot_plan(ctx.grammar, ctx.board, ctx.profile):
+            d = ctx.ask(reader, values)[0]
+            snap["saved"].append(saved_from(cmd, key, d.fields))
+        tables = PARAM_TABLES.get(ctx.board)
+        if tables:
+            snap["params"] = list(ctx.ask(tables[0])[0].values)
     except (CaseFailed, OSError, KeyError):
         pass
     return snap
@@ -109,22 +109,26 @@ def _snapshot(ctx):
 def _restore(ctx, snap):
     notes = []
     ctx.stop_motion()
+    if not snap:
+        return notes
     try:
-        if ctx.board == "power" and snap:
-            ctx.link.exchange(ctx.frame("PO", (snap["out"],)), ctx.wait)
-            ctx.link.exchange(ctx.frame("PE", (snap["regulators"],)), ctx.wait)
-            now = list(ctx.ask("PR")[0].values)
+        for s in snap["saved"]:
+            if s.reader_values:  # keyed (XB -> XL): put back only what changed, and say so
+                d = ctx.ask(s.reader, s.reader_values)[0]
+                if ctx.grammar.lookup(s.setter, ctx.board).read_back.shown(d.fields) == s.shown:
+                    continue
+                notes.append(f"parameter {s.reader_values[0]} restored")
+            ctx.link.exchange(ctx.frame(s.setter, s.values), ctx.wait)
+        tables = PARAM_TABLES.get(ctx.board)
+        if tables and snap["params"] is not None:
+            reader, writer, save = tables
+            now = list(ctx.ask(reader)[0].values)
             changed = [i for i, (a, b) in enumerate(zip(snap["params"], now)) if a != b]
             for i in changed:
-                ctx.link.exchange(ctx.frame("PW", (i, snap["params"][i])), ctx.wait)
+                ctx.link.exchange(ctx.frame(writer, (i, snap["params"][i])), ctx.wait)
             if changed:
-                ctx.link.exchange(ctx.frame("PF"), ctx.wait)
+                ctx.link.exchange(ctx.frame(save), ctx.wait)
                 notes.append(f"parameters {changed} restored")
-        elif ctx.board == "drive" and snap:
-            for i, v in snap["params"].items():
-                if ctx.ask("XL", (i,))[0].fields["value"] != v:
-                    ctx.link.exchange(ctx.frame("XB", (i, v)), ctx.wait)
-                    notes.append(f"parameter {i} restored")
     except (CaseFailed, OSError):
         notes.append("could not read back every value to restore")
     return notes

@@ -5,6 +5,8 @@ from __future__ import annotations
 from tetra_conformance.spec import FramingError
 from tetra_conformance.spec.grammar import GrammarError
 
+from tetra_conformance.spec.procedures import MOTION_READY, safe_stop, setup_steps
+
 from .inputs import FuzzInput
 from .oracle import Problem
 
@@ -27,7 +29,7 @@ def _ask(target, oracle, code, values=()):
 
 
 def stop_wheels(target, oracle):
-    for code, vals in (("BE", (0, 0)), ("DB", (0, 0)), ("CZ", (0, 0))):
+    for code, vals in safe_stop(oracle.board):
         _ask(target, oracle, code, vals)
     return []
 
@@ -49,7 +51,7 @@ def watchdog(target, oracle, allow_writes=False):
             return watchdog(target, oracle)
         finally:
             _ask(target, oracle, "XB", (30, found))
-    for code, vals in (("CZ", (1, 1)), ("DB", (1, 1)), ("BE", (50, 50))):
+    for code, vals in setup_steps(MOTION_READY) + [("BE", (50, 50))]:
         _ask(target, oracle, code, vals)
     target.wait(wd + 0.3)
     a = _ask(target, oracle, "AC0")

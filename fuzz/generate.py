@@ -12,16 +12,9 @@ from __future__ import annotations
 import random
 
 from tetra_conformance.spec.fields import WIRE_LIMITS
-from tetra_conformance.spec.framing import lrc
+from tetra_conformance.spec.framing import frame_request_fast as _seal  # STX body ETX, a correct LRC
 
 from .inputs import FuzzInput
-
-STX, ETX = b"\x02", b"\x03"
-
-
-def _seal(body: bytes) -> bytes:
-    """STX body ETX LRC with a correct LRC (XOR of everything after STX up to ETX)."""
-    return STX + body + ETX + bytes([lrc(body + ETX)])
 
 
 class SerialGenerator:
@@ -113,7 +106,7 @@ class SerialGenerator:
         for _ in range(rnd.randint(1, 3)):
             i = rnd.randrange(len(body))
             body[i] ^= 1 << rnd.randrange(8)
-        out = _seal(bytes(body)) if rnd.random() < 0.7 else STX + bytes(body) + raw[-2:]
+        out = _seal(bytes(body)) if rnd.random() < 0.7 else _seal(bytes(body))[:-2] + raw[-2:]
         return self._one("flip", cmd, out)
 
     def _ascii_frame(self, rnd):
@@ -269,7 +262,7 @@ class TcpGenerator:
         code = "".join(rnd.choice("ABCDEFGHIJKLMNOPQRSTUVWXYZ") for _ in range(rnd.randint(2, 6)))
         if code in self.g.commands:
             code += "Q"
-        return FuzzInput("unknown", ((f"DS,2,{rnd.choice([1, 2])},{code},XX".encode(), 0.0),), None)
+        return FuzzInput("unknown", ((self.g.frame(rnd.choice([1, 2]), code), 0.0),), None)
 
     def _empty(self, rnd):
         cmd, raw = self.request(rnd)

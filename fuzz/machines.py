@@ -15,6 +15,7 @@ from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 from tetra_conformance.spec import default_profile, serial_grammar
 from tetra_conformance.spec.strategies import field_values
 from tetra_conformance.spec.tcp_module import tcp_grammar
+from tetra_conformance.spec.tcp_stream import split_messages
 
 from .generate import SerialGenerator, TcpGenerator
 from .inputs import FuzzInput
@@ -51,8 +52,8 @@ class _BoardMachine(RuleBasedStateMachine):
         values = data.draw(field_values(self.g, cmd, cmd.request.fields), label="values")
         raw = self.g.encode_request(cmd.code, list(values.values()), self.board)
         answer = self._send(FuzzInput("valid", ((raw, 0.0),), cmd.code))
-        if answer == b"\x02\x30\x03\x33" or (answer and answer[1] < 0x30):
-            self._remember(cmd.code, values)
+        if answer and self.oracle.judge_.is_success(cmd.code, self.g.decode(answer, self.board, cmd.code)):
+            self._remember(cmd.code, values)  # carried out (spec.exchange says so)
 
     @rule(seed=st.integers(0, 2**32 - 1))
     def mutated_input(self, seed):
@@ -122,12 +123,7 @@ class TcpMachine(RuleBasedStateMachine):
     def _send(self, inp):
         exps = self.oracle.expectations(inp)
         out = b""
-        buf = inp.data
-        while True:  # the server's framing: up to each ",XX"
-            end = buf.find(b",XX")
-            if end < 0:
-                break
-            msg, buf = buf[:end + 3].strip(b" \r\n\t"), buf[end + 3:]
+        for msg in split_messages(inp.data):  # the server's framing (spec.tcp_stream)
             out += self.robot.handle(msg, self.now) or b""
         problems = self.oracle.judge(exps, [(0.0, out)] if out else [], 0.0)
         assert not problems, (inp.to_json(), problems)

@@ -42,6 +42,7 @@ class Expect:
     also: tuple = ()            # other answers allowed (a state the judge cannot know refuses)
     fixed_len: int | None = None
     why: str = ""
+    understood: bool = True     # False: rejected before its command was read (LRC, code, syntax)
 
     @property
     def key(self):
@@ -127,14 +128,17 @@ class SerialJudge:
             request = Frame(bytes(request), 0)
         if isinstance(request, FramingError):
             if request.rule is Rule.PARTIAL_DROPPED:
-                return Expect("silence", why="a partial frame dropped after the inter-byte timeout")
+                return Expect("silence", why="a partial frame dropped after the inter-byte timeout",
+                              understood=False)
             if self.unframeable is None:
-                return Expect("silence", why=f"{request.reason} (profile: unframeable = silence)")
-            return Expect("flag", flag=self.unframeable, why=f"{request.reason} (profile: unframeable)")
+                return Expect("silence", why=f"{request.reason} (profile: unframeable = silence)",
+                              understood=False)
+            return Expect("flag", flag=self.unframeable, why=f"{request.reason} (profile: unframeable)",
+                          understood=False)
         try:
             d = self.g.decode(request.raw, self.board)
         except GrammarError as exc:
-            return Expect("flag", flag=SYNTAX_ANSWER, why=str(exc))
+            return Expect("flag", flag=SYNTAX_ANSWER, why=str(exc), understood=False)
         return self.expected_for(d, state)
 
     def expected_for(self, d: Decoded, state: DeviceState | None = None) -> Expect:
@@ -144,7 +148,8 @@ class SerialJudge:
             return self._flag(self.unknown, f"unknown command {d.command or d.raw[1:3]!r} "
                                             f"(profile: unknown_command)")
         if not d.syntax_ok:
-            return Expect("flag", flag=SYNTAX_ANSWER, why="; ".join(d.errors) or "bad field syntax")
+            return Expect("flag", flag=SYNTAX_ANSWER, why="; ".join(d.errors) or "bad field syntax",
+                          understood=False)
         if d.errors:
             return Expect("flag", flag=REFUSED_ANSWER, why="; ".join(d.errors))
         cmd = self.g.lookup(d.command, self.board)
@@ -156,7 +161,8 @@ class SerialJudge:
 
     @staticmethod
     def _flag(flag, why):
-        return Expect("silence", why=why) if flag is None else Expect("flag", flag=flag, why=why)
+        return Expect("silence", why=why, understood=False) if flag is None else \
+            Expect("flag", flag=flag, why=why, understood=False)
 
     def expect_flag(self, code: str | None, flag: int | None) -> Expect:
         """An expectation stated by whoever knows the state (a conformance case): `flag` None
@@ -288,9 +294,9 @@ def piece_errors(pieces, write_end, starts, timeout, gap_limit, answered) -> lis
 class TcpJudge:
     """§6 for the TCP/IP module."""
 
-    def __init__(self, grammar, profile: Profile):
+    def __init__(self, grammar, profile: Profile | None = None):
         self.g = grammar
-        t = profile.timing("tcp")
+        t = (profile or default_profile()).timing("tcp")
         self.timeout, self.piece_gap = t.response_timeout, t.inter_byte
 
     def expected_answer(self, msg: bytes, state=None) -> Expect:

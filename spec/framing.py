@@ -149,6 +149,16 @@ def frame_binary_reply_fast(data: bytes) -> bytes:
     return bytes((STX, n >> 8, n & 0xFF)) + data + bytes((ETX, lrc(data)))
 
 
+def binary_header(num: int) -> bytes:
+    """STX NUM_H NUM_L: how a binary reply of `num` data bytes starts (§2.3)."""
+    return bytes((STX, num >> 8, num & 0xFF))
+
+
+def is_binary_reply(frame: bytes) -> bool:
+    """A reply frame is binary when the byte after STX is below the FLAGs (it is NUM_H)."""
+    return len(frame) > 1 and frame[0] == STX and frame[1] < min(FLAG_VALUES)
+
+
 def fixed_ascii_reply_frame(payload_len: int) -> c.Struct:
     """An ASCII reply whose payload has fixed positions (AA, PB, CS, CP): raw payload bytes may
     be 0x03, so the length, not the first ETX, ends it (as for BV)."""

@@ -41,6 +41,28 @@ def probe_request(grammar, board) -> tuple[str, bytes]:
     return code, grammar.encode_request(code, (), board)
 
 
+def sample_values(grammar, profile, cmd, pick: str) -> list:
+    """Values for every request field of `cmd`: 'mid' (a small, safe value: 0 where allowed, so
+    nothing moves, else the range's low end; a table's default), 'lo' or 'hi' of its range.
+    A keyed table's IDs take the certain ones (PROTOCOL.md marks the rest [?])."""
+    vals = {}
+    for f in cmd.request.fields:
+        if f.table and f.key is None:
+            table = profile.table(cmd.board, f.table)
+            certain = [i for i, p in sorted(table.items()) if not p.uncertain] or sorted(table)
+            vals[f.name] = certain[-1] if pick == "hi" else certain[0]
+            continue
+        lo, hi = grammar.field_range(cmd, f, vals) or (0, 0)
+        if pick == "mid":
+            vals[f.name] = 0 if lo <= 0 <= hi else int(lo)
+            if f.table:
+                p = profile.table(cmd.board, f.table).get(vals.get(f.key))
+                vals[f.name] = p.default if p else int(lo)
+        else:
+            vals[f.name] = int(lo if pick == "lo" else hi)
+    return list(vals.values())
+
+
 def setup_steps(requires) -> list[tuple[str, tuple]]:
     return [SETUP[r] for r in requires]
 

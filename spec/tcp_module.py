@@ -325,8 +325,13 @@ class TcpGrammar:
 
     def encode_request(self, code: str, params=()) -> bytes:
         cmd = self.lookup(code)
+        return self.frame(cmd.mod, code, params)
+
+    @staticmethod
+    def frame(mod, code: str, params=()) -> bytes:
+        """DS,LEN,MOD,CMD[,PARAM...],XX for any code (a fuzzer's unknown ones too)."""
         params = [str(p) for p in params]
-        return ",".join(["DS", str(2 + len(params)), str(cmd.mod), code, *params, "XX"]).encode()
+        return ",".join(["DS", str(2 + len(params)), str(mod), code, *params, "XX"]).encode()
 
     def encode_response(self, code: str, values=(), params=()) -> bytes:
         cmd = self.lookup(code)

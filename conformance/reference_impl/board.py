@@ -16,9 +16,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
-from tetra_conformance.spec.framing import ETX, STX, Flag, lrc
-from tetra_conformance.spec.profile import answer_flag
+from tetra_conformance.spec import FramingError, StreamDecoder, default_profile, serial_grammar
+from tetra_conformance.spec.exchange import SerialJudge
+from tetra_conformance.spec.framing import Flag, binary_header, is_binary_reply, lrc
 
 from .faults import check_faults
 
@@ -30,16 +30,15 @@ class BoardModel:
 
     def __init__(self, profile=None, faults=(), state_dir: str | Path | None = None,
                  revision: str | None = None, now: float = 0.0):
-        from tetra_conformance.spec import default_profile
         self._init_args = dict(profile=profile, faults=faults, state_dir=state_dir, revision=revision)
         self.profile = profile or default_profile()
         self.grammar = serial_grammar(revision or self.profile.revision, self.profile)
         self.faults = check_faults(faults, self.board)
         self.state_dir = Path(state_dir) if state_dir else None
-        sec = self.profile.board(self.board)
-        self.timeout = sec.get("response_timeout_ms", 100) / 1000
-        self.inter_byte_timeout = sec.get("inter_byte_timeout_ms", 50) / 1000
-        self._decoder = StreamDecoder("request", max_frame_len=sec.get("max_frame_len", 64),
+        # spec.exchange says what a board must answer; the board carries out what it understood
+        self.judge = SerialJudge(self.grammar, self.board, self.profile)
+        self.timeout, self.inter_byte_timeout = self.judge.timeout, self.judge.inter_byte
+        self._decoder = StreamDecoder("request", max_frame_len=self.judge.max_frame_len,
                                       inter_byte_timeout=self.inter_byte_timeout)
         self._outbox: list[tuple[float, bytes]] = []
         self._enabled = {c.code for c in self.grammar.enabled(self.board)}
@@ -82,25 +81,22 @@ class BoardModel:
         if "hang-after-garbage" in self.faults:
             self.hung = True
             return
-        answer = answer_flag(self.profile.get(self.board, "unframeable", "silence"))
+        e = self.judge.expected_answer(ev)
+        answer = e.flag if e.what == "flag" else None
         if "malformed-0x30" in self.faults and answer is not None:
             answer = OK
-        if answer is not None and "timeout" not in ev.reason:
+        if answer is not None:
             self._send(self.grammar.encode_reply(self._any_flag_cmd(), flag=answer), now)
 
     def _on_frame(self, raw: bytes, now):
         if self.hung:
             return
         d = self.grammar.decode(raw, self.board)
-        malformed = answer_flag(self.profile.get(self.board, "bad_lrc", "0x31"))
-        if not d.lrc_ok or not d.syntax_ok or d.command not in self._enabled:
-            unknown = d.command not in self._enabled and d.lrc_ok
-            if unknown:
-                answer = answer_flag(self.profile.get(self.board, "unknown_command", "0x31"))
-                if "unknown-silent" in self.faults:
-                    answer = None
-            else:
-                answer = malformed if not d.lrc_ok else ERR
+        e = self.judge.expected_for(d)
+        if not e.understood:
+            answer = e.flag if e.what == "flag" else None
+            if "unknown-silent" in self.faults and d.lrc_ok and d.command not in self._enabled:
+                answer = None
             if "malformed-0x30" in self.faults and answer is not None:
                 answer = OK
             if answer is not None:
@@ -113,7 +109,7 @@ class BoardModel:
             self._send(self.grammar.encode_reply(self._any_flag_cmd(), flag=OK), now)
             return
         if d.errors:
-            result = FAIL
+            result = e.flag  # refused: spec says with what (0x32)
         else:
             result = getattr(self, "cmd_" + cmd.code)(d.fields, now)
         if isinstance(result, int):
@@ -131,9 +127,9 @@ class BoardModel:
     def _send(self, reply: bytes, now: float):
         if "lrc-wrong-bytes" in self.faults:
             reply = reply[:-1] + bytes([lrc(reply[:-2])])  # STX included, ETX left out
-        if "num-mismatch" in self.faults and reply[1] < 0x30:
+        if "num-mismatch" in self.faults and is_binary_reply(reply):
             n = ((reply[1] << 8) | reply[2]) + 2
-            reply = bytes([STX, n >> 8, n & 0xFF]) + reply[3:]
+            reply = binary_header(n) + reply[3:]
         if "stray-prefix" in self.faults:
             reply = b"\xff\x00" + reply
         at = now + (self.timeout + 0.05 if "late-answer" in self.faults else 0.0)

@@ -12,9 +12,9 @@ import signal
 import sys
 import time
 
-from .tcp_robot import TcpRobot
+from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
-TERMINATOR = b",XX"
+from .tcp_robot import TcpRobot
 
 
 class TcpServer:
@@ -39,7 +39,7 @@ class TcpServer:
         self.clients += 1
         self._writers.add(writer)
         peer = writer.get_extra_info("peername")
-        buf = b""
+        framer = TcpFramer("request", max_len=self.max_request_len)
         try:
             while True:
                 try:
@@ -52,19 +52,14 @@ class TcpServer:
                 if self.observer:
                     self.observer(self.clock(), "rx", data, peer)
                 if "one-read-one-request" in self.faults:
-                    messages, buf = [data], b""
+                    messages = [data]
                 else:
-                    buf += data
                     messages = []
-                    while True:
-                        end = buf.find(TERMINATOR)
-                        if end < 0:
-                            break
-                        messages.append(buf[:end + 3])
-                        buf = buf[end + 3:]
-                    if len(buf) > self.max_request_len:
-                        self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
-                        return
+                    for m in framer.feed(data):
+                        if isinstance(m, TcpOverflow):
+                            self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
+                            return
+                        messages.append(m.raw)
                 for msg in messages:
                     msg = msg.strip(b" \r\n\t")
                     if "long-field-crash" in self.faults and any(len(f) > 32 for f in msg.split(b",")):
