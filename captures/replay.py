@@ -375,7 +375,9 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
                                f"{report.meta}; give --revision)") from None
 
     def _make_link(name):
-        rev = revision or report.meta.get("revision") or profile.revision
+        board_ = "tcp" if name.startswith("tcp") else (name if name in ("power", "drive")
+                                                         else report.meta.get("board", "drive"))
+        rev = revision or report.meta.get("revision") or profile.revision_for(board_)
         if name.startswith("tcp"):
             return TcpReplay(name, tcp_grammar(rev), profile.timing("tcp").response_timeout, t0, profile)
         board = name if name in ("power", "drive") else report.meta.get("board", "drive")

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
+from tetra_conformance.spec import revisions
+
 PASS, FAIL, NONSTRICT, SKIPPED = "pass", "fail", "non-strict", "skipped"
 
 
@@ -16,14 +18,13 @@ class CaseSkipped(Exception):
     pass
 
 
-def case_id(base: str, revisions) -> str:
+def case_id(base: str, revisions_) -> str:
     """A case of a command declared for some revisions only says so: `TCP-LDL-001@2024-01-25`
     (the first revision it belongs to). Cases of every revision keep their plain id."""
-    from tetra_conformance.spec.revisions import NAMES
-    revisions = tuple(revisions)
-    if set(revisions) >= set(NAMES):
+    given = tuple(revisions_)
+    if set(given) >= set(revisions.NAMES):
         return base
-    return f"{base}@{revisions[0]}"
+    return f"{base}@{given[0]}"
 
 
 def check(condition, detail: str):
@@ -40,9 +41,13 @@ class Case:
     board: str
     run: Callable            # run(ctx) -> detail string on success; raises CaseFailed
     motion: bool = False
-    revisions: tuple = ("manual", "2024-01-25")
+    revisions: tuple | None = None  # None: every revision there is (spec/revisions.py), read now
     needs_reference: str = ""  # non-empty: only the reference target can do this (the reason)
     command: str | None = None
+
+    def __post_init__(self):
+        if self.revisions is None:
+            self.revisions = tuple(revisions.NAMES)
 
 
 @dataclass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from tetra_conformance.spec import ALL_REVISIONS
+from tetra_conformance.spec import revisions as spec_revisions
 from tetra_conformance.spec.exchange import Expect, TcpJudge, Timing
 from tetra_conformance.spec.procedures import probe_request, safe_stop
 from tetra_conformance.spec.tcp_stream import split_messages
@@ -61,7 +61,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
     out = []
 
     def add(id_, title, section, fn, level="MUST", motion=False, command=None, revisions=None):
-        revisions = tuple(revisions or ALL_REVISIONS)
+        revisions = tuple(revisions or spec_revisions.NAMES)  # every revision there is, read now
         out.append(Case(case_id(f"TCP-{id_}", revisions), title + (" [moves the robot]" if motion else ""),
                         section, level, "tcp", fn, motion=motion, command=command, revisions=revisions))
 

@@ -22,7 +22,7 @@ class _Target:
         from tetra_conformance.spec import load_profile
         self.board = config.getoption("--tetra-board")
         self.profile = load_profile(config.getoption("--tetra-profile"))
-        self.revision = self.profile.revision
+        self.revision = self.profile.revision_for(self.board)  # as the CLI picks it
         self.target = config.getoption("--tetra-target")
         self.no_motion = config.getoption("--tetra-no-motion")
         self._cm = None

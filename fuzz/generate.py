@@ -31,9 +31,8 @@ class SerialGenerator:
                      if (allow_motion or not c.motion) and (allow_writes or not c.persistent)]
         if not self.cmds:
             raise ValueError(f"no {board} command left to fuzz with")
-        sec = profile.board(board)
-        self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
-        self.max_frame_len = sec.get("max_frame_len", 64)
+        self.inter_byte = profile.timing(board).inter_byte
+        self.max_frame_len = profile.max_frame_len(board)
         known = {c.code for b in ("power", "drive") for c in grammar.commands[b].values()}
         self.unknown = [a + b for a in "ABCDEFGHIJKLMNOPQRSTUVWXYZ" for b in "ABCDEFGHIJKLMNOPQRSTUVWXYZ"
                         if a + b not in known and not any(k.startswith(a + b) for k in known)]

@@ -79,8 +79,7 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
     from tetra_conformance.captures.writer import CaptureWriter
 
     profile = open_profile(profile_path)
-    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
-                            else profile.revision)
+    revision = revision or profile.revision_for(board)
     if board == "tcp":
         if not upstream:
             raise CliError("record tcp needs --upstream HOST:PORT")

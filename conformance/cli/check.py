@@ -36,8 +36,7 @@ def check(board, target, junit_path, json_path, html_path, baseline_path, no_mot
     from tetra_conformance.conformance.runner import TargetError, cases_for, open_target, run_cases
 
     profile = open_profile(profile_path)
-    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
-                            else profile.revision)
+    revision = revision or profile.revision_for(board)
     try:
         check_faults(faults, board)
     except FaultError as exc:

@@ -24,7 +24,7 @@ def _grammar(revision, profile_path):
 def _tcp_grammar(revision, profile_path):
     from tetra_conformance.spec.tcp_module import tcp_grammar
     profile = open_profile(profile_path)
-    return tcp_grammar(revision or profile.get("tcp", "revision", profile.revision))
+    return tcp_grammar(revision or profile.revision_for("tcp"))
 
 
 @cli.command()

@@ -73,8 +73,7 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
     from tetra_conformance.fuzz.targets import TargetError
 
     profile = open_profile(profile_path)
-    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
-                            else profile.revision)
+    revision = revision or profile.revision_for(board)
     recorded = None
     if replay_path:
         try:

@@ -24,7 +24,7 @@ def listing(revision, profile_path, boards):
                 out += [c.describe() for c in g.commands[b].values()]
     if "tcp" in boards:
         from tetra_conformance.spec.tcp_module import tcp_grammar
-        t = tcp_grammar(revision or profile.get("tcp", "revision", profile.revision))
+        t = tcp_grammar(revision or profile.revision_for("tcp"))
         out += [c.describe() for c in t.commands.values()]
     return out
 

@@ -109,7 +109,7 @@ def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faul
     from tetra_conformance.spec import default_profile
     profile = profile or default_profile()
     tcp = profile.board("tcp")
-    robot = TcpRobot(revision or tcp.get("revision", "manual"), state_dir, faults, time.monotonic(),
+    robot = TcpRobot(revision or profile.revision_for("tcp"), state_dir, faults, time.monotonic(),
                      tcp.get("max_name_len", 64))
     checker = None
     if strict:
