@@ -87,6 +87,7 @@ class SerialRecorder:
         self._threads = [threading.Thread(target=self._host_to_board, daemon=True, name="rec-h2b"),
                          threading.Thread(target=self._board_to_host, daemon=True, name="rec-b2h")]
         self.error: str | None = None
+        self._order = threading.Lock()  # the two directions are recorded in the order they happened
 
     def start(self):
         for t in self._threads:
@@ -107,12 +108,13 @@ class SerialRecorder:
                         time.sleep(0.005)
                         continue
                     raise
-                t = time.time_ns()
-                self.port.write(data)
-                self.writer.add(self.link, "host_to_board", data, t)
-                self.counts["host_to_board"] += len(data)
-                if self.decoded:
-                    self.decoded("host_to_board", data, t)
+                # A request is recorded (and decoded) before its answer can be: the board answers
+                # only after this write, and the other thread records under the same lock.
+                # Its time is taken before the write, so it is earlier than the answer's.
+                with self._order:
+                    t = time.time_ns()
+                    self.port.write(data)
+                    self._record("host_to_board", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"host side: {exc}"
             self.stop.set()
@@ -127,13 +129,17 @@ class SerialRecorder:
                     data += self.port.read(self.port.in_waiting)
                 t = time.time_ns()
                 _write_all(self._master, data)
-                self.writer.add(self.link, "board_to_host", data, t)
-                self.counts["board_to_host"] += len(data)
-                if self.decoded:
-                    self.decoded("board_to_host", data, t)
+                with self._order:
+                    self._record("board_to_host", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"board side: {exc}"
             self.stop.set()
+
+    def _record(self, direction, data, t):
+        self.writer.add(self.link, direction, data, t)
+        self.counts[direction] += len(data)
+        if self.decoded:
+            self.decoded(direction, data, t)
 
     def run(self, tick_s=0.05):
         """Until stop is set (a signal handler sets it): tick the writer so it flushes."""

@@ -118,10 +118,11 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
         except RecorderError as exc:
             _discard(writer, out)
             raise CliError(str(exc)) from None
-        rec.start()
-        click.echo(f"host port: {rec.path}")
-        sys.stdout.flush()
+        # The signal handlers first: a host that reads the port line may stop us at once.
         with _Stop(rec.stop.set):
+            rec.start()
+            click.echo(f"host port: {rec.path}")
+            sys.stdout.flush()
             rec.run()
         rec.close()
         if rec.error:
