@@ -108,9 +108,9 @@ class SerialRecorder:
                         time.sleep(0.005)
                         continue
                     raise
-                # A request is recorded (and decoded) before its answer can be: the board answers
-                # only after this write, and the other thread records under the same lock.
-                # Its time is taken before the write, so it is earlier than the answer's.
+                # Each direction forwards and records under one lock: whatever a forwarded piece
+                # provokes (the board's answer, the host's next request) is forwarded, timed
+                # and recorded after it, so both channels keep the order things happened in.
                 with self._order:
                     t = time.time_ns()
                     self.port.write(data)
@@ -127,9 +127,9 @@ class SerialRecorder:
                     continue
                 if self.port.in_waiting:
                     data += self.port.read(self.port.in_waiting)
-                t = time.time_ns()
-                _write_all(self._master, data)
                 with self._order:
+                    t = time.time_ns()
+                    _write_all(self._master, data)
                     self._record("board_to_host", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"board side: {exc}"
