@@ -19,6 +19,10 @@ import serial
 
 from tetra_conformance.conformance.reference_impl.serial_server import _write_all
 
+from tetra_conformance.spec import FramingError
+from tetra_conformance.spec.grammar import GrammarError
+from tetra_conformance.spec.stream import capture_decoder
+
 from .writer import CaptureWriter
 
 
@@ -30,15 +34,12 @@ class _Decoder:
     """For the optional decoded channel: frames cut and decoded per direction, as they pass."""
 
     def __init__(self, writer, link, board, grammar):
-        from tetra_conformance.spec import StreamDecoder
         self.writer, self.link, self.board, self.g = writer, link, board, grammar
-        self.dec = {"host_to_board": StreamDecoder("request", max_frame_len=4096),
-                    "board_to_host": StreamDecoder("reply", max_frame_len=4096, max_binary_len=0x2FFF)}
+        self.dec = {"host_to_board": capture_decoder("request"),
+                    "board_to_host": capture_decoder("reply")}
         self.last_code = None
 
     def __call__(self, direction, data, t):
-        from tetra_conformance.spec import FramingError
-        from tetra_conformance.spec.grammar import GrammarError
         for ev in self.dec[direction].feed(data):
             if isinstance(ev, FramingError):
                 msg = {"direction": direction, "kind": "framing-error", "command": None,
@@ -86,6 +87,7 @@ class SerialRecorder:
         self._threads = [threading.Thread(target=self._host_to_board, daemon=True, name="rec-h2b"),
                          threading.Thread(target=self._board_to_host, daemon=True, name="rec-b2h")]
         self.error: str | None = None
+        self._order = threading.Lock()  # the two directions are recorded in the order they happened
 
     def start(self):
         for t in self._threads:
@@ -106,12 +108,13 @@ class SerialRecorder:
                         time.sleep(0.005)
                         continue
                     raise
-                t = time.time_ns()
-                self.port.write(data)
-                self.writer.add(self.link, "host_to_board", data, t)
-                self.counts["host_to_board"] += len(data)
-                if self.decoded:
-                    self.decoded("host_to_board", data, t)
+                # Each direction forwards and records under one lock: whatever a forwarded piece
+                # provokes (the board's answer, the host's next request) is forwarded, timed
+                # and recorded after it, so both channels keep the order things happened in.
+                with self._order:
+                    t = time.time_ns()
+                    self.port.write(data)
+                    self._record("host_to_board", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"host side: {exc}"
             self.stop.set()
@@ -124,15 +127,19 @@ class SerialRecorder:
                     continue
                 if self.port.in_waiting:
                     data += self.port.read(self.port.in_waiting)
-                t = time.time_ns()
-                _write_all(self._master, data)
-                self.writer.add(self.link, "board_to_host", data, t)
-                self.counts["board_to_host"] += len(data)
-                if self.decoded:
-                    self.decoded("board_to_host", data, t)
+                with self._order:
+                    t = time.time_ns()
+                    _write_all(self._master, data)
+                    self._record("board_to_host", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"board side: {exc}"
             self.stop.set()
+
+    def _record(self, direction, data, t):
+        self.writer.add(self.link, direction, data, t)
+        self.counts[direction] += len(data)
+        if self.decoded:
+            self.decoded(direction, data, t)
 
     def run(self, tick_s=0.05):
         """Until stop is set (a signal handler sets it): tick the writer so it flushes."""
