@@ -1,6 +1,9 @@
 """Device profiles: what differs between firmware and models, as data (TOML).
 
-A profile file holds only what it changes; `load_profile` lays it over spec/profiles/default.toml.
+A profile is named (a built-in of spec/profiles/: `default`, `manual`, `vendor-host`) or a file.
+A file holds only what it changes and starts from `base = "NAME"` (default: `default`). The
+bottom layer is spec/settings.py's defaults for the disputed facts of PROTOCOL.md §8, then
+spec/profiles/default.toml (everything not disputed), then the named base, then the file.
 Errors name the file and the key that is wrong.
 """
 from __future__ import annotations
@@ -16,7 +19,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-DEFAULT_PROFILE = Path(__file__).with_name("profiles") / "default.toml"
+from . import settings as _settings
+
+PROFILES_DIR = Path(__file__).with_name("profiles")
+DEFAULT_PROFILE = PROFILES_DIR / "default.toml"
 ANSWERS = ("silence", "0x31", "0x30")
 
 
@@ -43,13 +49,29 @@ class Param:
 class Profile:
     """A merged profile. `board(name)` gives that board's section as a dict."""
 
-    def __init__(self, data: dict, source: str):
+    def __init__(self, data: dict, source: str, name: str | None = None, bases: tuple = (),
+                 origins: dict | None = None):
         self.data = data
         self.source = source
-        self.name = data.get("name", "unnamed")
+        self.name = name or data.get("name", "unnamed")
         self.revision = data.get("revision", "manual")
+        self.bases = tuple(bases)          # the named profiles it was laid over, nearest first
+        self.origins = dict(origins or {})  # setting key -> the profile (name or file) that set it
         self._tables: dict = {}
         self._validate()
+
+    # --- the disputed facts (spec/settings.py) ----------------------------------------------------
+
+    def setting(self, key: str) -> Any:
+        """The value of one §8 setting, e.g. `profile.setting("drive.aa_idle_error")`."""
+        s = _settings.setting(key)
+        return _settings.lookup(self.data, key, s.default)
+
+    def settings(self) -> dict[str, Any]:
+        return {s.key: self.setting(s.key) for s in _settings.SETTINGS}
+
+    def differs_from_default(self) -> dict[str, Any]:
+        return {k: v for k, v in self.settings().items() if v != _settings.setting(k).default}
 
     def board(self, board: str) -> dict:
         return self.data.get(board, {})
@@ -61,6 +83,10 @@ class Profile:
         key = (board, table)
         if key not in self._tables:
             raw = self.board(board).get(table, {})
+            gated = {s.gates_entry[1] for s in _settings.SETTINGS
+                     if s.board == board and s.gates_entry and s.gates_entry[0] == table
+                     and self.setting(s.key) != "known"}
+            raw = {k: v for k, v in raw.items() if int(k) not in gated}
             self._tables[key] = {
                 int(k): Param(int(k), v.get("name", f"{table} {k}"), int(v["min"]), int(v["max"]),
                               int(v.get("default", v["min"])), bool(v.get("uncertain", False)))
@@ -71,6 +97,13 @@ class Profile:
         return self.get(board, "response_timeout_ms", 100) / 1000.0
 
     def _validate(self):
+        for s in _settings.SETTINGS:
+            value = _settings.lookup(self.data, s.key, s.default)
+            problem = s.check(value)
+            if problem:
+                where = ".".join(s.path[:-1])
+                raise ProfileError(f"{self.origins.get(s.key, self.source)}: [{where}] "
+                                   f"{s.path[-1]} = {value!r}: {problem}")
         for board in ("power", "drive"):
             sec = self.board(board)
             for key in ("unframeable", "bad_lrc", "unknown_command"):
@@ -99,26 +132,88 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-_default_cache: Profile | None = None
+def builtin_names() -> list[str]:
+    """The named profiles shipped in spec/profiles/, default first."""
+    names = sorted(p.stem for p in PROFILES_DIR.glob("*.toml"))
+    return ["default"] + [n for n in names if n != "default"]
+
+
+def _read(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ProfileError(f"{path}: no such profile file") from None
+    except IsADirectoryError:
+        raise ProfileError(f"{path}: is a folder, not a profile file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ProfileError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+
+
+def _set_keys(over: dict) -> list[str]:
+    return [s.key for s in _settings.SETTINGS if _settings.lookup(over, s.key) is not None]
+
+
+_builtin_cache: dict[str, Profile] = {}
+
+
+def _builtin(name: str, chain: tuple = ()) -> Profile:
+    if name in _builtin_cache:
+        return _builtin_cache[name]
+    path = PROFILES_DIR / f"{name}.toml"
+    over = _read(path)
+    if name == "default":
+        base_data, bases, origins = _settings.defaults_tree(), (), {}
+        if "base" in over:
+            raise ProfileError(f"{path}: the default profile has no base")
+        dup = _set_keys(over)
+        if dup:  # the defaults of disputed facts live in spec/settings.py only
+            raise ProfileError(f"{path}: {', '.join(dup)} belong in spec/settings.py")
+        origins = {s.key: "settings.py" for s in _settings.SETTINGS}
+    else:
+        base = _base_of(over, path, chain + (name,))
+        base_data, bases, origins = base.data, (base.name,) + base.bases, dict(base.origins)
+    over.pop("base", None)
+    origins.update({k: name for k in _set_keys(over)})
+    prof = Profile(_merge(base_data, over), str(path), name=name, bases=bases, origins=origins)
+    _builtin_cache[name] = prof
+    return prof
+
+
+def _base_of(over: dict, path, chain: tuple) -> Profile:
+    base = over.get("base", "default")
+    if not isinstance(base, str) or base not in builtin_names():
+        raise ProfileError(f"{path}: base = {base!r}: expected one of {', '.join(builtin_names())}")
+    if base in chain:
+        raise ProfileError(f"{path}: base = {base!r} loops ({' -> '.join(chain + (base,))})")
+    return _builtin(base, chain)
 
 
 def default_profile() -> Profile:
-    global _default_cache
-    if _default_cache is None:
-        with open(DEFAULT_PROFILE, "rb") as fh:
-            _default_cache = Profile(tomllib.load(fh), "default profile")
-    return _default_cache
+    return _builtin("default")
 
 
-def load_profile(path: str | Path | None) -> Profile:
-    if path is None:
+def is_builtin(ref) -> bool:
+    return isinstance(ref, str) and ref in builtin_names()
+
+
+def load_profile(ref: str | Path | None) -> Profile:
+    """A named built-in profile (`default`, `manual`, `vendor-host`), or a file laid over its
+    `base` (default: `default`). A file that exists wins over a built-in of the same name."""
+    if ref is None:
         return default_profile()
-    path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            over = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ProfileError(f"{path}: no such profile file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProfileError(f"{path}: not valid TOML: {exc}") from None
-    return Profile(_merge(default_profile().data, over), str(path))
+    if is_builtin(ref) and not Path(ref).is_file():
+        return _builtin(ref)
+    path = Path(ref)
+    if not path.exists() and path.suffix != ".toml" and "/" not in str(ref):
+        raise ProfileError(f"{ref}: no such profile file or built-in profile "
+                           f"(built-in: {', '.join(builtin_names())})")
+    over = _read(path)
+    base = _base_of(over, path, ())
+    over.pop("base", None)
+    origins = dict(base.origins)
+    origins.update({k: str(path) for k in _set_keys(over)})
+    return Profile(_merge(base.data, over), str(path), name=over.get("name") or path.stem,
+                   bases=(base.name,) + base.bases, origins=origins)

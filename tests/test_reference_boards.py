@@ -35,8 +35,11 @@ PREAMBLE = {"BD": (("CZ", (0, 0)), ("DB", (1, 1))), "BH": (("CZ", (0, 0)), ("DB"
 
 
 def test_every_manual_request_gets_its_documented_answer(vectors, tmp_path):
+    # The manual's examples are the manual's reading: its profile (AA idle error 0x32, §8).
+    from tetra_conformance.spec import load_profile
     by_name = {v["name"]: v for v in vectors["serial"]}
-    clients = {b: PtyClient(b, state_dir=tmp_path / b) for b in ("power", "drive")}
+    clients = {b: PtyClient(b, state_dir=tmp_path / b, profile=load_profile("manual"))
+               for b in ("power", "drive")}
     try:
         for v in vectors["serial"]:
             if v["direction"] != "request" or v["expect"]["command"] == "BV":
@@ -194,9 +197,10 @@ def test_unknown_command_and_bad_lrc_get_0x31():
 
 def test_extension_commands_only_when_the_profile_enables_them(tmp_path):
     from tetra_conformance.spec import load_profile
-    assert Sim("power").send("VR").flag == 0x31
+    assert Sim("power", profile=load_profile("manual")).send("VR").flag == 0x31
+    assert Sim("power").send("VR").kind == "binary"  # the default answers them (§8)
     p = tmp_path / "ext.toml"
-    p.write_text("[power]\nextensions = true\n")
+    p.write_text("base = \"manual\"\n[power]\nextensions = true\n")
     assert Sim("power", profile=load_profile(p)).send("VR").kind == "binary"
 
 

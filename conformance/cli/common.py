@@ -31,7 +31,9 @@ class OutputPath(click.Path):
 
 def profile_option(f):
     return click.option("--profile", "profile_path", type=click.Path(dir_okay=False),
-                        help="Device profile (TOML) laid over the default one.")(f)
+                        metavar="NAME|FILE",
+                        help="Device profile: a built-in name (default, manual, vendor-host; "
+                             "`tetra-conform profiles` lists them) or a TOML file laid over one.")(f)
 
 
 def revision_option(f):
