@@ -70,17 +70,42 @@ class BinaryReply:
 
 @dataclass(frozen=True)
 class BVReply:
-    """16 bytes while running; only `02 32 03 31` with the E-stop engaged (§2.4)."""
+    """16 bytes while running. With the E-stop engaged (§2.4, §8): `estop` "short" is only
+    `02 32 03 31` [field]; "full" the 16-byte frame with FLAG 0x32 [host]."""
     fields: Tuple[Field, ...]
     kind: str = "bv"
     ok: int = 0x30
+    estop: str = "short"
 
     def describe(self):
-        return {"kind": "bv", "bytes": 16, "estop_reply": "02 32 03 31",
+        return {"kind": "bv", "bytes": 16,
+                "estop_reply": "02 32 03 31" if self.estop == "short" else "16 bytes, FLAG 0x32",
                 "fields": [f.describe() for f in self.fields]}
 
 
 Reply = FlagReply | AsciiReply | BinaryReply | BVReply
+
+
+@dataclass(frozen=True)
+class Variant:
+    """The declaration under another reading of a disputed fact (spec/settings.py, PROTOCOL.md
+    §8): a profile whose setting `setting` is `value` gets this request and/or reply instead of
+    the declared ones (which are the default's reading). The grammar resolves it once per profile."""
+    setting: str
+    value: object
+    request: Payload | None = None
+    reply: object = None   # a Reply, or a function of the declared reply (to change one part)
+    notes: str = ""
+
+    def reply_for(self, declared):
+        if self.reply is None:
+            return declared
+        return self.reply(declared) if callable(self.reply) else self.reply
+
+
+def variant(setting, value, request=None, reply=None, notes=""):
+    """Declaration helper: `request` a tuple of fields, as for `command`."""
+    return Variant(setting, value, Payload(*request) if request is not None else None, reply, notes)
 
 
 @dataclass(frozen=True)
@@ -137,6 +162,10 @@ class SerialCommand:
     # understood but refused with 0x32, like a value out of range.
     constraints: Tuple[Tuple[str, object], ...] = ()
     read_back: ReadBack | None = None  # where what it sets shows (the fuzz oracle checks it)
+    # Other readings of a disputed fact (§8), and the setting that must hold for the board to
+    # answer the command at all: (setting key, value), e.g. ("drive.pe_command", "answered").
+    variants: Tuple[Variant, ...] = ()
+    enabled_by: Tuple[str, object] | None = None
 
     def __repr__(self):
         return f"<{self.board} {self.code}>"

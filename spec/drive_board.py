@@ -1,14 +1,38 @@
-"""Drive board commands: PROTOCOL.md §5 (manual 1-4) plus BV (§2.4, vendor host and real firmware).
+"""Drive board commands: PROTOCOL.md §5 (manual 1-4) plus BV (§2.4, vendor host and real firmware)
+and PE (§8, vendor host).
 
 Speed limits follow drive parameter 8 (maximum speed, 1500 mm/s by default); the parameter
 table itself is not grammar but profile data (it was lost in the OCR, §5).
+
+Where PROTOCOL.md §8 finds the sources disagree, the declaration is the default's reading and
+each other reading is a `variant` named by its setting (spec/settings.py).
 """
-from .command import AsciiReply, BVReply, FlagReply, ReadBack, command
+import dataclasses
+
+from .command import AsciiReply, BVReply, FlagReply, ReadBack, command, variant
 from .fields import Dec, Digit, Nibble, Padded2, Payload, RawByte, SignMag16, SignMag32, Text10, Word
 
 B = "drive"
 SPEED = dict(lo=-1500, hi=1500, unit="mm/s", note="limited by drive parameter 8")
 I32 = dict(lo=-2147483647, hi=2147483647)
+
+
+
+
+def _ac1(theta):
+    return AsciiReply(Payload(Text10("x", unit="mm", decimals=1), Text10("y", unit="mm", decimals=1),
+                              theta))
+
+
+def _heading(unit, hi):
+    return Word("heading", unit=unit, lo=0, hi=hi, note="§8: 0.1° on a real board [field]")
+
+
+def _with_heading(field):
+    """BV's reply with another heading field (the E-stop form, a separate setting, is kept)."""
+    return lambda reply: dataclasses.replace(
+        reply, fields=tuple(field if f.name == "heading" else f for f in reply.fields))
+
 
 COMMANDS = (
     command("AA", B, "Drive status read", "§5 / manual 1-4-2", "doc, ex",
@@ -26,11 +50,15 @@ COMMANDS = (
             ))),
     command("AC0", B, "Encoder positions read", "§5 / manual 1-4-3", "doc",
             reply=AsciiReply(Payload(Text10("left", unit="counts"), Text10("right", unit="counts")))),
-    command("AC1", B, "Coordinates read", "§5 / manual 1-4-4", "doc, ex",
-            reply=AsciiReply(Payload(Text10("x", unit="mm", decimals=1),
-                                     Text10("y", unit="mm", decimals=1),
-                                     Text10("theta", unit="deg", decimals=1))),
-            notes="at power on X = 0, Y = 0, theta = 90.0"),
+    command("AC1", B, "Coordinates read", "§5, §8 / manual 1-4-4", "doc, ex, host",
+            reply=_ac1(Text10("theta", unit="0.1 deg", decimals=1)),
+            notes="at power on X = 0, Y = 0, theta = 900.0 (0.1°, §8)",
+            variants=(variant("drive.ac1_theta", "tenths-integer",
+                              reply=_ac1(Text10("theta", unit="0.1 deg")),
+                              notes="theta a whole number of 0.1° (900)"),
+                      variant("drive.ac1_theta", "degrees",
+                              reply=_ac1(Text10("theta", unit="deg", decimals=1)),
+                              notes="theta in degrees (90.0)"))),
     command("CX", B, "Set coordinates", "§5 / manual 1-4-5", "doc",
             request=(Dec("x", unit="0.1 mm", **I32), Dec("y", unit="0.1 mm", **I32),
                      Dec("theta", unit="0.1 deg", lo=-3600, hi=3600, uncertain=True)),
@@ -54,8 +82,20 @@ COMMANDS = (
             request=(SignMag16("left", **SPEED), SignMag16("right", **SPEED)),
             reply=BVReply(fields=(
                 SignMag32("x", unit="mm", **I32), SignMag32("y", unit="mm", **I32),
-                Word("heading", note="raw unsigned"), RawByte("bumper"), RawByte("emg"))),
-            notes="under E-stop the reply is only 02 32 03 31", requires=("velocity_mode", "servo_on")),
+                _heading("0.1 deg", 3599), RawByte("bumper"), RawByte("emg"))),
+            notes="heading 900 at power on; under E-stop the reply is only 02 32 03 31",
+            requires=("velocity_mode", "servo_on"),
+            variants=(variant("drive.bv_heading", "0.01deg", reply=_with_heading(_heading("0.01 deg", 35999)),
+                              notes="heading in 0.01° (9000 at power on)"),
+                      variant("drive.bv_estop_reply", "full",
+                              reply=lambda r: dataclasses.replace(r, estop="full"),
+                              notes="under E-stop the 16-byte frame with FLAG 0x32"))),
+    command("PE", B, "Charging relay on/off, on the drive port", "§8", "host",
+            request=(Dec("mask", lo=0, hi=255, uncertain=True,
+                         note="decimal ASCII: PE255 charging relay on, PE127 off [host]; the "
+                              "other values' meaning [?]"),),
+            enabled_by=("drive.pe_command", "answered"),
+            notes="the vendor's drive driver sends it; not in the manual (drive.pe_command)"),
     command("CG", B, "Clear motor errors", "§5 / manual 1-4-9", "doc, ex"),
     command("DB", B, "Servo on/off", "§5 / manual 1-4-10", "doc, ex",
             request=(Digit("left", lo=0, hi=1), Digit("right", lo=0, hi=1))),

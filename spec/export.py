@@ -76,7 +76,7 @@ def export_markdown(revision=None, profile=None) -> str:
            "## §3 FLAG values", "", "| FLAG | meaning |", "|---|---|"]
     out += [f"| `0x{int(f):02X}` | {_esc(m)} |" for f, m in FLAG_MEANING.items()]
     sections = (("§4 Power sensor board", lambda d: d["board"] == "power" and not d.get("extension")),
-                ("§4.2 Power board extension set (vendor host; `[power] extensions = true`)",
+                ("§4.2 Power board extension set (vendor host; answered by default, `[power] extensions = false` switches it off)",
                  lambda d: d["board"] == "power" and d.get("extension")),
                 ("§5 Drive board", lambda d: d["board"] == "drive"))
     for title, keep in sections:

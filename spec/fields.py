@@ -110,6 +110,20 @@ class Padded2(Field):
         return int(raw)
 
 
+@dataclass(frozen=True)
+class OffsetByte(Field):
+    """One raw byte holding value + '0', wrapping at 256 (§8: the vendor host's PO/PE mask: 5 is
+    '5', 10 is ':', 63 is 'o', 255 is '/'). Values 210 and 211 would be STX and ETX."""
+    width: ClassVar[int] = 1
+    encoding: ClassVar[str] = "one raw byte, value + '0' (wrapping)"
+
+    def piece(self, last):
+        return c.ExprAdapter(c.Byte, lambda b, ctx: (b - 0x30) & 0xFF, lambda v, ctx: (v + 0x30) & 0xFF)
+
+    def decode_bytes(self, raw):
+        return (raw[0] - 0x30) & 0xFF
+
+
 # --- binary fields -----------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -298,7 +312,7 @@ def _field_from_path(message: str, names) -> str:
 # What each field type can carry on the wire, whatever its declared range (strategies draw
 # within it; conformance cases only exceed a range where the wire still allows it).
 WIRE_LIMITS = {
-    Dec: (-2147483647, 2147483647), Digit: (0, 9), Padded2: (0, 99),
+    Dec: (-2147483647, 2147483647), Digit: (0, 9), Padded2: (0, 99), OffsetByte: (0, 255),
     SignMag16: (-32767, 32767), SignMag32: (-2147483647, 2147483647),
     Word: (0, 65535), RawByte: (0, 255), Nibble: (0, 15), Text10: (-99999999, 999999999),
 }

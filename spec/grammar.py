@@ -7,6 +7,7 @@ and capture replay all go through here.
 """
 from __future__ import annotations
 
+import dataclasses
 import struct
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -73,16 +74,38 @@ class SerialGrammar:
         self.commands: dict[str, dict[str, SerialCommand]] = {b: {} for b in BOARDS}
         for cmd in ALL_COMMANDS:
             if revision in cmd.revisions:
-                self.commands[cmd.board][cmd.code] = cmd
-        self._by_code = {c.code: c for b in BOARDS for c in self.commands[b].values()}
+                self.commands[cmd.board][cmd.code] = self._resolve(cmd)
+        self._by_code = {}
+        for b in BOARDS:  # a code on both boards (PE): without a board, the power board's
+            for c in self.commands[b].values():
+                self._by_code.setdefault(c.code, c)
         self.decode = lru_cache(maxsize=65536)(self._decode)
+
+    def _resolve(self, cmd: SerialCommand) -> SerialCommand:
+        """The declaration as this profile reads it: each variant whose setting holds replaces
+        the declared request or reply (spec/settings.py, PROTOCOL.md §8)."""
+        for v in cmd.variants:
+            if self.profile.setting(v.setting) == v.value:
+                cmd = dataclasses.replace(
+                    cmd, request=v.request if v.request is not None else cmd.request,
+                    reply=v.reply_for(cmd.reply),
+                    notes=f"{cmd.notes}; {v.setting} = {v.value}: {v.notes}".strip("; ") if v.notes
+                    else cmd.notes)
+        return cmd
+
+    def answers(self, cmd: SerialCommand) -> bool:
+        """Whether a device of this profile answers `cmd` (the §4.2 set, drive PE, ...)."""
+        if cmd.extension and not self.profile.get(cmd.board, "extensions", False):
+            return False
+        if cmd.enabled_by and self.profile.setting(cmd.enabled_by[0]) != cmd.enabled_by[1]:
+            return False
+        return True
 
     # --- lookups --------------------------------------------------------------------------------
 
     def enabled(self, board: str) -> list[SerialCommand]:
         """The commands a device of this profile answers."""
-        ext = bool(self.profile.get(board, "extensions", False))
-        return [c for c in self.commands[board].values() if ext or not c.extension]
+        return [c for c in self.commands[board].values() if self.answers(c)]
 
     def lookup(self, code: str, board: str | None = None) -> SerialCommand:
         cmd = self.commands[board].get(code) if board else self._by_code.get(code)
@@ -137,7 +160,8 @@ class SerialGrammar:
         if len(raw) < 4 or raw[0] != STX:
             raise GrammarError(_not_a_frame(raw))
         kind = _classify(raw)
-        if answer_to == "BV" and kind == "ascii" and len(raw) == BV_REPLY_LEN and raw[1] == 0x30:
+        if answer_to == "BV" and kind == "ascii" and len(raw) == BV_REPLY_LEN and (
+                raw[1] == 0x30 or (raw[1] == 0x32 and self._bv_estop() == "full")):
             kind = "bv"
         if kind == "request":
             return self._decode_request(raw, board)
@@ -273,6 +297,10 @@ class SerialGrammar:
         return Decoded(raw, "bv", "BV", "drive", raw[1], tuple(values), fields, lrc_ok,
                        tuple(errors), raw[2:14])
 
+    def _bv_estop(self):
+        bv = self.commands["drive"].get("BV")
+        return bv.reply.estop if bv is not None else "short"
+
     def _answered(self, answer_to, board, errors):
         if answer_to is None:
             return None
@@ -294,7 +322,8 @@ class SerialGrammar:
     def encode_reply(self, cmd: SerialCommand, values=None, flag: int | None = None) -> bytes:
         """The reply a board sends: `values` for the payload, or just a FLAG (errors, E-stop)."""
         reply = cmd.reply
-        if flag is not None and flag != getattr(reply, "ok", None):
+        if flag is not None and flag != getattr(reply, "ok", None) and not (
+                isinstance(reply, BVReply) and values is not None):
             return frame_ascii_reply_fast(flag)
         if isinstance(reply, FlagReply):
             return frame_ascii_reply_fast(reply.ok)
@@ -304,7 +333,7 @@ class SerialGrammar:
             words = list(values)
             return frame_binary_reply_fast(struct.pack(f">{len(words)}H", *words))
         if isinstance(reply, BVReply):
-            body = bytearray([reply.ok])
+            body = bytearray([reply.ok if flag is None else flag])  # 0x32: the full E-stop form
             for f, v in zip(reply.fields, values):
                 body += f.piece(False).build(v)
             body.append(ETX)

@@ -4,8 +4,8 @@ One declaration per command, in the order of the manual. A reviewer can check ea
 row in PROTOCOL.md without running anything. Uncertain values ([?] in PROTOCOL.md) are marked
 `uncertain=True`; a device profile may override them.
 """
-from .command import AsciiReply, BinaryReply, FlagReply, ReadBack, command
-from .fields import Dec, Payload, RawByte, Word
+from .command import AsciiReply, BinaryReply, FlagReply, ReadBack, command, variant
+from .fields import Dec, OffsetByte, Payload, RawByte, Word
 
 B = "power"
 BIT8 = dict(lo=0, hi=255)
@@ -21,6 +21,19 @@ def _params(n):
 
 
 CHARGE_STATUS = "charge status table, PROTOCOL.md §4"
+ONE_BYTE_MASK = "§8: one raw byte, value + '0' (mask 10 is ':'), as the vendor's power driver sends it"
+
+
+def _mask_as_byte(field):
+    """PO / PE under power.mask_encoding = "byte" (§8): the same mask, one raw byte on the wire."""
+    return variant("power.mask_encoding", "byte",
+                   request=(OffsetByte(field.name, lo=field.lo, hi=field.hi, note=ONE_BYTE_MASK),),
+                   notes="the mask is one raw byte, value + '0'")
+
+
+PE_MASK = Dec("mask", lo=0, hi=63, uncertain=True,
+              note="bit 0 18.5 V, 1 24 V, 2 12 V, 3 10 V, 4 5 V (4 A), 5 5 V (1.5 A); bits 6-7 unused")
+PO_MASK = Dec("mask", **BIT8)
 
 COMMANDS = (
     command("PD", B, "Board status read", "§4 / manual 1-3-1", "doc",
@@ -53,17 +66,16 @@ COMMANDS = (
     command("PA", B, "Analog ports read", "§4 / manual 1-3-3", "doc",
             reply=BinaryReply(words=words(*(f"adc_{i}" for i in range(8)), **ADC), count=8)),
     command("PE", B, "Regulator power on/off (bitmask)", "§4 / manual 1-3-4", "doc, ex",
-            request=(Dec("mask", lo=0, hi=63, uncertain=True,
-                         note="bit 0 18.5 V, 1 24 V, 2 12 V, 3 10 V, 4 5 V (4 A), 5 5 V (1.5 A); "
-                              "bits 6-7 unused"),),
-            read_back=ReadBack("PD", "power_status", "mask", mask=0x3F)),
+            request=(PE_MASK,), read_back=ReadBack("PD", "power_status", "mask", mask=0x3F),
+            variants=(_mask_as_byte(PE_MASK),)),
     command("Pe", B, "One regulator on/off", "§4 / manual 1-3-5", "doc, ex",
             request=(Dec("id", lo=0, hi=5), Dec("value", lo=0, hi=1, note="0 off, 1 on")),
             read_back=ReadBack("PD", "power_status", "value", bit="id", mask=0x3F)),
     command("PM", B, "Wheel driver board power relay on/off", "§4 / manual 1-3-6", "doc",
             request=(Dec("on", lo=0, hi=1),)),
     command("PO", B, "OUT port on/off (bitmask OUT0-OUT7)", "§4 / manual 1-3-7", "doc",
-            request=(Dec("mask", **BIT8),), read_back=ReadBack("PI", "out_bits", "mask")),
+            request=(PO_MASK,), read_back=ReadBack("PI", "out_bits", "mask"),
+            variants=(_mask_as_byte(PO_MASK),)),
     command("Po", B, "One OUT port on/off", "§4 / manual 1-3-8", "doc",
             request=(Dec("id", lo=0, hi=7), Dec("value", lo=0, hi=1)),
             read_back=ReadBack("PI", "out_bits", "value", bit="id")),
@@ -78,7 +90,8 @@ COMMANDS = (
                 Word("rear_right_top", unit="mm", lo=0, hi=3000, uncertain=True),
                 Word("rear_side_right_bottom", unit="mm", lo=0, hi=3000, uncertain=True),
                 Word("rear_side_left_bottom", unit="mm", lo=0, hi=3000, uncertain=True),
-            ), count=5)),
+            ), count=5, count_note="the manual's example has 5 words, the vendor's reader takes 6 "
+                                   "(§8: power.binary_words.PN)")),
     command("PW", B, "Parameter write", "§4 / manual 1-3-12", "doc", persistent=True,
             request=(Dec("id", table="parameters"),
                      Dec("data", table="parameters", key="id")),
@@ -91,10 +104,16 @@ COMMANDS = (
             request=(Dec("steady_brightness", lo=0, hi=100, unit="%"),
                      Dec("on_ramp", lo=0, hi=50), Dec("on_brightness", lo=0, hi=100, unit="%"),
                      Dec("off_ramp", lo=0, hi=50), Dec("off_brightness", lo=0, hi=100, unit="%"))),
-    command("LT", B, "Which display LEDs toggle (bitmask)", "§4 / manual 1-3-16", "doc, ex",
-            request=(Dec("mask", lo=0, hi=63, uncertain=True,
-                         note="bit 0 left red, 1 left green, 2 left blue, 3 right red, "
-                              "4 right green, 5 right blue [? exact bit order]"),)),
+    command("LT", B, "Which display LED toggles", "§4, §8 / manual 1-3-16", "doc, ex, host",
+            request=(Dec("led", lo=0, hi=63, uncertain=True,
+                         note="one LED id, as the vendor sends it [host]; which id is which LED "
+                              "[?]"),),
+            notes="same bytes as the manual's bitmask reading, another meaning (power.lt_meaning)",
+            variants=(variant("power.lt_meaning", "bitmask",
+                              request=(Dec("mask", lo=0, hi=63, uncertain=True,
+                                           note="bit 0 left red, 1 left green, 2 left blue, 3 right "
+                                                "red, 4 right green, 5 right blue [? exact bit order]"),),
+                              notes="a bitmask of the six display LEDs"),)),
     command("IC", B, "Cumulative current log", "§4 / manual 1-3-17", "doc",
             reply=BinaryReply(words=(Word("current", unit="0.1 A"),), count=500,
                               count_note="500-word FIFO, one sample per second")),

@@ -200,7 +200,8 @@ def _capture(tmp_path, pieces, board="drive"):
     return path
 
 
-AA, AA_OK = G.encode_request("AA"), bytes.fromhex("02 30 2c 32 2c 32 30 30 30 30 03 33")
+# the default profile's idle AA: error bytes 0x30 (PROTOCOL.md §8; the manual's example has 0x32)
+AA, AA_OK = G.encode_request("AA"), bytes.fromhex("02 30 2c 30 2c 30 30 30 30 30 03 33")
 CG, OK = G.encode_request("CG"), bytes.fromhex("02 30 03 33")
 CASES = {
     "bad-lrc": [(0, "host_to_board", CG[:-1] + b"\x00"), (1, "board_to_host", b"\x02\x31\x03\x32")],

@@ -76,11 +76,11 @@ def test_manual_sequence_move_1m_then_turn_90(drive):
         assert drive.send(code, *vals).flag == 0x30
     drive.clock.advance(10)
     pos = drive.send("AC1").fields
-    assert pos == {"x": 0.0, "y": 1000.0, "theta": 90.0}
+    assert pos == {"x": 0.0, "y": 1000.0, "theta": 900.0}  # θ in 0.1° (§8)
     assert drive.send("BD", 2, 0, 9000).flag == 0x30
     drive.clock.advance(10)
     pos = drive.send("AC1").fields
-    assert pos["theta"] == 180.0 and pos["y"] == 1000.0
+    assert pos["theta"] == 1800.0 and pos["y"] == 1000.0
     enc = drive.send("AC0").fields
     assert enc["left"] < enc["right"]  # a left turn runs the right wheel further
 
@@ -139,7 +139,7 @@ def test_cx_only_with_servo_off():
     assert s.send("CX", 10000, 20000, 450).flag == 0x32
     s.send("DB", 0, 0)
     assert s.send("CX", 10000, 20000, 450).flag == 0x30
-    assert s.send("AC1").fields == {"x": 1000.0, "y": 2000.0, "theta": 45.0}
+    assert s.send("AC1").fields == {"x": 1000.0, "y": 2000.0, "theta": 450.0}  # 0.1° (§8)
 
 
 def test_watchdog_stops_the_wheels_after_parameter_30():

@@ -25,6 +25,13 @@ from .faults import check_faults
 OK, ERR, FAIL = Flag.OK, Flag.PROTOCOL_ERROR, Flag.PROCESSING_FAIL
 
 
+class Flagged(tuple):
+    """A handler's answer with state and a FLAG other than OK (BV's 16-byte E-stop form, §8)."""
+
+    def __new__(cls, flag, values):
+        return super().__new__(cls, (flag, values))
+
+
 class BoardModel:
     board = ""
 
@@ -116,7 +123,9 @@ class BoardModel:
             result = FAIL
         else:
             result = getattr(self, "cmd_" + cmd.code)(d.fields, now)
-        if isinstance(result, int):
+        if isinstance(result, Flagged):
+            reply = self.grammar.encode_reply(cmd, result[1], flag=result[0])
+        elif isinstance(result, int):
             reply = self.grammar.encode_reply(cmd, flag=result)
         else:
             reply = self.grammar.encode_reply(cmd, result)

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import math
 
-from .board import FAIL, OK, BoardModel, onoff
+from .board import FAIL, OK, BoardModel, Flagged, onoff
 
 POSITION, VELOCITY = "position", "velocity"
 COUNTS_PER_REV = 4096   # encoder resolution: not in the manual, a reference choice
 MOVE_SPEED = 400        # mm/s of a BD move: not in the manual, a reference choice
+PER_DEGREE = {"deg": 1, "0.1 deg": 10, "0.01 deg": 100}  # the units angle fields are declared in
 
 
 class DriveBoard(BoardModel):
@@ -32,6 +33,7 @@ class DriveBoard(BoardModel):
         self.errors = [0, 0]
         self.move_left = None             # remaining travel of a BD move (mm, per wheel sign)
         self.watchdog_fired = False
+        self.pe_mask, self.charging_relay = 0, False  # drive PE (§8)
 
     # --- time --------------------------------------------------------------------------------
 
@@ -116,7 +118,7 @@ class DriveBoard(BoardModel):
         return 0
 
     def cmd_AA(self, f, now):
-        idle_err = self.profile.get("drive", "aa_idle_error", 0x32)
+        idle_err = self.profile.setting("drive.aa_idle_error")  # §8: 0x30 by default [host]
         return {"left_status": self.status_byte(0), "left_error": self.errors[0] or idle_err,
                 "right_status": self.status_byte(1), "right_error": self.errors[1] or idle_err,
                 "bumpers_8_5": (self.bumpers >> 4) & 0xF, "bumpers_4_1": self.bumpers & 0xF,
@@ -131,9 +133,20 @@ class DriveBoard(BoardModel):
     def heading_deg(self):
         return math.degrees(self.theta) % 360.0
 
+    def _in_unit(self, code, name, degrees, turn=False):
+        """`degrees` in the unit the profile's declaration of CODE gives field NAME (§8: AC1 θ and
+        the BV heading are 0.1° by default, degrees / 0.01° in the manual's reading)."""
+        reply = self.grammar.lookup(code, "drive").reply
+        f = next(x for x in getattr(reply, "fields", None) or reply.payload.fields if x.name == name)
+        per = PER_DEGREE[f.unit]
+        if turn:  # a heading word wraps at one turn
+            return int(round(degrees * per)) % (360 * per)
+        decimals = getattr(f, "decimals", 0)
+        return round(degrees * per, decimals) if decimals else int(round(degrees * per))
+
     def cmd_AC1(self, f, now):
         return {"x": _wrap(round(self.x, 1), 1), "y": _wrap(round(self.y, 1), 1),
-                "theta": round(self.heading_deg(), 1)}
+                "theta": self._in_unit("AC1", "theta", self.heading_deg())}
 
     def cmd_CX(self, f, now):
         if any(self.servo):
@@ -178,13 +191,21 @@ class DriveBoard(BoardModel):
         return self._velocity(f, POSITION)
 
     def cmd_BV(self, f, now):
-        if self.estop:
-            return FAIL  # 02 32 03 31: the E-stop reply, not a short reply
-        if all(self.servo) and self.mode == VELOCITY:
+        if self.estop and self.grammar.lookup("BV", "drive").reply.estop == "short":
+            return FAIL  # 02 32 03 31: the E-stop reply of a real board [field], not a short reply
+        if all(self.servo) and self.mode == VELOCITY and not self.estop:
             self.move_left = None
             self.speed = [float(f["left"]), float(f["right"])]
-        heading = int(round(self.heading_deg() * 100)) % 36000
-        return [int(round(self.x)), int(round(self.y)), heading, self.bumpers & 0xFF, int(self.estop)]
+        heading = self._in_unit("BV", "heading", self.heading_deg(), turn=True)
+        state = [int(round(self.x)), int(round(self.y)), heading, self.bumpers & 0xFF, int(self.estop)]
+        return Flagged(FAIL, state) if self.estop else state  # the 16-byte E-stop form [host]
+
+    def cmd_PE(self, f, now):
+        # §8: the vendor's drive driver sends PE255 (charging relay on) and PE127 (off); the
+        # other bits' meaning is unknown, so the reference keeps the mask and reads bit 7.
+        self.pe_mask = f["mask"]
+        self.charging_relay = bool(f["mask"] & 0x80)
+        return {}
 
     def cmd_CG(self, f, now):
         self.errors = [0, 0]

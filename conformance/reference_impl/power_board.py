@@ -122,7 +122,9 @@ class PowerBoard(BoardModel):
         return {}
 
     def cmd_PN(self, f, now):
-        return list(self.sonar)  # stale (last readings) while the loop is off, zero before it ran
+        # stale (last readings) while the loop is off, zero before it ran; the 6th word the
+        # vendor's reader takes (power.binary_words.PN = 6, §8) is unknown: 0
+        return self._pad(list(self.sonar), "PN")
 
     def cmd_PW(self, f, now):
         self.params[f["id"]] = f["data"]
@@ -143,7 +145,11 @@ class PowerBoard(BoardModel):
         return {}
 
     def cmd_LT(self, f, now):
-        self.leds["toggle_mask"] = f["mask"]
+        # §8: the same number is one LED id [host] or a bitmask [doc] (power.lt_meaning)
+        if "led" in f:
+            self.leds["toggle_led"] = f["led"]
+        else:
+            self.leds["toggle_mask"] = f["mask"]
         return {}
 
     def cmd_IC(self, f, now):
