@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 from tetra_conformance.spec import FramingError, StreamDecoder
 
+from .client_rules import UseRules
+
 
 @dataclass
 class Violation:
@@ -20,15 +22,19 @@ class Violation:
     rule: str
     frame: str
     detail: str
+    level: str = "MUST"
 
     def to_json(self):
-        return {"time": round(self.time, 6), "rule": self.rule, "frame": self.frame, "detail": self.detail}
+        return {"time": round(self.time, 6), "rule": self.rule, "frame": self.frame,
+                "detail": self.detail, "level": self.level}
 
 
 class ClientChecker:
-    def __init__(self, board, grammar):
+    def __init__(self, board, grammar, unread_probe=None):
         self.board = board
         self.grammar = grammar
+        # rules of use (conformance/client_rules.py); the transport may hand in an unread probe
+        self.rules = UseRules(board, grammar, unread_probe)
         self.dec = StreamDecoder("request")
         self.enabled = {c.code for c in grammar.enabled(board)}
         self.violations: list[Violation] = []
@@ -56,6 +62,11 @@ class ClientChecker:
                       f"sent before the answer to {self.outstanding} arrived (§1)")
         d = self.grammar.decode(raw, self.board)
         self.outstanding = d.command or "?"
+        found = self.rules.request(t, raw, d)
+        for f in found:
+            self._add(t, f.rule.id, raw, f.detail, f.rule.level)
+        if any(f.explains for f in found):
+            return  # the rule said why the grammar rejects it: one report per frame
         if d.errors:
             self._add(t, "grammar", raw, "; ".join(d.errors))
             return
@@ -72,8 +83,8 @@ class ClientChecker:
         elif d.command == "PF":
             self.pending_pw = None
 
-    def _add(self, t, rule, raw, detail):
-        self.violations.append(Violation(t - (self.t0 or t), rule, raw.hex(" "), detail))
+    def _add(self, t, rule, raw, detail, level="MUST"):
+        self.violations.append(Violation(t - (self.t0 or t), rule, raw.hex(" "), detail, level))
 
     def finish(self, report_path=None):
         if self.pending_pw is not None:
@@ -83,7 +94,12 @@ class ClientChecker:
         if report_path:
             with open(report_path, "w") as fh:
                 json.dump({"board": self.board, "frames": self.frames,
-                           "violations": [v.to_json() for v in self.violations]}, fh, indent=1)
+                           "violations": [v.to_json() for v in self.violations],
+                           "not_checked": self.notes()}, fh, indent=1)
+
+    def notes(self) -> list[str]:
+        """What this run could not check (say it, do not pass it silently)."""
+        return self.rules.notes()
 
     def failed(self):
         return bool(self.violations)
@@ -100,6 +116,9 @@ class TcpClientChecker(ClientChecker):
         self.pending_pw = None
         self.t0 = None
         self.bufs = {}
+
+    def notes(self):
+        return []  # the serial rules of use do not apply to the TCP module
 
     def observe(self, t, direction, data, peer=None):
         self.t0 = t if self.t0 is None else self.t0

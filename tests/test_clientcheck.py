@@ -22,7 +22,7 @@ def test_well_behaved_client_passes():
 
 @pytest.mark.parametrize("bad,rule,frame", [
     ("lrc", "grammar", "02 43 47 03 08"), ("range", "grammar", "02 42 45 33 30 30 30"),
-    ("unknown", "grammar", "02 5a 5a"), ("syntax", "grammar", "02 42 45 31 78"),
+    ("unknown", "unknown-command", "02 5a 5a"), ("syntax", "grammar", "02 42 45 31 78"),
     ("no-mode", "velocity-before-mode", "02 42 45 31 30 30"),
     ("burst", "one-request-at-a-time", "02 41 41 03 03"),
 ])

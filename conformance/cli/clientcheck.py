@@ -35,6 +35,8 @@ def clientcheck(board, report_path, timeout, faults, profile_path, command):
         from tetra_conformance.spec import serial_grammar
         checker = ClientChecker(board, serial_grammar(profile.revision, profile))
         server = start_pty_board(board, profile=profile, faults=faults, observer=checker.observe)
+        if server.watch_unread():  # a pty shows answer bytes the client left unread
+            checker.rules.unread_probe = server.unread_by_host
         stop = server.shutdown
         where = server.path
     argv = [a.replace("{port}", where) for a in command]
@@ -50,6 +52,8 @@ def clientcheck(board, report_path, timeout, faults, profile_path, command):
     checker.finish(report_path)
     for v in checker.violations:
         click.echo(f"{v.time:9.3f}s  {v.rule:22} {v.frame}  {v.detail}")
+    for note in checker.notes():
+        click.echo(f"note: {note}")
     click.echo(f"client exited {proc.returncode}; {checker.frames} frame(s), "
                f"{len(checker.violations)} violation(s)")
     return 1 if checker.failed() else 0

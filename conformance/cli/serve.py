@@ -104,6 +104,8 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
             server.serve_port(port, report)
         else:
             path = server.open_pty()
+            if checker and server.watch_unread():  # a pty shows what the client left unread
+                checker.rules.unread_probe = server.unread_by_host
             click.echo(path)
             sys.stdout.flush()
             _read_events(server, report)

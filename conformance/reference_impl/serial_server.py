@@ -8,7 +8,10 @@ there, as a real board is reset by its host reopening the port and toggling DTR)
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
+import struct
+import termios
 import queue
 import select
 import threading
@@ -23,6 +26,8 @@ from .drive_board import DriveBoard
 from .power_board import PowerBoard
 
 PACE_CHUNK = 12  # bytes per paced write, about 1 ms at 115200 baud
+UNREAD_SAMPLE = 0.005  # s between looks at what the host left unread, while watching
+UNREAD_STALE = 0.02    # s bytes must sit unread before a request to count as left unread
 
 
 def make_board(board: str, **kw):
@@ -42,6 +47,9 @@ class SerialServer:
         self._events: queue.Queue = queue.Queue()
         self._wake_r, self._wake_w = os.pipe()
         self.path: str | None = None
+        self._probe_fd: int | None = None  # see watch_unread
+        self._unread = (0, 0.0)             # (bytes unread, since when)
+        self._stale_unread = 0
         self.bytes_in = self.bytes_out = 0
 
     # --- control from outside -------------------------------------------------------------------
@@ -68,6 +76,44 @@ class SerialServer:
             if report:
                 report(msg)
 
+    # --- what the host left unread (clientcheck's reply-left-unread rule) ----------------------
+
+    def watch_unread(self) -> bool:
+        """Start watching how many written bytes the host leaves unread; False where the link
+        cannot show it. A pty can: its slave side's input queue is one per terminal, so a second
+        descriptor of the slave sees what the host left there (FIONREAD). A host that reads
+        through a userspace buffer looks like one that read everything.
+
+        The queue is sampled while the line is quiet (every UNREAD_SAMPLE s), never when a
+        request arrives: a host that writes its next request and then reads at once takes the
+        stale bytes before the server wakes up. The descriptor stays open until the server
+        stops: closing a second descriptor of the slave makes the kernel tell the master that
+        the other side closed (pty_close), which would look like the host reopening the port."""
+        if self.path is None:
+            return False
+        try:
+            self._probe_fd = os.open(self.path, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError:
+            return False
+        return True
+
+    def unread_by_host(self) -> int | None:
+        """Bytes that sat unread, unchanged, for UNREAD_STALE s right before the host's latest
+        request (0: none), or None when not watching."""
+        return self._stale_unread if self._probe_fd is not None else None
+
+    def _sample_unread(self):
+        try:
+            n = struct.unpack("i", fcntl.ioctl(self._probe_fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+        except OSError:
+            return
+        if n != self._unread[0]:
+            self._unread = (n, time.monotonic())  # real time: this is about the kernel's queue
+
+    def _note_request(self):
+        n, since = self._unread
+        self._stale_unread = n if n and time.monotonic() - since >= UNREAD_STALE else 0
+
     # --- pty ------------------------------------------------------------------------------------
 
     def open_pty(self) -> str:
@@ -84,10 +130,14 @@ class SerialServer:
         try:
             while not self.stop.is_set():
                 timeout = self._timeout()
+                if self._probe_fd is not None:
+                    timeout = min(timeout, UNREAD_SAMPLE)
                 try:
                     r, _, _ = select.select([fd, self._wake_r], [], [], timeout)
                 except InterruptedError:
                     continue
+                if self._probe_fd is not None and not r:
+                    self._sample_unread()
                 if self._wake_r in r:
                     os.read(self._wake_r, 64)
                     self._apply_events(report)
@@ -107,6 +157,9 @@ class SerialServer:
                 self._flush(lambda b: _write_all(fd, b))
         finally:
             os.close(fd)
+            if self._probe_fd is not None:
+                os.close(self._probe_fd)
+                self._probe_fd = None
 
     # --- any pyserial port ------------------------------------------------------------------------
 
@@ -133,6 +186,8 @@ class SerialServer:
 
     def _received(self, data):
         now = self.clock()
+        if self._probe_fd is not None:
+            self._note_request()
         self.bytes_in += len(data)
         if self.observer:
             self.observer(now, "rx", data)
