@@ -43,6 +43,7 @@ class Case:
     revisions: tuple = ("manual", "2024-01-25")
     needs_reference: str = ""  # non-empty: only the reference target can do this (the reason)
     command: str | None = None
+    setting: str | None = None  # the profile setting (spec/settings.py) its verdict depends on
 
 
 @dataclass
@@ -58,4 +59,5 @@ class Result:
         return {"id": c.id, "title": c.title, "section": c.section, "level": c.level,
                 "board": c.board, "command": c.command, "motion": c.motion,
                 "revisions": list(c.revisions), "verdict": self.verdict, "detail": self.detail,
+                **({"setting": c.setting} if c.setting else {}),
                 "seconds": round(self.seconds, 4), "frames": [e.to_json() for e in self.exchanges]}

@@ -8,10 +8,14 @@ meaning: 001 valid request, 002 lowest values, 003 highest values, 004 out of ra
 from __future__ import annotations
 
 
-from tetra_conformance.spec.command import SerialCommand
-from tetra_conformance.spec.fields import WIRE_LIMITS, Digit, Padded2
+from contextlib import contextmanager
 
-from .case import Case, CaseSkipped, case_id, check
+from tetra_conformance.spec import settings as S
+from tetra_conformance.spec.command import SerialCommand
+from tetra_conformance.spec.fields import WIRE_LIMITS, Digit, OffsetByte, Padded2
+from tetra_conformance.spec.framing import frame_request_fast
+
+from .case import Case, CaseFailed, CaseSkipped, case_id, check
 from .context import Context
 
 PREFIX = {"power": "PWR", "drive": "DRV"}
@@ -48,8 +52,8 @@ def _out_of_range(ctx, cmd):
         if not rng:
             continue
         for bad in (rng[1] + 1, rng[0] - 1):
-            if bad < 0 and isinstance(f, (Digit, Padded2)):
-                continue  # a '-' in a packed digit is a syntax error, not a range error
+            if bad < 0 and isinstance(f, (Digit, Padded2, OffsetByte)):
+                continue  # a '-' in a packed digit is a syntax error; -1 as one byte is 255
             if bad > WIRE_LIMITS[type(f)][1]:
                 continue
             vals = dict(base, **{f.name: int(bad)})
@@ -69,10 +73,7 @@ def _param_before(ctx, cmd, vals):
 def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
     cases = []
     P = PREFIX[board]
-    ext = bool(profile.get(board, "extensions", False))
-    for cmd in ctx_grammar.commands[board].values():
-        if cmd.extension and not ext:
-            continue
+    for cmd in ctx_grammar.enabled(board):  # what a device of this profile answers (§4.2, §8)
         sec = f"{cmd.section} ({cmd.code})"
         mk = lambda n, title, fn, level="MUST", motion=cmd.motion, c=cmd: Case(  # noqa: E731
             case_id(f"{P}-{c.code}-{n:03d}", c.revisions), title + (" [moves the robot]" if motion else ""), sec, level,
@@ -121,8 +122,12 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
                 raw = ctx.frame(cmd.code, _values(ctx, cmd, "mid"))
                 body = raw[1:-2]
                 at = len(cmd.code)
+                if isinstance(cmd.request.fields[0], OffsetByte):
+                    # every byte is a mask in this encoding (§8): an extra byte is the bad syntax
+                    return ctx.expect_error_answer(frame_request_fast(body + b"x"), cmd.code, "0x31",
+                                                   f"{cmd.code} with a byte after its one-byte mask "
+                                                   f"(power.mask_encoding = byte)")
                 body = body[:at] + b"x" + body[at + 1:]
-                from tetra_conformance.spec.framing import frame_request_fast
                 return ctx.expect_error_answer(frame_request_fast(body), cmd.code, "0x31",
                                                f"{cmd.code} with a letter where a digit belongs")
             cases.append(mk(6, f"{cmd.code}: a letter where a digit belongs is refused with 0x31 (§3, §7)",
@@ -141,9 +146,10 @@ def behavioural_cases(board: str) -> list[Case]:
     R = _read_code(board)
     out = []
 
-    def add(id_, title, section, fn, level="MUST", motion=False, needs_reference=""):
+    def add(id_, title, section, fn, level="MUST", motion=False, needs_reference="", setting=None):
         out.append(Case(f"{P}-{id_}", title + (" [moves the robot]" if motion else ""), section,
-                        level, board, fn, motion=motion, needs_reference=needs_reference))
+                        level, board, fn, motion=motion, needs_reference=needs_reference,
+                        setting=setting))
 
     def unknown(ctx):
         from tetra_conformance.spec.framing import frame_request_fast
@@ -314,27 +320,209 @@ def behavioural_cases(board: str) -> list[Case]:
             ctx.judge(ctx.send(ctx.frame("CX", (0, 0, 900)), "CX"), "CX", 0x32)
             ctx.setup(("servo_off",))
             ctx.ask("CX", (0, 0, 900))
-            d, _ = ctx.ask("AC1")
-            check(d.fields["theta"] == 90.0, f"CX0;0;900 then AC1: theta {d.fields['theta']}")
-            return "CX only with the servo off, and AC1 reads it back"
-        add("STA-005", "CX is refused with the servo on and works with it off", "§5 (CX, AC1)", cx_servo)
+            with depends(ctx, "drive.ac1_theta"):
+                d, _ = ctx.ask("AC1")
+                want = _theta_90(ctx)
+                check(d.fields["theta"] == want, f"CX0;0;900 then AC1: theta {d.fields['theta']}, "
+                                                 f"expected {want}")
+            return "CX only with the servo off, and AC1 reads it back; " + reading(ctx, "drive.ac1_theta")
+        add("STA-005", "CX is refused with the servo on and works with it off", "§5 (CX, AC1)", cx_servo,
+            setting="drive.ac1_theta")
 
         def estop(ctx):
+            key = "drive.bv_estop_reply"
             ctx.setup(("velocity_mode", "servo_on"))
             ctx.event("estop", "on")
             try:
                 ex = ctx.send(ctx.frame("BV", (100, 100)), "BV")
-                check(ex.received == bytes.fromhex("02 32 03 31"),
-                      f"BV under E-stop: expected 02 32 03 31, got {ex.received.hex(' ') or 'nothing'}")
+                got = ex.received
+                short = got == bytes.fromhex("02 32 03 31")
+                full = len(got) == 16 and got[1] == 0x32 and got[-2] == 0x03
+                follows = "short" if short else "full" if full else None
+                check(follows == ctx.profile.setting(key),
+                      f"BV under E-stop: got {got.hex(' ') or 'nothing'}, expected "
+                      f"{'02 32 03 31' if ctx.profile.setting(key) == 'short' else 'the 16-byte frame with FLAG 0x32'}"
+                      f"{_follows(ctx, key, follows)}")
                 d, _ = ctx.ask("AA")
                 check(d.fields["estop"] == 1, "AA DATA6 does not show the E-stop")
             finally:
                 ctx.event("estop", "off")
-            return "BV answers 02 32 03 31 and AA shows the E-stop"
-        add("EMG-001", "under E-stop BV answers only 02 32 03 31, AA shows it", "§2.4, §5", estop,
-            needs_reference="the E-stop must be pressed by hand on real hardware")
+            return f"BV answers the E-stop as the profile says and AA shows it; {reading(ctx, key)}"
+        add("EMG-001", "under E-stop BV answers as the profile says (02 32 03 31 on real boards), "
+            "AA shows it", "§2.4, §5, §8", estop,
+            needs_reference="the E-stop must be pressed by hand on real hardware",
+            setting="drive.bv_estop_reply")
+    return out
+
+
+# --- the disputed readings of PROTOCOL.md §8 ------------------------------------------------------
+# Each case checks the one setting it names against the profile the run uses, and on failure
+# says which reading the device follows instead, so a firmware vendor sees where their board
+# stands (run `check --profile manual` and `--profile default`).
+
+def reading(ctx, key) -> str:
+    """'depends on the profile: drive.aa_idle_error = 0x30 [host] (profile default)'"""
+    v = ctx.profile.setting(key)
+    alt = S.setting(key).alternative(v)
+    return f"depends on the profile: {key} = {_shown(v)} {alt.tags() if alt else ''} (profile {ctx.profile.name})"
+
+
+def _shown(v):
+    return f"0x{v:02X}" if isinstance(v, int) and not isinstance(v, bool) and v > 9 else repr(v)
+
+
+def _follows(ctx, key, value) -> str:
+    if value is None or value == ctx.profile.setting(key):
+        return f" [{reading(ctx, key)}]"
+    return f": the device follows {key} = {_shown(value)}, not the profile's [{reading(ctx, key)}]"
+
+
+@contextmanager
+def depends(ctx, key):
+    """Any failure inside names the setting the verdict depends on."""
+    try:
+        yield
+    except CaseFailed as exc:
+        if key in str(exc):
+            raise
+        raise CaseFailed(f"{exc} [{reading(ctx, key)}]") from None
+
+
+def _theta_90(ctx):
+    """What AC1 shows for θ = 90° under this profile's declaration (drive.ac1_theta)."""
+    f = ctx.grammar.lookup("AC1", "drive").reply.payload.fields[2]
+    v = 900 if f.unit == "0.1 deg" else 90
+    return float(v) if f.decimals else v
+
+
+def _wire(alt):
+    return alt.wire.strip('"').encode() if alt.wire.startswith('"') else None
+
+
+def profile_cases(board: str) -> list[Case]:
+    P = PREFIX[board]
+    out = []
+
+    def add(n, key, title, fn, motion=False):
+        s = S.setting(key)
+        out.append(Case(f"{P}-PRF-{n:03d}", f"{title} (depends on the profile: {key})",
+                        s.section, "MUST", board, fn, motion=motion, setting=key))
+
+    def unknown_answer(ctx):
+        return ctx.profile.get(board, "unknown_command", "0x31")
+
+    if board == "drive":
+        def aa_idle(ctx, key="drive.aa_idle_error"):
+            ctx.ask("CG")  # no motor error
+            d, _ = ctx.ask("AA")
+            want = ctx.profile.setting(key)
+            got = {d.fields["left_error"], d.fields["right_error"]}
+            check(got == {want}, f"AA at idle: error bytes {', '.join(f'0x{b:02X}' for b in sorted(got))}, "
+                                 f"expected 0x{want:02X}{_follows(ctx, key, got.pop() if len(got) == 1 else None)}")
+            return f"AA idle error bytes 0x{want:02X}; {reading(ctx, key)}"
+        add(1, "drive.aa_idle_error", "AA's error bytes at idle", aa_idle)
+
+        def bv_heading(ctx, key="drive.bv_heading"):
+            ctx.setup(("servo_off",))
+            ctx.ask("CX", (0, 0, 900))
+            ctx.setup(("velocity_mode", "servo_on"))
+            try:
+                with depends(ctx, key):
+                    d, _ = ctx.ask("BV", (0, 0))
+            finally:
+                ctx.setup(("servo_off",))
+            got = d.fields["heading"]
+            by_value = {"0.1deg": 900, "0.01deg": 9000}
+            want = by_value[ctx.profile.setting(key)]
+            follows = next((k for k, v in by_value.items() if v == got), None)
+            check(got == want, f"BV heading after CX0;0;900: {got}, expected {want}{_follows(ctx, key, follows)}")
+            return f"BV heading {got} at 90°; {reading(ctx, key)}"
+        add(2, "drive.bv_heading", "BV's heading unit: 90° reads 900 (0.1°) or 9000 (0.01°)", bv_heading)
+
+        def ac1_theta(ctx, key="drive.ac1_theta"):
+            ctx.setup(("servo_off",))
+            ctx.ask("CX", (0, 0, 900))
+            ex = ctx.send(ctx.frame("AC1"), "AC1")
+            frames, _ = ctx.replies(ex, "AC1")
+            check(frames and len(frames[0].raw) == 34,
+                  f"AC1: no 30-byte answer ({ex.received.hex(' ') or 'nothing'}) [{reading(ctx, key)}]")
+            theta = frames[0].raw[22:32]
+            alts = {a.value: _wire(a) for a in S.setting(key).alternatives}
+            want = alts[ctx.profile.setting(key)]
+            follows = next((k for k, w in alts.items() if w == theta), None)
+            check(theta == want, f"AC1 θ at 90°: {theta.decode('latin-1')!r}, expected "
+                                 f"{want.decode()!r}{_follows(ctx, key, follows)}")
+            return f"AC1 θ {theta.decode()!r} at 90°; {reading(ctx, key)}"
+        add(3, "drive.ac1_theta", "AC1's θ at 90°: its unit and format", ac1_theta)
+
+        def drive_pe(ctx, key="drive.pe_command"):
+            answered = ctx.profile.setting(key) == "answered"
+            for mask in (255, 127):  # charging relay on, then off (as found on a robot at rest)
+                raw = ctx.frame("PE", (mask,))
+                if answered:
+                    with depends(ctx, key):
+                        ctx.judge(ctx.send(raw, "PE"), "PE", 0x30)
+                else:
+                    with depends(ctx, key):
+                        ctx.expect_error_answer(raw, "PE", unknown_answer(ctx), f"PE{mask} on the drive port")
+            return f"PE255 / PE127 {'answered 0x30' if answered else 'refused as unknown'}; {reading(ctx, key)}"
+        add(4, "drive.pe_command", "PE255 / PE127 on the drive port (charging relay)", drive_pe)
+
+        def param6(ctx, key="drive.parameter_6"):
+            with depends(ctx, key):
+                if ctx.profile.setting(key) == "known":
+                    d, _ = ctx.ask("XL", (6,))
+                    return f"XL6 = {d.fields['value']}; {reading(ctx, key)}"
+                ctx.judge(ctx.send(ctx.frame("XL", (6,)), "XL"), "XL", 0x32)
+            return f"XL6 refused with 0x32 (no such parameter); {reading(ctx, key)}"
+        add(5, "drive.parameter_6", "drive parameter 6 exists (XL6)", param6)
+
+    if board == "power":
+        def extensions(ctx, key="power.extensions"):
+            with depends(ctx, key):
+                if ctx.profile.setting(key):
+                    d, _ = ctx.ask("PV")
+                    return f"PV answered ({len(d.values)} words); {reading(ctx, key)}"
+                r = ctx.expect_error_answer(ctx.frame("PV"), "PV", unknown_answer(ctx), "PV")
+            return f"PV {r}; {reading(ctx, key)}"
+        add(1, "power.extensions", "the §4.2 set is answered (PV)", extensions)
+
+        def mask(ctx, key="power.mask_encoding"):
+            before = ctx.ask("PI")[0].fields["out_bits"]
+            forms = {"decimal": frame_request_fast(b"PO10"), "byte": frame_request_fast(b"PO:")}
+            mine = ctx.profile.setting(key)
+            try:
+                ex = ctx.send(forms[mine], "PO")
+                frames, _ = ctx.replies(ex, "PO")
+                ok = bool(frames) and frames[0].flag == 0x30
+                follows = mine if ok else None
+                if not ok:  # which reading does it follow, then?
+                    other = next(k for k in forms if k != mine)
+                    ex2 = ctx.send(forms[other], "PO")
+                    f2, _ = ctx.replies(ex2, "PO")
+                    follows = other if f2 and f2[0].flag == 0x30 else None
+                check(ok, f"PO with mask 10 as {'PO10' if mine == 'decimal' else 'PO:'}: "
+                          f"{ex.received.hex(' ') or 'no answer'}{_follows(ctx, key, follows)}")
+                with depends(ctx, key):
+                    d, _ = ctx.ask("PI")
+                    check(d.fields["out_bits"] == 10, f"PI after PO mask 10: out_bits {d.fields['out_bits']}")
+            finally:
+                ctx.ask("PO", (before,))
+            return f"mask 10 sent as {'PO10' if mine == 'decimal' else 'PO:'} reads back 10; {reading(ctx, key)}"
+        add(2, "power.mask_encoding", "a PO mask of 10 in the profile's encoding reads back in PI", mask)
+
+        def pn_words(ctx, key="power.binary_words.PN"):
+            ex = ctx.send(ctx.frame("PN"), "PN")
+            frames, _ = ctx.replies(ex, "PN")
+            check(frames and frames[0].kind == "binary",
+                  f"PN: no binary answer ({ex.received.hex(' ') or 'nothing'}) [{reading(ctx, key)}]")
+            n, want = len(frames[0].values), ctx.profile.setting(key)
+            follows = n if S.setting(key).alternative(n) else None
+            check(n == want, f"PN answers {n} word(s), expected {want}{_follows(ctx, key, follows)}")
+            return f"PN answers {n} words; {reading(ctx, key)}"
+        add(3, "power.binary_words.PN", "PN answers the profile's number of words", pn_words)
     return out
 
 
 def serial_cases(board, grammar, profile):
-    return generated_cases(board, grammar, profile) + behavioural_cases(board)
+    return generated_cases(board, grammar, profile) + behavioural_cases(board) + profile_cases(board)
