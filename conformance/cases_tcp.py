@@ -9,8 +9,11 @@ from __future__ import annotations
 import socket
 import time
 
-from tetra_conformance.spec import ALL_REVISIONS
-from tetra_conformance.spec.tcp_module import COMMANDS, KILL_TEXT, NAK
+from tetra_conformance.spec import revisions as spec_revisions
+from tetra_conformance.spec.exchange import Expect, TcpJudge, Timing
+from tetra_conformance.spec.procedures import probe_request, safe_stop
+from tetra_conformance.spec.tcp_module import COMMANDS, NAK
+from tetra_conformance.spec.tcp_stream import split_messages
 
 from .case import Case, CaseFailed, CaseSkipped, case_id, check
 from .links import LinkError, TcpLink
@@ -22,7 +25,6 @@ SAFE_PARAMS = {  # values that are valid and harmless on a real robot
     "DOC": ("1", "1"),
 }
 SKIP_ON_HARDWARE = {"SLAM": "starts mapping on a real robot", "KILL": "ends mapping/navigation"}
-PROBE = b"DS,2,1,STATUS,XX"
 CHURN = 1200   # connections opened and closed one after another (the vendor's dies near 1000)
 
 
@@ -33,9 +35,9 @@ class TcpContext:
         self.profile = profile
         self.reference = reference
         self.no_motion = no_motion
-        self.timeout = profile.get("tcp", "request_timeout_ms", 1000) / 1000
-        self.silent = profile.tcp_silent()
-        self.unknown = profile.get("tcp", "unknown_command", "NAK")
+        self.judge_ = TcpJudge(grammar, profile)
+        self.timeout = self.judge_.timeout
+        self.probe = probe_request(grammar, "tcp")[1]
         self.unreachable = None   # why the module is gone, once it is
         self.probe_new = True     # liveness also tries a new connection
 
@@ -52,38 +54,29 @@ class TcpContext:
         if self.unreachable:
             raise CaseFailed(f"the module is unreachable ({self.unreachable})")
 
-    def judge(self, ex, code, params=None):
-        check(ex.received, f"{code}: no answer within {self.timeout * 1e3:.0f} ms")
-        check(ex.max_gap <= 0.05, f"{code}: the answer came in pieces {ex.max_gap * 1e3:.0f} ms apart")
-        msgs = self.grammar.split(ex.received)
-        check(len(msgs) == 1, f"{code}: expected one answer, got {ex.received[:120]!r}")
-        d = self.grammar.decode(msgs[0])
-        check(d.kind == "response" and d.command == code,
-              f"{code}: expected a {code} response, got {msgs[0][:80]!r}")
-        check(not d.errors, f"{code}: {msgs[0][:80]!r}: " + "; ".join(d.errors))
-        cmd = self.grammar.lookup(code)
-        if params is not None and cmd.data_by_param:
-            want = cmd.data_for(list(params))
-            check(len(d.values) == len(want),
-                  f"{code},{','.join(map(str, params))}: answered {len(d.values)} value(s), the "
-                  f"variant for this parameter has {len(want)} ({', '.join(f.name for f in want)})")
-        return d
+    def judge(self, ex, code, expect: Expect | None = None, params=None):
+        """spec.exchange judges: `expect` (default: the `code` response the case asked for; with
+        `params`, also the variant and the names they ask for)."""
+        v = self.judge_.judge(expect or self.judge_.expect_code(code, params), ex.received,
+                              Timing(ex.first_byte, ex.max_gap))
+        check(v.ok, f"{code}: " + "; ".join(map(str, v.errors)))
+        return v.decoded
+
+    def nak(self, ex, what):
+        """The answer must be NAK (§6)."""
+        return self.judge(ex, what, Expect("nak", why=what))
 
     def expect_nak(self, text, what):
-        ex = self.ask(text)
-        check(ex.received.strip() == NAK, f"{what}: expected NAK, got {ex.received[:80]!r}"
-              if ex.received else f"{what}: expected NAK, got no answer within "
-                                  f"{self.timeout * 1e3:.0f} ms")
-        return ex
+        return self.nak(self.ask(text), what)
 
-    def expect_unknown(self, text, what):
+    def expect_unknown(self, text, what, code):
         """An unknown command: NAK or silence, as the profile says (`[tcp] unknown_command`)."""
-        if self.unknown == "silence":
-            ex = self.ask(text, expect_answer=False)
-            check(not ex.received, f"{what}: expected no answer (profile), got {ex.received[:80]!r}")
-            return "no answer, as the profile says"
-        self.expect_nak(text, what)
-        return "NAK"
+        e = self.judge_.expect_unknown(code)
+        self.judge(self.ask(text, expect_answer=e.answers), what, e)
+        return "NAK" if e.answers else "no answer, as the profile says"
+
+    def request(self, code, *params):
+        return self.grammar.encode_request(code, params)
 
     # --- is the module still there? ------------------------------------------------------------
 
@@ -97,8 +90,8 @@ class TcpContext:
             return None
         same = None
         try:
-            ex = self.link.exchange(PROBE, self.timeout)
-            if not self.grammar.split(ex.received):
+            ex = self.link.exchange(self.probe, self.timeout)
+            if not split_messages(ex.received, "response"):
                 same = (f"no answer to STATUS on the same connection within "
                         f"{self.timeout * 1e3:.0f} ms" + (f" (got {ex.received[:40]!r})" if ex.received else ""))
         except OSError as exc:
@@ -130,7 +123,7 @@ class TcpContext:
 
     def _probe_link(self):
         try:
-            return bool(self.grammar.split(self.link.exchange(PROBE, self.timeout).received))
+            return bool(split_messages(self.link.exchange(self.probe, self.timeout).received, "response"))
         except OSError:
             return False
 
@@ -141,8 +134,8 @@ class TcpContext:
         except LinkError as exc:
             return f"a new connection is refused ({exc})"
         try:
-            ex = link.exchange(PROBE, max(0.0, t0 + self.timeout - time.monotonic()))
-            if not self.grammar.split(ex.received):
+            ex = link.exchange(self.probe, max(0.0, t0 + self.timeout - time.monotonic()))
+            if not split_messages(ex.received, "response"):
                 return (f"a new connection gets no answer to STATUS within {self.timeout * 1e3:.0f} ms "
                         f"of connecting")
         except OSError as exc:
@@ -154,9 +147,9 @@ class TcpContext:
     def stop_motion(self):
         if self.unreachable:
             return
-        for text in ("DS,2,2,GOCXL,XX",):
+        for code, params in safe_stop("tcp"):
             try:
-                self.link.exchange(text.encode(), 0.3)
+                self.link.exchange(self.request(code, *params), 0.3)
             except OSError:
                 pass
 
@@ -183,7 +176,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
             may_drop=False, live=True):
         """live: the case expects silence, an error or NAK, or may hurt a server: the module
         must answer afterwards (a case that judges an answer has seen it alive already)."""
-        revisions = tuple(revisions or ALL_REVISIONS)
+        revisions = tuple(revisions or spec_revisions.NAMES)  # every revision there is, read now
         out.append(Case(case_id(f"TCP-{id_}", revisions), title + (" [moves the robot]" if motion else ""),
                         section, level, "tcp", _with_liveness(fn, may_drop) if live else fn,
                         motion=motion, command=command, revisions=revisions))
@@ -195,21 +188,16 @@ def tcp_cases(grammar, profile) -> list[Case]:
             if cmd.code in SKIP_ON_HARDWARE and ctx.reference is None:
                 raise CaseSkipped(SKIP_ON_HARDWARE[cmd.code])
             if cmd.code in ("GO1",):
-                ctx.judge(ctx.ask("DS,3,2,LSV,tcloc,XX"), "LSV")
+                ctx.judge(ctx.ask(ctx.request("LSV", *SAFE_PARAMS["LSV"])), "LSV")
             if cmd.code in ("NAV", "MDL"):
-                ctx.ask("DS,3,2,MSV,tcmap,XX", expect_answer=False)
+                ctx.ask(ctx.request("MSV", *SAFE_PARAMS["MSV"]), expect_answer=False)
             req = ctx.grammar.encode_request(cmd.code, params)
-            if cmd.answers == "kill-text":
-                ex = ctx.ask(req)
-                check(ex.received == KILL_TEXT.encode(),
-                      f"KILL: expected the unframed text {KILL_TEXT!r}, got {ex.received[:80]!r}")
+            e = ctx.judge_.expect_code(cmd.code, params)
+            d = ctx.judge(ctx.ask(req, expect_answer=e.answers), cmd.code, e)
+            if e.what == "kill":
                 return "the unframed KILL text"
-            if cmd.answers == "none" or cmd.code in ctx.silent:
-                ex = ctx.ask(req, expect_answer=False)
-                why = "§6" if cmd.answers == "none" else "the profile's [tcp] silent"
-                check(not ex.received, f"{cmd.code} answers nothing ({why}), got {ex.received[:80]!r}")
-                return "no answer, as declared" + ("" if cmd.answers == "none" else " by the profile")
-            d = ctx.judge(ctx.ask(req), cmd.code, params)
+            if not e.answers:
+                return f"no answer, as declared ({e.why})"
             return f"{d.command} {d.fields}"
         add(f"{cmd.code}-001", f"{cmd.code}: a valid request gets the declared answer", "§6", valid,
             motion=cmd.motion, command=cmd.code, revisions=cmd.revisions,
@@ -219,9 +207,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
             def bad_len(ctx, cmd=cmd, params=params):
                 req = ctx.grammar.encode_request(cmd.code, params).decode().split(",")
                 req[1] = str(int(req[1]) + 3)
-                ex = ctx.ask(",".join(req))
-                check(ex.received.strip() == NAK, f"{cmd.code} with a wrong LEN: expected NAK, got "
-                                                  f"{ex.received[:80]!r}")
+                ctx.expect_nak(",".join(req), f"{cmd.code} with a wrong LEN")
                 return "NAK"
             add(f"{cmd.code}-002", f"{cmd.code}: a request whose LEN is wrong gets NAK", "§6", bad_len,
                 command=cmd.code, revisions=cmd.revisions)
@@ -237,25 +223,27 @@ def tcp_cases(grammar, profile) -> list[Case]:
     for cmd in COMMANDS:  # commands of another revision are unknown here: never a crash
         if cmd.code in grammar.commands:
             continue
-        others = tuple(r for r in ALL_REVISIONS if r not in cmd.revisions)
+        others = tuple(r for r in spec_revisions.NAMES if r not in cmd.revisions)
 
         def lacking(ctx, cmd=cmd):
             req = ",".join(["DS", str(2 + len(SAFE_PARAMS.get(cmd.code, ()))), str(cmd.mod), cmd.code,
                             *SAFE_PARAMS.get(cmd.code, ()), "XX"])
-            return ctx.expect_unknown(req, f"{cmd.code} (not in revision {ctx.grammar.revision})")
+            return ctx.expect_unknown(req, f"{cmd.code} (not in revision {ctx.grammar.revision})", cmd.code)
         add(f"{cmd.code}-UNK", f"{cmd.code}: a command this revision lacks is an unknown command "
             f"(NAK or silence per the profile), never a crash", "§6, §7", lacking, command=cmd.code,
             revisions=others)
 
     def status_len_and_floats(ctx):
-        for code, req in (("STATUS", "DS,2,1,STATUS,XX"), ("AMCL", "DS,2,1,AMCL,XX"),
-                          ("SPEED", "DS,3,2,SPEED,0.5,XX"), ("DATA", "DS,2,1,DATA,XX")):
+        for code in ("STATUS", "AMCL", "SPEED", "DATA"):
+            req = ctx.request(code, *SAFE_PARAMS.get(code, ()))
             d = ctx.judge(ctx.ask(req), code)  # judge checks LEN and three-decimal floats
         return "LEN matches the fields; floats have three decimals"
-    add("LEN-001", "responses carry the right LEN and three-decimal floats", "§6", status_len_and_floats, live=False)
+    add("LEN-001", "responses carry the right LEN and three-decimal floats", "§6", status_len_and_floats,
+        live=False)
 
     def nak(ctx):
-        ctx.expect_nak("XS,2,1,STATUS,XX", "wrong start marker")
+        good = ctx.request("STATUS")
+        ctx.nak(ctx.ask(b"X" + good[1:]), "a wrong start marker")
         return "NAK for a wrong start marker"
     add("NAK-001", "a request with a wrong start marker gets NAK", "§6", nak)
 
@@ -281,15 +269,16 @@ def tcp_cases(grammar, profile) -> list[Case]:
     add("LEN-004", "a negative or huge LEN gets NAK", "§6", len_rule((-2, 99999), "out of range"))
 
     def unknown(ctx):
-        for req in ("DS,2,1,FOO,XX", "DS,2,2,ZZTOP,XX"):
-            got = ctx.expect_unknown(req, f"unknown command {req}")
+        for code, mod in (("FOO", 1), ("ZZTOP", 2)):
+            req = f"DS,2,{mod},{code},XX"
+            got = ctx.expect_unknown(req, f"unknown command {req}", code)
         return got
     add("UNK-001", "an unknown command gets NAK or silence, as the profile says, never a crash",
         "§6, §7", unknown)
 
     def odom_variants(ctx):
         for p in ("1", "2"):
-            ctx.judge(ctx.ask(f"DS,3,1,ODOM,{p},XX"), "ODOM", (p,))
+            ctx.judge(ctx.ask(ctx.request("ODOM", p)), "ODOM", params=(p,))
         return "ODOM,1 answers the odometry, ODOM,2 the velocities"
     add("ODOM-VAR", "ODOM answers the variant its parameter asks for", "§6", odom_variants,
         command="ODOM", live=False)
@@ -303,13 +292,11 @@ def tcp_cases(grammar, profile) -> list[Case]:
 
     def long_token(ctx):
         name = "tcloc_abcdefghijkl"   # 18 characters: past the vendor's 15-character slots
-        ex = ctx.ask(f"DS,3,2,LSV,{name},XX")
+        ex = ctx.ask(ctx.request("LSV", name))
         if ex.received.strip() == NAK:
             return f"a {len(name)}-character name is refused with NAK"
-        d = ctx.judge(ex, "LSV")
-        check(d.fields.get("location") == name,
-              f"LSV {name}: answered {d.fields.get('location')!r}: the name came back cut")
-        d = ctx.judge(ctx.ask("DS,2,1,LOCLIST,XX"), "LOCLIST")
+        ctx.judge(ex, "LSV", params=(name,))   # the answer gives the name back: intact
+        d = ctx.judge(ctx.ask(ctx.request("LOCLIST")), "LOCLIST")
         names = d.fields.get("locations", [])
         check(name in names, f"LOCLIST lists {names} after LSV {name}: the saved name is not intact")
         if "LDL" in ctx.grammar.commands:
@@ -322,9 +309,9 @@ def tcp_cases(grammar, profile) -> list[Case]:
         for pause in (0.02, 0.3):
             ctx._reachable()
             ctx.link.drain()
-            ctx.link._write(PROBE[:7])
+            ctx.link._write(ctx.probe[:7])
             ctx.link.pause(pause)
-            ex = ctx.ask(PROBE[7:], drain=False)
+            ex = ctx.ask(ctx.probe[7:], drain=False)
             check(ex.received.strip() != NAK and not ex.received.startswith(b"NAK"),
                   f"DS,2,1 | {pause * 1e3:.0f} ms | STATUS,XX: answered {ex.received[:40]!r}: "
                   f"each segment was read as a request of its own")
@@ -335,7 +322,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
 
     def big(ctx):
         name = "n" * 4200
-        ex = ctx.ask(f"DS,3,2,LSV,{name},XX")
+        ex = ctx.ask(ctx.request("LSV", name))
         check(not ex.received or ex.received.strip() == NAK,
               f"a 4,200-character name: expected NAK or the connection closed, got {ex.received[:60]!r}")
         return "a request of more than 4 KB is refused, and the module lives on"
@@ -358,7 +345,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
         f"answers, and answers a new connection within the timeout", "§8", churn)
 
     def split(ctx):
-        req = b"DS,2,1,STATUS,XX"
+        req = ctx.probe
         ctx.link.drain()
         for i in range(0, len(req) - 1):
             ctx.link._write(req[i:i + 1])
@@ -368,29 +355,28 @@ def tcp_cases(grammar, profile) -> list[Case]:
     add("SPL-001", "a request split across writes is answered", "§6", split, live=False)
 
     def batched(ctx):
-        ex = ctx.ask(b"DS,2,1,STATUS,XX" * 5, frames=5)
-        msgs = ctx.grammar.split(ex.received)
+        ex = ctx.ask(ctx.request("STATUS") * 5, frames=5)
+        msgs = split_messages(ex.received, "response")
         check(len(msgs) == 5, f"five requests in one write: {len(msgs)} answer(s)")
         return "five requests in one write, five answers"
     add("SPL-002", "several requests in one write are all answered", "§6", batched, live=False)
 
     def unanswered(ctx):
         for i in range(6):
-            ctx.judge(ctx.ask("DS,2,1,STATUS,XX"), "STATUS")
+            ctx.judge(ctx.ask(ctx.request("STATUS")), "STATUS")
         return "six STATUS requests, six answers"
     add("ANS-001", "every request that answers is answered, every time", "§6", unanswered, live=False)
 
     def long_name(ctx):
         name = "m" * 40
-        ctx.ask(f"DS,3,2,MSV,{name},XX", expect_answer=False)
-        d = ctx.judge(ctx.ask("DS,2,1,MAPLIST,XX"), "MAPLIST")
-        ctx.ask(f"DS,3,2,MDL,{name},XX") if "MDL" in ctx.grammar.commands else None
+        ctx.ask(ctx.request("MSV", name), expect_answer=False)
+        d = ctx.judge(ctx.ask(ctx.request("MAPLIST")), "MAPLIST")
+        ctx.ask(ctx.request("MDL", name)) if "MDL" in ctx.grammar.commands else None
         return "a 40-character map name is handled"
     add("SAF-001", "a long (40-character) field is handled without dropping the client", "§6", long_name)
 
     def bad_name(ctx):
-        ex = ctx.ask("DS,3,2,LSV,../evil,XX")
-        check(ex.received.strip() == NAK, f"LSV ../evil: expected NAK, got {ex.received[:80]!r}")
+        ctx.nak(ctx.ask(ctx.request("LSV", "../evil")), "LSV ../evil")
         return "a path-like name is refused"
     add("SAF-002", "a path-like location name is refused", "§6 (LSV)", bad_name, level="SHOULD")
     return out

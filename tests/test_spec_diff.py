@@ -190,7 +190,8 @@ def test_cases_say_their_revision_and_check_runs_the_cases_of_its_revision():
     p = default_profile()
     manual = {c.id for c in cases_for("tcp", p, "manual")}
     new = {c.id for c in cases_for("tcp", p, "2024-01-25")}
-    assert "TCP-LDL-001@2024-01-25" in new and not any("LDL" in i for i in manual)
+    assert "TCP-LDL-001@2024-01-25" in new and not any(i.startswith("TCP-LDL-0") for i in manual)
+    assert "TCP-LDL-UNK@manual" in manual   # a command the revision lacks: an unknown command
     assert "TCP-DOC-001@manual" in manual and "TCP-DOC-001@2024-01-25" in new
     assert {i for i in manual if "@" not in i} == {i for i in new if "@" not in i}
     assert set(NAMES) == {"manual", "2024-01-25"}

@@ -75,7 +75,7 @@ def test_a_profile_declares_commands_the_module_does_not_answer():
     with open_target("tcp", "reference", silent, "manual") as (ctx, server):
         results, _ = run_cases(ctx, [cases["TCP-NAV-001"]], server, "manual")
     # our module answers NAV: against a profile that says it does not, that is a failure
-    assert results[0].verdict == FAIL and "the profile's [tcp] silent" in results[0].detail
+    assert results[0].verdict == FAIL and "declared silent by the profile" in results[0].detail
     with pytest.raises(ProfileError, match="silent"):
         _profile(silent="NAV")
     with pytest.raises(ProfileError, match="unknown_command"):

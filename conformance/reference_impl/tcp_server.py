@@ -17,9 +17,10 @@ import signal
 import sys
 import time
 
+from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
+
 from .tcp_robot import TcpRobot
 
-TERMINATOR = b",XX"
 VENDOR_TOKENS, VENDOR_TOKEN_LEN = 16, 15  # the vendor's table: 16 tokens of 16 bytes (§8)
 LEAK_LIMIT = 1000    # connections a server that never closes a socket survives (its fd limit)
 VENDOR_READ = 4096   # the vendor's read buffer
@@ -72,18 +73,17 @@ class TcpServer:
         self.clients += 1
         self._writers.add(writer)
         peer = writer.get_extra_info("peername")
-        buf = b""
+        framer = TcpFramer("request", max_len=self.max_request_len)
         try:
             while not self.dead:
-                waiting = bool(buf.strip(b" \r\n\t"))
+                waiting = bool(framer.pending.strip(b" \r\n\t"))
                 try:
                     data = await asyncio.wait_for(reader.read(4096),
                                                   self.partial_timeout if waiting else self.idle_timeout)
                 except asyncio.TimeoutError:
                     if waiting:  # a request that never ended: closed out, NAK (§8)
-                        if not await self._handle(writer, peer, buf):
+                        if not await self._handle(writer, peer, framer.flush()):
                             return
-                        buf = b""
                         continue
                     self._log(f"{peer}: silent for {self.idle_timeout:g} s, dropped")
                     return
@@ -91,26 +91,21 @@ class TcpServer:
                     return
                 if self.observer:
                     self.observer(self.clock(), "rx", data, peer)
-                if "overflow-4096" in self.faults and len(buf) + len(data) > VENDOR_READ:
-                    self._crash(f"{peer}: {len(buf) + len(data)} bytes overflow the 4096-byte buffer")
+                if "overflow-4096" in self.faults and len(framer.pending) + len(data) > VENDOR_READ:
+                    self._crash(f"{peer}: {len(framer.pending) + len(data)} bytes overflow the "
+                                f"4096-byte buffer")
                     return
                 if "one-read-one-request" in self.faults:
-                    messages, buf = [data], b""
+                    messages = [data]
                 else:
-                    buf += data
                     messages = []
-                    while True:
-                        end = buf.find(TERMINATOR)
-                        if end < 0:
-                            break
-                        messages.append(buf[:end + 3])
-                        buf = buf[end + 3:]
-                    if self.robot.grammar.unterminated(buf):
-                        messages.append(buf)  # its end marker is wrong: NAK now (§8)
-                        buf = b""
-                    if len(buf) > self.max_request_len:
-                        self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
-                        return
+                    for m in framer.feed(data):
+                        if isinstance(m, TcpOverflow):
+                            self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
+                            return
+                        messages.append(m.raw)
+                    if self.robot.grammar.unterminated(framer.pending):
+                        messages.append(framer.flush().strip())  # its end marker is wrong: NAK now (§8)
                 for msg in messages:
                     if not await self._handle(writer, peer, msg):
                         return
@@ -200,7 +195,7 @@ def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faul
     from tetra_conformance.spec import default_profile
     profile = profile or default_profile()
     tcp = profile.board("tcp")
-    robot = TcpRobot(revision or tcp.get("revision", "manual"), state_dir, faults, time.monotonic(),
+    robot = TcpRobot(revision or profile.revision_for("tcp"), state_dir, faults, time.monotonic(),
                      tcp.get("max_name_len", 64))
     checker = None
     if strict:
