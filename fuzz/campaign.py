@@ -9,10 +9,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tetra_conformance.spec.rules import Rule
+from tetra_conformance.spec.tcp_stream import split_messages
+
 from .inputs import FuzzInput
 from .shrink import shrink
 
 PRIOR_INPUTS = 8
+SATURATED = 0.8      # this share of cases failing one way: the campaign says so (and may stop)
+SATURATION_MIN_CASES = 30
+GONE = {Rule.NO_ANSWER, Rule.CONNECTION_CLOSED}   # after these, is the target still there?
+CHURN = 1200         # connections a "connections" input opens and closes (TCP)
 # after these the answer may still be coming: wait for it before the next input
 # (a "no-answer" has already waited the whole window)
 LINGERING = {"late-answer", "answer-in-pieces", "malformed-answer", "extra-answer"}  # inputs replayed before a finding that does not reproduce alone
@@ -33,6 +40,7 @@ class Finding:
     shrink_tries: int = 0
     count: int = 1
     path: str | None = None
+    before: list = field(default_factory=list)  # the inputs sent just before (crash findings)
 
     @property
     def signature(self):
@@ -50,6 +58,17 @@ class Summary:
     bytes_in: int = 0
     paused: float = 0.0   # seconds the inputs asked to wait (gaps, inter-byte timeouts)
     unconfirmed: list = field(default_factory=list)  # timing anomalies that did not happen again
+    causes: dict = field(default_factory=dict)    # (rule, key) -> [cases failing so, what it means]
+    withheld: dict = field(default_factory=dict)  # command -> [inputs not sent, the flag allowing it]
+    stopped: str = ""     # why the campaign ended before its budget, if it did
+    restarts: int = 0     # reference targets restarted after they died
+
+    def saturation(self):
+        """(share of cases, what they share) of the commonest cause of failure, or None."""
+        if not self.causes or not self.cases:
+            return None
+        n, text = max(self.causes.values(), key=lambda v: v[0])
+        return n / self.cases, text
 
     @property
     def exec_per_s(self):
@@ -58,7 +77,8 @@ class Summary:
 
 class Campaign:
     def __init__(self, *, board, opener, oracle, generator, seed=0, cases=2000, duration=None,
-                 findings_dir=None, max_findings=10, meta=None, progress=None, end_checks=()):
+                 findings_dir=None, max_findings=10, meta=None, progress=None, end_checks=(),
+                 stop_on_saturation=False):
         self.board = board
         self.opener = opener          # .open() the target; .fresh() one in its start state
         self.oracle = oracle
@@ -71,17 +91,25 @@ class Campaign:
         self.meta = meta or {}
         self.progress = progress
         self.end_checks = end_checks  # callables(target, oracle) -> list[Problem], run at the end
+        self.stop_on_saturation = stop_on_saturation
 
     # --- one input ----------------------------------------------------------------------------
 
     def execute(self, target, inp, thorough=False):
         """-> (problems, the input as written (with its probe), expectations, answer pieces)."""
         o = self.oracle
+        if inp.kind == "connections":
+            return self._connections(target, inp)
         full, exps = o.with_probe(inp)
         if target.simulated:
             pieces = target.exchange(full.chunks, o.listen)
         else:
-            pieces = target.exchange(full.chunks, o.listen, None if thorough else o.done(exps))
+            if thorough and self.board == "tcp":
+                # every answer in, then a short silence for what should not come: waiting out
+                # the whole request timeout would cost each shrinking try a second
+                pieces = target.exchange(full.chunks, o.listen, o.done(exps), linger=0.15)
+            else:
+                pieces = target.exchange(full.chunks, o.listen, None if thorough else o.done(exps))
             # judge what was sent when it was sent: a pause the scheduler stretched past the
             # inter-byte timeout makes the board drop a partial frame, rightly
             exps = o.expectations(full, target.write_times)
@@ -107,11 +135,74 @@ class Campaign:
                 pieces = pieces + [(t + (pieces[-1][0] if pieces else 0), d) for t, d in p2]
         return problems, full, exps, pieces
 
-    def fails_with(self, rule, inp):
+    def _connections(self, target, inp):
+        """A TCP input of connections, not bytes: open and close n, then a new client's probe
+        must be answered within the timeout of its connect (an accept loop that sleeps, or one
+        that never closes a socket, fails it)."""
+        n = int(inp.base or 0)
+        o = self.oracle
+        got, refused = target.connections(n, o.probe, o.timeout)
+        full = FuzzInput(inp.kind, ((o.probe, 0.0),), inp.base)
+        if refused or not split_messages(got, "response"):
+            what = refused or (f"no answer to the probe within {o.timeout * 1e3:.0f} ms of connecting"
+                               + (f" (got {got[:40]!r})" if got else ""))
+            return [_problem(Rule.NO_ANSWER, f"after {n} connection(s) opened and closed one after "
+                             f"another, a new connection: {what}", "new connection")], full, [], \
+                [(0.0, got)] if got else []
+        return [], full, [], [(0.0, got)]
+
+    def case(self, target, inp, thorough=False):
+        """execute(), then, where nothing came back, ask whether the target is still there:
+        -> (problems, written, expectations, pieces, target). A target that answers only after
+        its port is reopened is one cause ("stopped answering until reopened") whatever input
+        showed it; one that answers nobody has died (TARGET_STOPPED)."""
+        problems, full, exps, pieces = self.execute(target, inp, thorough)
+        if not (any(p.rule in GONE for p in problems) or getattr(target, "closed", False)):
+            return problems, full, exps, pieces, target
+        state = self._liveness(target)
+        if state == "dead":
+            problems = [_problem(Rule.TARGET_STOPPED, "the target stopped answering after this input: "
+                                 "the probe gets no answer on its link and none after reopening it",
+                                 "stopped")] + problems
+        elif state in ("hung", "dropped"):
+            how = "the module closed the connection" if state == "dropped" else \
+                "the target stopped answering"
+            problems = [_problem(problems[0].rule if problems else Rule.CONNECTION_CLOSED,
+                                 f"{how} after this input (it answers again once "
+                                 f"{'reconnected' if self.board == 'tcp' else 'its port is reopened'})",
+                                 state)] + problems
+        return problems, full, exps, pieces, target
+
+    def _alive(self, target) -> bool:
+        o = self.oracle
+        probe = FuzzInput("probe", ((o.probe, 0.0),), None)
+        try:
+            problems, *_ = self.execute(target, probe, thorough=True)
+        except OSError:
+            return False
+        return not problems and not getattr(target, "closed", False)
+
+    def _liveness(self, target) -> str:
+        """alive (on the same link) | hung (after reopening it) | dropped (TCP: after
+        reconnecting) | dead (not even then)."""
+        if not getattr(target, "closed", False) and self._alive(target):
+            return "alive"
+        closed = getattr(target, "closed", False)
+        try:
+            target.recover()
+        except OSError:
+            return "dead"
+        if self._alive(target):
+            return "dropped" if closed else "hung"
+        return "dead"
+
+    def fails_with(self, rule, inp, key=None):
+        """The input fails from a fresh target with the same rule and, when given, the same
+        cause class (what was expected, or how the target went away)."""
         target = self.opener.fresh()
         try:
-            problems, *_ = self.execute(target, inp, thorough=True)
-            return any(p.rule == rule for p in problems)
+            problems, *_ = self.case(target, inp, thorough=True)
+            return any(p.rule == rule and (key is None or p.key == key) for p in problems)
         finally:
             self.opener.release(target)
 
@@ -123,8 +214,9 @@ class Campaign:
         seen: dict[tuple, Finding] = {}
         recent: list[FuzzInput] = []
         target = self.opener.open()
-        t0 = time.monotonic()
+        t0 = last_progress = time.monotonic()
         prev, prev_failed = None, False
+        died = False
         try:
             i = 0
             while True:
@@ -135,45 +227,90 @@ class Campaign:
                     break
                 inp = self.gen.case(rnd)
                 s.kinds[inp.kind] = s.kinds.get(inp.kind, 0) + 1
-                problems, full, exps, pieces = self.execute(target, inp)
+                problems, full, exps, pieces, target = self.case(target, inp)
                 s.paused += sum(p for _, p in full.chunks)
                 if target.leftover and prev is not None and not prev_failed:
                     self._found(s, seen, recent[:-1], prev[0], prev[1],
-                                _problem("extra-answer", f"{len(target.leftover)} byte(s) came after "
+                                _problem(Rule.EXTRA_ANSWER, f"{len(target.leftover)} byte(s) came after "
                                          f"the answer had ended: {target.leftover[:24].hex(' ')}"),
                                 [], [(0.0, target.leftover)], target)
                 for p in problems[:1]:  # the first problem of a case is its finding
+                    self._count_cause(s, p)
                     self._found(s, seen, recent, i, inp, p, exps, pieces, target)
-                if problems:
-                    target = self._recover(target, problems)
                 prev, prev_failed = (i, inp), bool(problems)
                 recent.append(inp)
                 del recent[:-PRIOR_INPUTS]
                 i += 1
                 s.cases = i
-                if self.progress and (i & 63) == 0:
-                    self.progress(s, time.monotonic() - t0)
+                if problems and problems[0].rule is Rule.TARGET_STOPPED:
+                    if self.opener.kind == "device":
+                        s.stopped = (f"the target stopped answering after input {i - 1}: a device "
+                                     f"cannot be restarted, so the campaign ends here")
+                        died = True
+                        break
+                    target = self._restart(target, s)
+                    recent.clear()
+                elif problems:
+                    target = self._recover(target, problems)
+                now = time.monotonic()
+                if self.progress and ((i & 63) == 0 or now - last_progress > 0.5):
+                    last_progress = now
+                    self.progress(s, now - t0)
                 if len(seen) >= self.max_findings:
+                    s.stopped = f"{len(seen)} distinct findings (--max-findings)"
                     break
-            for check in self.end_checks:
-                for p in check(target, self.oracle):
-                    self._found(s, seen, [], s.cases, FuzzInput("end-check", (), check.__name__),
-                                p, [], [], target, shrinkable=False)
+                sat = s.saturation()
+                if self.stop_on_saturation and sat and s.cases >= SATURATION_MIN_CASES and sat[0] >= SATURATED:
+                    s.stopped = f"saturated: {sat[0]:.0%} of cases fail the same way (--stop-on-saturation)"
+                    break
+            if not died:
+                for check in self.end_checks:
+                    for p in check(target, self.oracle):
+                        self._found(s, seen, [], s.cases, FuzzInput("end-check", (), check.__name__),
+                                    p, [], [], target, shrinkable=False)
         finally:
             s.seconds = time.monotonic() - t0
             s.bytes_out, s.bytes_in = target.bytes_out, target.bytes_in
-            self.opener.close(target)
+            s.withheld = dict(getattr(self.gen, "withheld", {}) or {})
+            try:
+                self.opener.close(target)
+            except OSError:
+                pass
         if self.progress:
             self.progress(s, s.seconds)
         return s
+
+    def _restart(self, target, s):
+        """A reference target that died is started again, so the campaign goes on."""
+        try:
+            self.opener.close(target)
+        except OSError:
+            pass
+        s.restarts += 1
+        return self.opener.open()
+
+    def _count_cause(self, s, p):
+        key = (str(p.rule), p.key)
+        if key not in s.causes:
+            s.causes[key] = [0, self._cause_text(p)]
+        s.causes[key][0] += 1
+
+    def _cause_text(self, p):
+        o = self.oracle
+        if p.rule is Rule.NO_ANSWER:
+            return f"no answer within {o.listen * 1e3:.0f} ms" + (f" (expected: {p.key})" if p.key else "")
+        if p.rule is Rule.LATE_ANSWER:
+            return f"answers arrive later than the {o.timeout * 1e3:.0f} ms the profile allows"
+        if p.rule is Rule.TARGET_STOPPED:
+            return "the target stopped answering"
+        return f"{p.rule}" + (f" (expected: {p.key})" if p.key else "")
 
     def _recover(self, target, problems):
         rules = {p.rule for p in problems}
         if not target.simulated and rules & LINGERING:
             target.wait(self.oracle.listen)  # late bytes land now, not in the next case
             target.exchange((), 0.0)        # and are drained
-        if rules & {"no-answer", "connection-closed"}:
-            target.recover()  # what a host does with a board that went quiet: reopen the port
+        # (a target that went quiet was asked by case(): alive, or reopened and alive again)
         return target
 
     def _found(self, s, seen, recent, case, inp, problem, exps, pieces, target, shrinkable=True):
@@ -184,6 +321,11 @@ class Campaign:
             old.count += 1
             return
         seen[f.signature] = f
+        if problem.rule is Rule.TARGET_STOPPED:
+            f.before = [x.to_json() for x in recent]
+            shrinkable = shrinkable and self.opener.kind != "device"  # it cannot be restarted
+        if shrinkable and inp.kind == "connections":
+            shrinkable = False   # not bytes: nothing to cut
         if shrinkable:
             self._shrink(f, recent)
             if not f.reproduced_alone and not target.simulated:
@@ -200,11 +342,12 @@ class Campaign:
             f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed}))
 
     def _shrink(self, f, recent):
-        rule = f.rule
-        if not self.fails_with(rule, f.input):
+        rule, key = f.rule, f.key
+        if not self.fails_with(rule, f.input, key):
             # it needs what came before: replay the last inputs first, then shrink them all
-            seq = FuzzInput("sequence", tuple(c for x in recent + [f.input] for c in x.chunks), f.input.base)
-            if self.fails_with(rule, seq):
+            seq = FuzzInput("sequence", tuple(c for x in recent + [f.input] for c in x.chunks
+                                              if x.kind != "connections"), f.input.base)
+            if self.fails_with(rule, seq, key):
                 f.input = seq
                 f.original_length = len(seq)
             else:
@@ -212,16 +355,17 @@ class Campaign:
                 return
         budget = 150 if self.opener.kind == "model" else 40  # a real link pays for every try
         original = f.input
-        f.input, f.shrink_tries = shrink(f.input, lambda x: self.fails_with(rule, x), budget)
+        # a smaller input counts only if it fails the same way: same rule, same cause class
+        f.input, f.shrink_tries = shrink(f.input, lambda x: self.fails_with(rule, x, key), budget)
         if self.opener.kind != "model" and f.input is not original:
             # On a real link a try can fail by timing (two writes read as one); keep the smaller
             # input only if it fails every time, so the finding replays
-            if not all(self.fails_with(rule, f.input) for _ in range(3)):
+            if not all(self.fails_with(rule, f.input, key) for _ in range(3)):
                 f.input = original
         # what the smallest input gets, for the finding file
         target = self.opener.fresh()
         try:
-            problems, full, exps, pieces = self.execute(target, f.input, thorough=True)
+            problems, full, exps, pieces, _ = self.case(target, f.input, thorough=True)
         finally:
             self.opener.release(target)
         f.written = full
@@ -232,15 +376,27 @@ class Campaign:
             f.detail = same[0].detail
 
 
-def _problem(rule, detail):
+def _problem(rule, detail, key=""):
     from .oracle import Problem
-    return Problem(rule, detail)
+    return Problem(rule, detail, key)
+
+
+def _slug(inp: FuzzInput, limit=28) -> str:
+    """The shrunk input, readable in a file name: its printable text, else its first bytes."""
+    data = inp.data
+    if inp.kind == "connections":
+        return f"{inp.base}-connections"
+    text = "".join(ch if ch.isalnum() or ch in "-" else "_" for ch in data.decode("latin-1")
+                   if ch.isprintable() and ch.isascii())
+    if data and sum(32 <= b < 127 for b in data) >= 0.8 * len(data) and text.strip("_"):
+        return text.strip("_")[:limit]
+    return data[:limit // 2].hex() or (inp.base or inp.kind)
 
 
 def write_finding(directory: Path, f: Finding, meta: dict) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
-    base = (f.input.base or f.input.kind).replace("/", "_")
-    path = directory / f"{meta.get('board', 'x')}-{f.rule}-{base}-s{meta.get('seed')}-c{f.case}.json"
+    # named by rule and the shrunk input: the folder reads as a list of causes
+    path = directory / f"{meta.get('board', 'x')}-{f.rule}-{_slug(f.input)}-s{meta.get('seed')}-c{f.case}.json"
     data = {
         "finding": f"{f.rule}: {f.detail}",
         "rule": f.rule,
@@ -255,11 +411,18 @@ def write_finding(directory: Path, f: Finding, meta: dict) -> Path:
         "confirmed": f.reproduced_alone or f.input.kind == "sequence",
         "expected": f.expected,
         "got": [{"t_ms": t, "hex": h} for t, h in f.got],
-        "replay": f"tetra-conform fuzz {meta.get('board')} --replay {path.name}",
+        "before": f.before,
+        # the path as the user named the findings folder: the command works from where they ran
+        "replay": replay_command(meta.get("board"), path),
         "tool": meta.get("tool"),
     }
     path.write_text(json.dumps(data, indent=1) + "\n")
     return path
+
+
+def replay_command(board, path) -> str:
+    import shlex
+    return f"tetra-conform fuzz {board} --replay {shlex.quote(str(path))}"
 
 
 def read_finding(path):

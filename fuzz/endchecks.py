@@ -7,6 +7,9 @@ from tetra_conformance.spec.grammar import GrammarError
 
 from tetra_conformance.spec.procedures import MOTION_READY, safe_stop, setup_steps
 
+from tetra_conformance.spec.rules import Rule
+from tetra_conformance.spec.tcp_stream import split_messages
+
 from .inputs import FuzzInput
 from .oracle import Problem
 
@@ -67,7 +70,21 @@ def watchdog(target, oracle, allow_writes=False):
     return []
 
 
+def connections(target, oracle):
+    """§8: 1,200 connections opened and closed one after another (a server that never closes
+    its sockets dies near 1,000), then a new client must be answered within the timeout."""
+    from .campaign import CHURN
+    got, refused = target.connections(CHURN, oracle.probe, oracle.timeout)
+    if refused or not split_messages(got, "response"):
+        what = refused or f"no answer to the probe within {oracle.timeout * 1e3:.0f} ms of connecting"
+        return [Problem(Rule.NO_ANSWER, f"after {CHURN} connections opened and closed one after "
+                                        f"another, a new connection: {what}", "new connection")]
+    return []
+
+
 def end_checks(board, allow_motion, allow_writes=False):
+    if board == "tcp":
+        return (connections,)
     if board != "drive":
         return ()
     if not allow_motion:

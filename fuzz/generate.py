@@ -17,7 +17,32 @@ from tetra_conformance.spec.framing import frame_request_fast as _seal  # STX bo
 from .inputs import FuzzInput
 
 
-class SerialGenerator:
+class SafetyFilter:
+    """Commands withheld from hardware: picked like any other (so a campaign's inputs do not
+    depend on the flags), counted, and replaced by an allowed one. The summary lists them with
+    the flag that would send them."""
+
+    def _filter(self, commands, allow_motion, allow_writes, writes):
+        self.all_cmds = list(commands)
+        self.withheld = {}
+        self._flag = {}
+        for c in self.all_cmds:
+            if c.motion and not allow_motion:
+                self._flag[c.code] = "--allow-motion"
+            elif getattr(c, writes) and not allow_writes:
+                self._flag[c.code] = "--allow-writes"
+        return [c for c in self.all_cmds if c.code not in self._flag]
+
+    def _pick(self, rnd):
+        cmd = rnd.choice(self.all_cmds)
+        if cmd.code in self._flag:
+            n = self.withheld.setdefault(cmd.code, [0, self._flag[cmd.code]])
+            n[0] += 1
+            cmd = rnd.choice(self.cmds)
+        return cmd
+
+
+class SerialGenerator(SafetyFilter):
     # Inputs that wait out (parts of) an inter-byte timeout leave a real link idle; on one they
     # come this much less often (simulated time makes them free in-process).
     PAUSED = {"truncate", "byte-by-byte"}
@@ -27,8 +52,7 @@ class SerialGenerator:
         self.g = grammar
         self.board = board
         self.profile = profile
-        self.cmds = [c for c in grammar.enabled(board)
-                     if (allow_motion or not c.motion) and (allow_writes or not c.persistent)]
+        self.cmds = self._filter(grammar.enabled(board), allow_motion, allow_writes, "persistent")
         if not self.cmds:
             raise ValueError(f"no {board} command left to fuzz with")
         self.inter_byte = profile.timing(board).inter_byte
@@ -70,7 +94,7 @@ class SerialGenerator:
         return vals
 
     def frame(self, rnd, cmd=None):
-        cmd = cmd or rnd.choice(self.cmds)
+        cmd = cmd or self._pick(rnd)
         return cmd, self.g.encode_request(cmd.code, self.values(rnd, cmd), self.board)
 
     # --- inputs -------------------------------------------------------------------------------
@@ -179,16 +203,19 @@ class SerialGenerator:
 NAME_CHARS = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-"
 
 
-class TcpGenerator:
+class TcpGenerator(SafetyFilter):
     def __init__(self, grammar, profile, allow_motion=True, allow_writes=True):
         self.g = grammar
-        self.cmds = [c for c in grammar.commands.values()
-                     if (allow_motion or not c.motion) and (allow_writes or not c.changes_state)]
+        self.cmds = self._filter(grammar.commands.values(), allow_motion, allow_writes, "changes_state")
         self.mutations = [
             ("valid", 8, self._valid), ("len-off", 2, self._len_off), ("markers", 2, self._markers),
             ("bad-number", 2, self._bad_number), ("long-field", 1, self._long_field),
             ("non-ascii", 1, self._non_ascii), ("unknown", 1, self._unknown),
             ("split", 2, self._split), ("batched", 2, self._batched), ("empty-field", 1, self._empty),
+            # the hazards of a server built the way the vendor built its own (§8)
+            ("few-params", 1, self._few_params), ("many-tokens", 0.5, self._many_tokens),
+            ("long-name", 1, self._long_name), ("huge", 0.3, self._huge),
+            ("split-pause", 0.15, self._split_pause), ("connections", 0.3, self._connections),
         ]
         self._names = [m[0] for m in self.mutations]
         self._weights = [m[1] for m in self.mutations]
@@ -212,7 +239,7 @@ class TcpGenerator:
         return out
 
     def request(self, rnd, cmd=None):
-        cmd = cmd or rnd.choice(self.cmds)
+        cmd = cmd or self._pick(rnd)
         return cmd, self.g.encode_request(cmd.code, self.params(rnd, cmd))
 
     def case(self, rnd) -> FuzzInput:
@@ -270,6 +297,49 @@ class TcpGenerator:
         parts = raw.split(b",")
         parts.insert(rnd.randint(1, len(parts) - 1), b"")
         return self._one("empty-field", cmd, b",".join(parts))
+
+    def _few_params(self, rnd):
+        """A known command missing its last parameters, LEN counting what is there (a server
+        that reads the missing ones reads NULL)."""
+        with_params = [c for c in self.cmds if c.params]
+        cmd = rnd.choice(with_params)
+        params = self.params(rnd, cmd)[:rnd.randrange(len(cmd.params))]
+        return self._one("few-params", cmd, self.g.frame(cmd.mod, cmd.code, params))
+
+    def _many_tokens(self, rnd):
+        """More than the vendor's 16 tokens: a command with extra parameters."""
+        cmd = rnd.choice(self.cmds)
+        params = self.params(rnd, cmd) + ["0"] * rnd.randint(14, 20)
+        return self._one("many-tokens", cmd, self.g.frame(cmd.mod, cmd.code, params))
+
+    def _long_name(self, rnd):
+        """A valid name longer than the vendor's 15-character token slots."""
+        named = [c for c in self.cmds if any(f.type == "name" for f in c.params)]
+        if not named:
+            return self._valid(rnd)
+        cmd = rnd.choice(named)
+        params = [("".join(rnd.choice(NAME_CHARS) for _ in range(rnd.randint(16, 30)))
+                   if f.type == "name" else p) for f, p in zip(cmd.params, self.params(rnd, cmd))]
+        return self._one("long-name", cmd, self.g.encode_request(cmd.code, params))
+
+    def _huge(self, rnd):
+        """A request of more than 4096 bytes (the vendor's read buffer)."""
+        cmd, raw = self.request(rnd)
+        parts = raw.split(b",")
+        parts.insert(len(parts) - 1, b"9" * rnd.randint(4100, 5000))
+        return self._one("huge", cmd, b",".join(parts))
+
+    def _split_pause(self, rnd):
+        """A request in two segments 20-300 ms apart (a server that takes one read as one
+        request answers NAK twice)."""
+        cmd, raw = self.request(rnd)
+        cut = rnd.randrange(1, len(raw))
+        return FuzzInput("split-pause", ((raw[:cut], rnd.uniform(0.02, 0.3)), (raw[cut:], 0.0)), cmd.code)
+
+    def _connections(self, rnd):
+        """Not bytes: a connection opened and closed, then a new client must be answered in
+        time (the 1,200-connection churn runs once, as an end check)."""
+        return FuzzInput("connections", (), "1")
 
     def _split(self, rnd):
         cmd, raw = self.request(rnd)

@@ -207,7 +207,9 @@ class TcpOracle:
         self.timeout = self.judge_.timeout
         self.piece_gap = self.judge_.piece_gap
         self.probe = probe_request(grammar, "tcp")[1]
-        self.listen = min(self.timeout, 0.3)
+        # wait as long as the profile lets a module take: listening less turns a slow module's
+        # every answer into "no answer" (a real target stops listening once its answers are in)
+        self.listen = self.timeout
 
     def with_probe(self, inp):
         if inp.kind in ("valid", "probe"):
@@ -238,15 +240,16 @@ class TcpOracle:
             starts.add(pos)
             if i >= len(msgs):
                 problems.append(Problem(Rule.NO_ANSWER, f"expected {e.describe()}, got "
-                                                        f"{stream[pos:pos + 40]!r}"))
+                                                        f"{stream[pos:pos + 40]!r} within "
+                                                        f"{self.listen * 1e3:.0f} ms", e.key))
                 return pos, False, starts
             m = msgs[i]
             i += 1
             pos = m.end
             v = self.judge_.judge_message(e, m.raw)
-            for x in v.errors:
+            for x in v.errors:  # the key: what was expected, the cause class a shrink must keep
                 problems.append(Problem(Rule.WRONG_ANSWER if x.rule is Rule.WRONG_ANSWER
-                                        else Rule.BAD_ANSWER, x.text))
+                                        else Rule.BAD_ANSWER, x.text, e.key))
             if v.errors and e.what in ("nak", "kill"):
                 return pos, True, starts
         return pos, True, starts

@@ -96,9 +96,10 @@ class ModelTarget:
 class _RealTarget:
     simulated = False
 
-    def exchange(self, chunks, listen_s, frames_done=None):
+    def exchange(self, chunks, listen_s, frames_done=None, linger=0.0):
         """Write the pieces (pausing after each), then read until `frames_done(bytes)` says the
-        answer is complete or `listen_s` of silence after the last write passes."""
+        answer is complete (and then `linger` seconds more of silence, for bytes that should
+        not come) or `listen_s` of silence after the last write passes."""
         self.leftover = self._drain()
         got = []
         t0 = time.monotonic()
@@ -118,16 +119,19 @@ class _RealTarget:
         if pending:
             self._write(pending)
             self.bytes_out += len(pending)
-        self._read_for(got, t0, time.monotonic() + listen_s, frames_done)
+        self._read_for(got, t0, time.monotonic() + listen_s, frames_done, linger)
         return got
 
-    def _read_for(self, got, t0, deadline, frames_done):
+    def _read_for(self, got, t0, deadline, frames_done, linger=0.0):
         while True:
             now = time.monotonic()
-            if now >= deadline:
+            if now >= deadline or getattr(self, "closed", False):  # (nothing more can come)
                 return
             if frames_done is not None and got and frames_done(b"".join(d for _, d in got)):
-                return
+                if linger <= 0:
+                    return
+                frames_done, deadline = None, min(deadline, now + linger)
+                continue
             data = self._read(deadline - now)
             if data:
                 got.append((time.monotonic() - t0, data))
@@ -235,6 +239,42 @@ class TcpTarget(_RealTarget):
         except OSError:
             pass
         self._connect()
+
+    def connections(self, n, probe, timeout):
+        """Open and close `n` connections one after another, then send `probe` on a new one and
+        read until its answer ends or `timeout` after the connect passes (a new client waits
+        from its connect). -> (what came back, why nothing could, or None). The campaign's
+        own connection stays as it is."""
+        for i in range(n):
+            try:
+                socket.create_connection(self.addr, timeout=3).close()
+            except OSError as exc:
+                return b"", f"connection {i + 1} of {n} refused ({exc.strerror or exc})"
+        t0 = time.monotonic()
+        try:
+            s = socket.create_connection(self.addr, timeout=timeout)
+        except OSError as exc:
+            return b"", f"a new connection is refused ({exc.strerror or exc})"
+        got = b""
+        try:
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            s.sendall(probe)
+            self.bytes_out += len(probe)
+            while b",XX" not in got and b"NAK" not in got:
+                left = t0 + timeout - time.monotonic()
+                if left <= 0:
+                    break
+                s.settimeout(left)
+                data = s.recv(4096)
+                if not data:
+                    break
+                got += data
+        except OSError:
+            pass
+        finally:
+            s.close()
+        self.bytes_in += len(got)
+        return got, None
 
     def close(self):
         self.sock.close()

@@ -230,23 +230,6 @@ class TcpGrammar:
             out.append(msg)
             rest = rest[end + len(END_MARKER):]
 
-    @staticmethod
-    def unterminated(buf: bytes) -> bool:
-        """A request that will never end: no ',XX' in `buf`, but its LEN says where the end
-        marker belongs and that place holds something else (`DS,2,1,STATUS,YY`). The vendor
-        answers it NAK (§8); a server that frames by ',XX' must close it out, not wait."""
-        if b",XX" in buf:
-            return False
-        parts = buf.lstrip(b" \r\n\t").split(b",")
-        if len(parts) < 2 or parts[0] != b"DS" or not INT_RE.match(parts[1].decode("latin-1")):
-            return False
-        n = int(parts[1])
-        if n < 0 or len(parts) < n + 3:
-            return False
-        marker = parts[n + 2]
-        complete = len(parts) > n + 3 or len(marker) >= 2
-        return complete and marker[:2] != b"XX"
-
     # --- parsing values -----------------------------------------------------------------------
 
     def _value(self, f: TField, text: str, where: str, response: bool, errors: list):

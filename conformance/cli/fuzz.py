@@ -33,7 +33,8 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
         raise CliError(str(exc)) from None
     if board == "tcp":
         g = tcp_grammar(revision)
-        return opener, TcpOracle(g, profile), TcpGenerator(g, profile, motion, writes), ()
+        return opener, TcpOracle(g, profile), TcpGenerator(g, profile, motion, writes), \
+            end_checks(board, motion, writes)
     g = serial_grammar(revision, profile)
     try:
         gen = SerialGenerator(g, board, profile, motion, writes, real_link=target != "model")
@@ -61,15 +62,17 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @click.option("--allow-writes", is_flag=True,
               help="Real hardware: also send commands that write parameters or flash.")
 @click.option("--line-rate", is_flag=True, help="Reference target: pace it at 115200 baud.")
+@click.option("--stop-on-saturation", is_flag=True,
+              help="Stop once most cases (80 %, after 30) fail the same way: fix that first.")
 @fault_option
 @profile_option
 @revision_option
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, replay_path,
-         allow_motion, allow_writes, line_rate, faults, profile_path, revision):
+         allow_motion, allow_writes, line_rate, stop_on_saturation, faults, profile_path, revision):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
-    from tetra_conformance.fuzz.campaign import Campaign, read_finding
+    from tetra_conformance.fuzz.campaign import Campaign, read_finding, replay_command
     from tetra_conformance.fuzz.targets import TargetError
 
     profile = open_profile(profile_path)
@@ -103,37 +106,92 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         task = bar.add_task("starting")
 
         def progress(s, elapsed):
-            bar.update(task, description=f"{s.cases} cases, {s.cases / max(elapsed, 1e-9):,.0f} exec/s, "
-                                         f"{len(s.findings)} finding(s)")
+            bar.update(task, description=_progress_line(s, elapsed, cases, duration))
         campaign = Campaign(board=board, opener=opener, oracle=oracle, generator=gen, seed=seed,
                             cases=cases, duration=duration, findings_dir=findings_dir,
-                            max_findings=max_findings, meta=meta, progress=progress, end_checks=ends)
+                            max_findings=max_findings, meta=meta, progress=progress, end_checks=ends,
+                            stop_on_saturation=stop_on_saturation)
         try:
             s = campaign.run()
-        except TargetError as exc:
+        except TargetError as exc:  # only its first connection: later losses are findings
             raise CliError(f"target {target}: {exc}") from None
-    out.print(f"{s.cases} cases in {s.seconds:.1f} s ({s.exec_per_s:,.0f} exec/s), seed {seed}: "
-              f"{len(s.findings)} finding(s)", highlight=False)
-    for f in s.unconfirmed:
-        out.print(f"  [yellow]not confirmed[/]: {f.rule}: {f.detail} (case {f.case}): a replay, alone "
-                  f"and after the inputs before it, did not show it again, so it is not counted"
-                  + (f"\n    file: {f.path}" if f.path else ""), highlight=False)
-    for f in s.findings:
-        out.print(f"  [red]{f.rule}[/] x{f.count}: {f.detail}", highlight=False)
-        out.print(f"    input ({len(f.input)} bytes, from {f.original_length}): "
-                  f"{f.input.data.hex(' ')[:96]}" + (f"\n    file: {f.path}" if f.path else ""),
-                  highlight=False)
+    _print_summary(out, s, seed, board)
     if json_path:
         Path(json_path).write_text(json.dumps({
             **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
             "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
             "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case} for f in s.unconfirmed],
             "bytes": {"sent": s.bytes_out, "received": s.bytes_in},
+            "stopped": s.stopped or None, "restarts": s.restarts,
+            "saturation": _saturation_json(s),
+            "withheld": {code: {"inputs": n, "allowed_by": flag} for code, (n, flag) in s.withheld.items()},
             "findings": [{"rule": f.rule, "detail": f.detail, "count": f.count, "case": f.case,
                           "input_hex": f.input.data.hex(" "), "length": len(f.input),
-                          "original_length": f.original_length, "file": f.path}
+                          "original_length": f.original_length, "file": f.path,
+                          "replay": replay_command(board, f.path) if f.path else None}
                          for f in s.findings]}, indent=1))
     return 1 if s.findings else 0
+
+
+def _progress_line(s, elapsed, total, duration):
+    rate = s.cases / max(elapsed, 1e-9)
+    if duration is not None:
+        done, eta = f"{elapsed:.0f}/{duration:.0f} s", max(0.0, duration - elapsed)
+    else:
+        done, eta = f"{s.cases}/{total} cases", (total - s.cases) / rate if rate else 0.0
+    return (f"{done}, {rate:,.0f} exec/s, ETA {eta:.0f} s, {len(s.findings)} finding(s)"
+            + (f", {s.restarts} restart(s)" if s.restarts else ""))
+
+
+def _saturation_json(s):
+    sat = s.saturation()
+    return {"share": round(sat[0], 3), "cause": sat[1]} if sat else None
+
+
+def _print_summary(out, s, seed, board):
+    from tetra_conformance.fuzz.campaign import replay_command
+    p = lambda text: out.print(text, highlight=False)  # noqa: E731
+    p(f"{s.cases} cases in {s.seconds:.1f} s ({s.exec_per_s:,.0f} exec/s), seed {seed}: "
+      f"{len(s.findings)} finding(s)" + (f"; the target was restarted {s.restarts} time(s)"
+                                         if s.restarts else ""))
+    if s.stopped:
+        p(f"  stopped: {s.stopped}")
+    sat = s.saturation()
+    if sat and sat[0] >= 0.5:
+        p(f"  [bold yellow]{sat[0] * 100:.0f} % of cases: {sat[1]} — fix this first[/]")
+    for f in s.unconfirmed:
+        p(f"  [yellow]not confirmed[/]: {f.rule}: {f.detail} (case {f.case}): a replay, alone "
+          f"and after the inputs before it, did not show it again, so it is not counted"
+          + (f"\n    file: {f.path}" if f.path else ""))
+    for f in s.findings:
+        p(f"  [red]{f.rule}[/] x{f.count}: {f.detail}" + (f" (input {f.case})" if f.before else ""))
+        p(f"    input ({len(f.input)} bytes, from {f.original_length}): {_show(f.input)}")
+        for i, before in enumerate(f.before[-3:]):
+            p(f"    before it: {_show_json(before)}")
+        if f.path:
+            p(f"    file: {f.path}\n    replay: {replay_command(board, f.path)}")
+    if s.withheld:
+        total = sum(n for n, _ in s.withheld.values())
+        by_flag = {}
+        for code, (n, flag) in sorted(s.withheld.items()):
+            by_flag.setdefault(flag, []).append(f"{code} x{n}")
+        p(f"  withheld from hardware: {total} input(s) not sent: "
+          + "; ".join(f"{', '.join(v)} ({flag} sends them)" for flag, v in by_flag.items()))
+
+
+def _show(inp):
+    if inp.kind == "connections":
+        return f"{inp.base} connection(s) opened and closed, then a new one"
+    data = inp.data
+    if data and all(32 <= b < 127 for b in data):
+        text = data.decode()
+        return text[:96] + ("…" if len(text) > 96 else "")
+    return data.hex(" ")[:96]
+
+
+def _show_json(d):
+    from tetra_conformance.fuzz.inputs import FuzzInput
+    return _show(FuzzInput.from_json(d))
 
 
 def _replay(recorded, inp, opener, oracle, ends, board, out):
@@ -155,7 +213,7 @@ def _replay(recorded, inp, opener, oracle, ends, board, out):
             problems = check(target, oracle)
         else:
             problems, *_ = Campaign(board=board, opener=opener, oracle=oracle,
-                                    generator=None).execute(target, inp, thorough=True)
+                                    generator=None).case(target, inp, thorough=True)
     finally:
         opener.close(target)
     same = [p for p in problems if p.rule == rule]

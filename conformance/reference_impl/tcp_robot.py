@@ -103,7 +103,8 @@ class TcpRobot:
         d = self.grammar.decode(message)
         if d.kind == "invalid":
             return None if "no-nak" in self.faults else NAK
-        if "unknown-silent" in self.faults and d.command not in self.grammar.commands:
+        if "unknown-silent" in self.faults and d.kind == "request" and d.command \
+                and d.command not in self.grammar.commands:
             return None
         if d.kind != "request" or d.errors:
             self.rejections.append(f"{message[:80]!r}: {'; '.join(d.errors) or 'not a request'}")

@@ -2,8 +2,9 @@
 
 A request ends at its ',XX': one read may hold part of a request or several, and both work.
 A request that never ends (a wrong end marker) is closed out and answered NAK, as the vendor's
-server does (§8): at once when its LEN says the end marker's place holds something else, else
-after `partial_timeout` of quiet (longer than a client's pause inside one request).
+server does (§8), after `partial_timeout` of quiet: longer than a client's pause inside one
+request, shorter than its request timeout. (Closing out by LEN instead would depend on where
+the reads fall: `DS,1,1,STATUS,XX` would be NAKed twice or once.)
 Safety: a request longer than `max_request_len`, or a client silent for `idle_timeout` seconds,
 is dropped without harming the others. Faults that are about the transport (split answers, one
 read taken as one request, the vendor's 16-token table, its accept loop, crashes) live here;
@@ -104,8 +105,6 @@ class TcpServer:
                             self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
                             return
                         messages.append(m.raw)
-                    if self.robot.grammar.unterminated(framer.pending):
-                        messages.append(framer.flush().strip())  # its end marker is wrong: NAK now (§8)
                 for msg in messages:
                     if not await self._handle(writer, peer, msg):
                         return
