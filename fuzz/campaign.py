@@ -335,7 +335,8 @@ class Campaign:
                 del seen[f.signature]
                 s.unconfirmed.append(f)
                 if self.findings_dir:
-                    f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed}))
+                    f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed},
+                                               prefix="unconfirmed-"))
                 return
         s.findings.append(f)
         if self.findings_dir:
@@ -393,10 +394,10 @@ def _slug(inp: FuzzInput, limit=28) -> str:
     return data[:limit // 2].hex() or (inp.base or inp.kind)
 
 
-def write_finding(directory: Path, f: Finding, meta: dict) -> Path:
+def write_finding(directory: Path, f: Finding, meta: dict, prefix: str = "") -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     # named by rule and the shrunk input: the folder reads as a list of causes
-    path = directory / f"{meta.get('board', 'x')}-{f.rule}-{_slug(f.input)}-s{meta.get('seed')}-c{f.case}.json"
+    path = directory / f"{prefix}{meta.get('board', 'x')}-{f.rule}-{_slug(f.input)}-s{meta.get('seed')}-c{f.case}.json"
     data = {
         "finding": f"{f.rule}: {f.detail}",
         "rule": f.rule,

@@ -168,6 +168,7 @@ class SerialTarget(_RealTarget):
 
     def recover(self):
         self.port.close()
+        time.sleep(0.05)  # closed long enough to be seen: a board (our pty's too) resets on it
         self.port.open()
 
     def close(self):

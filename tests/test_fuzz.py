@@ -33,7 +33,9 @@ def test_a_default_campaign_against_the_clean_reference_finds_nothing(board, tmp
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["cases"] == 2000 and s["findings"] == [] and "Traceback" not in r.stderr
     assert len(s["kinds"]) >= 10  # the mutations all ran
-    assert not (tmp_path / "f").exists() or not list((tmp_path / "f").iterdir())
+    # (a timing hiccup of a loaded machine that no replay shows again is written as unconfirmed-*)
+    assert not (tmp_path / "f").exists() or not [p for p in (tmp_path / "f").iterdir()
+                                                 if not p.name.startswith("unconfirmed-")]
 
 
 MATRIX = [(f.name, b) for f in FAULTS for b in f.boards]
