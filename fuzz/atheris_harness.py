@@ -19,7 +19,7 @@ from tetra_conformance.captures.reader import CaptureError  # noqa: E402
 from tetra_conformance.captures.replay import replay_file  # noqa: E402
 from tetra_conformance.spec import GrammarError, ProfileError, StreamDecoder, default_profile, serial_grammar  # noqa: E402
 from tetra_conformance.spec.fields import PayloadError  # noqa: E402
-from tetra_conformance.spec.tcp_module import TcpError, tcp_grammar  # noqa: E402
+from tetra_conformance.spec.tcp_module import NAK, TcpError, tcp_grammar  # noqa: E402
 
 PROJECT_ERRORS = (GrammarError, TcpError, CaptureError, PayloadError, ProfileError)
 PROFILE = default_profile()
@@ -76,8 +76,12 @@ def _seeds(name):
         here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "captures", "samples")
         return [open(os.path.join(here, f), "rb").read() for f in sorted(os.listdir(here)) if f.endswith(".mcap")]
     if name == "tcp":
-        return [b"DS,2,1,STATUS,XX", b"DS,6,STATUS,100,0,0,2,0,XX", b"NAK"]
-    return [b"\x00" + bytes([5]) + bytes.fromhex("0243470307"), b"\x01" + bytes([3]) + bytes.fromhex("02300333")]
+        t = tcp_grammar()
+        return [t.encode_request("STATUS"), t.encode_response("STATUS", (100, 0, 0, 2, 0)), NAK]
+    g = serial_grammar()
+    cg = g.lookup("CG", "drive")
+    request, answer = g.encode_request("CG", (), "drive"), g.encode_reply(cg)
+    return [b"\x00" + bytes([len(request)]) + request, b"\x01" + bytes([len(answer)]) + answer]
 
 
 def main(argv):

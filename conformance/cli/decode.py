@@ -9,6 +9,8 @@ import click
 from rich.console import Console
 
 from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec.framing import STX_B
+from tetra_conformance.spec.tcp_module import tcp_grammar
 
 from . import cli
 from .common import CliError, grammar_errors, open_profile, parse_hex, profile_option, revision_option
@@ -57,7 +59,7 @@ def decode(hex_tokens, board, answer_to, as_json, stream_file, summary, profile_
     events = StreamDecoder("any", max_frame_len=max(64, len(raw))).feed(raw)
     frames = [e for e in events if not isinstance(e, FramingError)]
     errors = [e for e in events if isinstance(e, FramingError)]
-    if not frames and raw[:1] == b"\x02" and len(raw) >= 4:
+    if not frames and raw[:1] == STX_B and len(raw) >= 4:
         # Not cuttable as a stream (e.g. NUM disagrees with the length): judge it as one frame,
         # so the errors say which byte is wrong.
         frames, errors = [_WholeFrame(raw)], []
@@ -161,7 +163,8 @@ def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
         text = Path(stream_file).read_bytes()
     else:
         if not tokens:
-            raise CliError("nothing to decode: give the TCP text, e.g. DS,2,1,STATUS,XX")
+            example = tcp_grammar().encode_request("STATUS").decode()
+            raise CliError(f"nothing to decode: give the TCP text, e.g. {example}")
         text = " ".join(tokens).encode()
     worst = 0
     msgs = g.split(text)

@@ -116,7 +116,7 @@ class DriveBoard(BoardModel):
         return 0
 
     def cmd_AA(self, f, now):
-        idle_err = self.profile.get("drive", "aa_idle_error", 0x32)
+        idle_err = self.profile.get("drive", "aa_idle_error")  # (the default profile has it)
         return {"left_status": self.status_byte(0), "left_error": self.errors[0] or idle_err,
                 "right_status": self.status_byte(1), "right_error": self.errors[1] or idle_err,
                 "bumpers_8_5": (self.bumpers >> 4) & 0xF, "bumpers_4_1": self.bumpers & 0xF,

@@ -11,6 +11,8 @@ import math
 
 from .board import BoardModel, onoff
 
+RESERVED = ord("0")  # the §4.2 answers' reserved bytes read as ASCII '0' in the vendor host
+
 FIFO_LEN = 500
 
 
@@ -172,7 +174,7 @@ class PowerBoard(BoardModel):
                 self.in_bits, self.out_bits]
 
     def cmd_PB(self, f, now):
-        return {"reserved": 0x30, "bumper_bits": self.bumper_bits}
+        return {"reserved": RESERVED, "bumper_bits": self.bumper_bits}
 
     def cmd_VR(self, f, now):
         return [1, 0, 0, 0, 2026, 12, 12, 0]
@@ -195,10 +197,10 @@ class PowerBoard(BoardModel):
 
     def cmd_CS(self, f, now):
         state = (self.conveyor["direction"] if self.conveyor["run"] else 0) & 0x07
-        return {"reserved_0": 0x30, "reserved_1": 0x30, "state": 0x30 | state}
+        return {"reserved_0": RESERVED, "reserved_1": RESERVED, "state": RESERVED | state}
 
     def cmd_CP(self, f, now):
-        return {"reserved": 0x30, "sensor_bits": self.conveyor["sensors"]}
+        return {"reserved": RESERVED, "sensor_bits": self.conveyor["sensors"]}
 
     def cmd_CL(self, f, now):
         return [self.conveyor["weight"]]

@@ -108,7 +108,7 @@ class TcpRobot:
         if "drop-answer" in self.faults and self.answered % 3 == 0:
             return None
         out = self.grammar.encode_response(d.command, data or (), list(d.values))
-        if "len-off-by-one" in self.faults and out.startswith(b"DS,"):
+        if "len-off-by-one" in self.faults and self.grammar.decode(out).kind == "response":
             parts = out.split(b",")
             parts[1] = str(int(parts[1]) + 1).encode()
             out = b",".join(parts)
