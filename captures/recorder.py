@@ -17,7 +17,7 @@ import tty
 
 import serial
 
-from tetra_conformance.conformance.reference_impl.serial_server import _write_all
+from tetra_conformance.transport import SerialStream, TransportError, UnaskedWatch, write_all
 
 from tetra_conformance.spec import FramingError
 from tetra_conformance.spec.grammar import GrammarError
@@ -30,7 +30,7 @@ class RecorderError(Exception):
     pass
 
 
-class _Decoder:
+class DecodedChannel:
     """For the optional decoded channel: frames cut and decoded per direction, as they pass."""
 
     def __init__(self, writer, link, board, grammar):
@@ -68,14 +68,16 @@ class _Decoder:
 
 
 class SerialRecorder:
-    def __init__(self, device_url: str, writer: CaptureWriter, link: str, decoded=None):
+    def __init__(self, device_url: str, writer: CaptureWriter, link: str, decoded=None, log=None):
         try:
-            self.port = serial.serial_for_url(device_url, baudrate=115200, timeout=0.05)
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise RecorderError(f"cannot open {device_url}: {exc}") from None
+            self.stream = SerialStream(device_url, timeout=0.05)
+        except TransportError as exc:
+            raise RecorderError(str(exc)) from None
+        # a board that sends on and on unasked is recorded as it is, and said once
+        self.unasked = UnaskedWatch(log or (lambda msg: None))
         self.writer = writer
         self.link = link
-        self.decoded = decoded  # a _Decoder, or None: the decoded channel is optional
+        self.decoded = decoded  # a DecodedChannel, or None: the decoded channel is optional
         self.stop = threading.Event()
         self.counts = {"host_to_board": 0, "board_to_host": 0}
         master, slave = os.openpty()
@@ -113,7 +115,8 @@ class SerialRecorder:
                 # and recorded after it, so both channels keep the order things happened in.
                 with self._order:
                     t = time.time_ns()
-                    self.port.write(data)
+                    self.stream.write(data, flush=False)
+                    self.unasked.asked()
                     self._record("host_to_board", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"host side: {exc}"
@@ -122,14 +125,13 @@ class SerialRecorder:
     def _board_to_host(self):
         try:
             while not self.stop.is_set():
-                data = self.port.read(1)
+                data = self.stream.read(0.05)
                 if not data:
                     continue
-                if self.port.in_waiting:
-                    data += self.port.read(self.port.in_waiting)
+                self.unasked.sent(len(data))  # (before forwarding: a host not reading blocks it)
                 with self._order:
                     t = time.time_ns()
-                    _write_all(self._master, data)
+                    write_all(self._master, data)
                     self._record("board_to_host", data, t)
         except (OSError, serial.SerialException) as exc:
             self.error = f"board side: {exc}"
@@ -152,7 +154,7 @@ class SerialRecorder:
             if t.is_alive():
                 t.join(1.0)
         self.writer.close()
-        self.port.close()
+        self.stream.close()
         for fd in (self._master, self._slave):
             try:
                 os.close(fd)

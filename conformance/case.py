@@ -57,6 +57,7 @@ class Result:
     detail: str
     exchanges: list = field(default_factory=list)
     seconds: float = 0.0
+    babbling: bool = False    # the target sent without being asked: the run stops asking
 
     def to_json(self):
         c = self.case

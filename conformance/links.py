@@ -5,14 +5,14 @@ records every exchange (hex, timings) for the report. It is the only place the s
 """
 from __future__ import annotations
 
-import socket
 import time
 from dataclasses import dataclass, field
 
-import serial
-
 from tetra_conformance.spec import FramingError, StreamDecoder
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
+from tetra_conformance.transport import Babbling, SerialStream, TcpStream, TransportError
+
+__all__ = ["Babbling", "Exchange", "Link", "LinkError", "SerialLink", "TcpLink"]
 
 
 @dataclass
@@ -46,7 +46,20 @@ class Link:
         self.required_wait = 0.0
         self.silence_window = 0.1
 
-    # subclasses: _write(bytes), _read(timeout) -> bytes, close()
+    # subclasses set self.stream (a transport Stream) and give _decoder() and _count()
+    stream = None
+
+    def _write(self, data):
+        self.stream.write(data)
+
+    def _read(self, timeout):
+        return self.stream.read(timeout)
+
+    def _pending(self):
+        return self.stream.pending()
+
+    def close(self):
+        self.stream.close()
 
     def exchange(self, data: bytes, timeout: float, frames: int = 1, quiet: float = 0.0,
                  expect_len: int | None = None, drain: bool = True) -> Exchange:
@@ -101,13 +114,9 @@ class Link:
 
     def drain(self, quiet: float = 0.0):
         """Throw away anything late from an earlier exchange: what is already waiting, and with
-        `quiet` whatever more comes until that much silence."""
-        if quiet <= 0:
-            while self._pending() and self._read(0):
-                pass  # (a closed peer reads as pending but empty)
-            return
-        while self._read(quiet):
-            pass
+        `quiet` whatever more comes until that much silence. Bounded (transport): a target that
+        keeps sending raises Babbling, which fails the case that asked."""
+        self.stream.drain(quiet)
 
     def pause(self, seconds: float):
         """A wait a case needs (a watchdog to expire, wheels to turn): counted as required."""
@@ -118,35 +127,16 @@ class Link:
         return len(self.log)
 
 
-class PortReader:
-    """Read what a pyserial port has, waiting up to `timeout` for the first byte. Setting
-    pyserial's timeout reconfigures the port (a tcsetattr), so only when it changes."""
-
-    def __init__(self, port):
-        self.port = port
-        self._timeout = port.timeout
-
-    def __call__(self, timeout):
-        t = round(max(0.0005, min(timeout, 0.05)), 4)
-        if t != self._timeout:
-            self.port.timeout = self._timeout = t
-        data = self.port.read(1)
-        if data and self.port.in_waiting:
-            data += self.port.read(self.port.in_waiting)
-        return data
-
-
 class SerialLink(Link):
     direction = "reply"
 
     def __init__(self, url: str):
         super().__init__()
         try:
-            self.port = serial.serial_for_url(url, baudrate=115200, timeout=0.01)
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise LinkError(f"cannot open {url}: {exc}") from None
+            self.stream = SerialStream(url)
+        except TransportError as exc:
+            raise LinkError(str(exc)) from None
         self.url = url
-        self._reader = PortReader(self.port)
 
     def _decoder(self):
         return StreamDecoder("reply", max_frame_len=64)
@@ -155,22 +145,8 @@ class SerialLink(Link):
     def _count(dec, chunk):
         return sum(1 for e in dec.feed(chunk) if not isinstance(e, FramingError))
 
-    def _write(self, data):
-        self.port.write(data)
-        self.port.flush()
-
-    def _pending(self):
-        return self.port.in_waiting
-
-    def _read(self, timeout):
-        return self._reader(timeout)
-
     def reopen(self):
-        self.port.close()
-        self.port.open()
-
-    def close(self):
-        self.port.close()
+        self.stream.reopen()
 
 
 class _TcpCounter:
@@ -187,9 +163,9 @@ class TcpLink(Link):
     def __init__(self, host: str, port: int):
         super().__init__()
         try:
-            self.sock = socket.create_connection((host, port), timeout=3)
-        except OSError as exc:
-            raise LinkError(f"cannot connect to {host}:{port}: {exc.strerror or exc}") from None
+            self.stream = TcpStream(host, port)
+        except TransportError as exc:
+            raise LinkError(str(exc)) from None
         self.addr = (host, port)
 
     def _decoder(self):
@@ -199,29 +175,11 @@ class TcpLink(Link):
     def _count(dec, chunk):
         return dec.feed(chunk)
 
-    def _write(self, data):
-        self.sock.sendall(data)
-
-    def _pending(self):
-        import select
-        return bool(select.select([self.sock], [], [], 0)[0])
-
     def _read(self, timeout):
-        self.sock.settimeout(max(0.0005, timeout))
-        try:
-            data = self.sock.recv(65536)
-        except socket.timeout:
-            return b""
-        except OSError:
-            return b""
-        if data == b"":
-            self.closed = True
+        data = self.stream.read(timeout)
+        if not data and self.stream.closed:
             time.sleep(min(timeout, 0.01))  # the peer closed; nothing more will come
         return data
 
     def reconnect(self):
-        self.sock.close()
-        self.sock = socket.create_connection(self.addr, timeout=3)
-
-    def close(self):
-        self.sock.close()
+        self.stream.reopen()

@@ -14,13 +14,14 @@ from contextlib import contextmanager
 
 from tetra_conformance.spec import serial_grammar
 from tetra_conformance.spec.procedures import PARAM_TABLES, probe_request, saved_from, snapshot_plan
+from tetra_conformance.transport import AddressError, parse_target
 from tetra_conformance.spec.tcp_module import tcp_grammar
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
 from .cases_serial import serial_cases
 from .cases_tcp import TcpContext, tcp_cases
 from .context import Context
-from .links import LinkError, SerialLink, TcpLink
+from .links import Babbling, LinkError, SerialLink, TcpLink
 
 
 class TargetError(Exception):
@@ -48,9 +49,8 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
                     server, (host, port), stop = start_tcp_thread(
                         revision=revision, state_dir=state, faults=faults, quiet=True)
                 else:
-                    host, _, port = target.rpartition(":")
-                    if not host or not port.isdigit():
-                        raise TargetError(f"TCP target {target!r}: expected HOST:PORT")
+                    addr = parse_target(target, board)
+                    host, port = addr.host, addr.port
                 link = TcpLink(host, int(port))
                 ctx = TcpContext(link, tcp_grammar(revision), profile, server)
             else:
@@ -63,7 +63,7 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
                     url = target
                 link = SerialLink(url)
                 ctx = Context(board, link, serial_grammar(revision, profile), profile, server)
-        except LinkError as exc:
+        except (LinkError, AddressError) as exc:
             raise TargetError(str(exc)) from None
         if is_ref:
             # The reference device shares this process: keep the collector's full sweeps over
@@ -137,11 +137,17 @@ def _restore(ctx, snap):
 def run_cases(ctx, cases, server, revision, no_motion=False, progress=None):
     results = []
     snap = _snapshot(ctx) if ctx.__class__ is Context else {}
+    babbling = None
     try:
         for case in cases:
             if progress:
                 progress(case, None)
-            r = _run_one(ctx, case, server, revision, no_motion)
+            if babbling is not None:  # every case would wait out the drain bound: say so, go on
+                r = Result(case, SKIPPED, f"not run: {babbling}")
+            else:
+                r = _run_one(ctx, case, server, revision, no_motion)
+                if r.babbling:
+                    babbling = r.detail
             results.append(r)
             if progress:
                 progress(case, r)
@@ -166,6 +172,10 @@ def _run_one(ctx, case, server, revision, no_motion):
         verdict, detail = SKIPPED, str(exc)
     except CaseFailed as exc:
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), str(exc)
+    except Babbling as exc:  # a MUST of §1 whatever the case: a board answers only when asked
+        r = Result(case, FAIL, str(exc), ctx.link.log[mark:], time.monotonic() - t0)
+        r.babbling = True
+        return r
     except Exception as exc:  # a device that answers nonsense must not end the run
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), \
             f"{type(exc).__name__}: {exc}"

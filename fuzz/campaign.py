@@ -9,6 +9,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tetra_conformance.spec.rules import Rule
+from tetra_conformance.transport import Babbling
+
 from .inputs import FuzzInput
 from .shrink import shrink
 
@@ -125,6 +128,7 @@ class Campaign:
         target = self.opener.open()
         t0 = time.monotonic()
         prev, prev_failed = None, False
+        babbling = False
         try:
             i = 0
             while True:
@@ -135,17 +139,23 @@ class Campaign:
                     break
                 inp = self.gen.case(rnd)
                 s.kinds[inp.kind] = s.kinds.get(inp.kind, 0) + 1
-                problems, full, exps, pieces = self.execute(target, inp)
-                s.paused += sum(p for _, p in full.chunks)
-                if target.leftover and prev is not None and not prev_failed:
-                    self._found(s, seen, recent[:-1], prev[0], prev[1],
-                                _problem("extra-answer", f"{len(target.leftover)} byte(s) came after "
-                                         f"the answer had ended: {target.leftover[:24].hex(' ')}"),
-                                [], [(0.0, target.leftover)], target)
-                for p in problems[:1]:  # the first problem of a case is its finding
-                    self._found(s, seen, recent, i, inp, p, exps, pieces, target)
-                if problems:
-                    target = self._recover(target, problems)
+                try:
+                    problems, full, exps, pieces = self.execute(target, inp)
+                    s.paused += sum(p for _, p in full.chunks)
+                    if target.leftover and prev is not None and not prev_failed:
+                        self._found(s, seen, recent[:-1], prev[0], prev[1],
+                                    _problem("extra-answer", f"{len(target.leftover)} byte(s) came after "
+                                             f"the answer had ended: {target.leftover[:24].hex(' ')}"),
+                                    [], [(0.0, target.leftover)], target)
+                    for p in problems[:1]:  # the first problem of a case is its finding
+                        self._found(s, seen, recent, i, inp, p, exps, pieces, target)
+                    if problems:
+                        target = self._recover(target, problems)
+                except Babbling as exc:  # one finding, and stop: every input would wait it out
+                    self._found(s, seen, [], i, inp, _problem(Rule.BABBLING, str(exc)), [],
+                                [(0.0, exc.sample)], target, shrinkable=False)
+                    babbling = True
+                    break
                 prev, prev_failed = (i, inp), bool(problems)
                 recent.append(inp)
                 del recent[:-PRIOR_INPUTS]
@@ -155,7 +165,7 @@ class Campaign:
                     self.progress(s, time.monotonic() - t0)
                 if len(seen) >= self.max_findings:
                     break
-            for check in self.end_checks:
+            for check in () if babbling else self.end_checks:
                 for p in check(target, self.oracle):
                     self._found(s, seen, [], s.cases, FuzzInput("end-check", (), check.__name__),
                                 p, [], [], target, shrinkable=False)

@@ -12,6 +12,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from tetra_conformance.conformance.reference_impl.serial_server import make_board
+from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+from tetra_conformance.transport import AddressError, parse_target
+
 from .targets import ModelTarget, SerialTarget, TargetError, TcpTarget
 
 
@@ -19,7 +23,6 @@ class ModelOpener:
     kind = "model"
 
     def __init__(self, board, profile, revision, faults):
-        from tetra_conformance.conformance.reference_impl.serial_server import make_board
         self._make = lambda now: make_board(board, profile=profile, faults=faults, revision=revision,
                                             now=now)
 
@@ -133,7 +136,6 @@ class ReferenceTcpOpener:
         self._dirs = []
 
     def open(self):
-        from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
         d = tempfile.TemporaryDirectory(prefix="tetra-fuzz-")
         self._dirs.append(d)
         server, (host, port), stop = start_tcp_thread(state_dir=d.name, **self.kw)
@@ -163,10 +165,11 @@ def opener_for(board, target, profile, revision, faults=(), line_rate=False):
                               "the server): use reference")
         if target == "reference":
             return ReferenceTcpOpener(profile, revision, faults)
-        host, _, port = target.rpartition(":")
-        if not host or not port.isdigit():
-            raise TargetError(f"TCP target {target!r}: expected HOST:PORT")
-        return DeviceTcpOpener(host, int(port))
+        try:
+            addr = parse_target(target, board)
+        except AddressError as exc:
+            raise TargetError(str(exc)) from None
+        return DeviceTcpOpener(addr.host, addr.port)
     if target == "model":
         return ModelOpener(board, profile, revision, faults)
     if target == "reference":

@@ -8,13 +8,11 @@ and returns what came back as (seconds after the first write, bytes) pieces.
 """
 from __future__ import annotations
 
-import socket
 import time
 
-import serial
+from tetra_conformance.transport import Babbling, SerialStream, TcpStream, TransportError
 
-from tetra_conformance.conformance.links import PortReader
-
+__all__ = ["Babbling", "ModelTarget", "SerialTarget", "SimClock", "TargetError", "TcpTarget"]
 
 
 class SimClock:
@@ -94,7 +92,26 @@ class ModelTarget:
 
 
 class _RealTarget:
+    """A device over a transport stream (serial or TCP)."""
     simulated = False
+    stream = None
+
+    def _write(self, data):
+        self.stream.write(data)
+
+    def _read(self, timeout):
+        return self.stream.read(timeout)
+
+    def _drain(self):
+        """Bytes that came after the previous exchange ended: late or extra answers. Bounded:
+        a target that keeps sending raises Babbling (the campaign reports it and stops)."""
+        return self.stream.drain()
+
+    def recover(self):
+        self.stream.reopen()
+
+    def close(self):
+        self.stream.close()
 
     def exchange(self, chunks, listen_s, frames_done=None):
         """Write the pieces (pausing after each), then read until `frames_done(bytes)` says the
@@ -140,34 +157,12 @@ class _RealTarget:
 class SerialTarget(_RealTarget):
     def __init__(self, url, reference=None):
         try:
-            self.port = serial.serial_for_url(url, baudrate=115200, timeout=0.01)
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise TargetError(f"cannot open {url}: {exc}") from None
+            self.stream = SerialStream(url)
+        except TransportError as exc:
+            raise TargetError(str(exc)) from None
         self.url = url
         self.reference = reference   # the in-process server when we started it
         self.bytes_out = self.bytes_in = 0
-        self._reader = PortReader(self.port)
-
-    def _write(self, data):
-        self.port.write(data)
-        self.port.flush()
-
-    def _read(self, timeout):
-        return self._reader(timeout)
-
-    def _drain(self):
-        """Bytes that came after the previous exchange ended: late or extra answers."""
-        out = b""
-        while self.port.in_waiting:
-            out += self.port.read(self.port.in_waiting)
-        return out
-
-    def recover(self):
-        self.port.close()
-        self.port.open()
-
-    def close(self):
-        self.port.close()
 
 
 class TcpTarget(_RealTarget):
@@ -175,66 +170,17 @@ class TcpTarget(_RealTarget):
         self.addr = (host, port)
         self.reference = reference
         self.bytes_out = self.bytes_in = 0
-        self._connect()
-
-    def _connect(self):
         try:
-            self.sock = socket.create_connection(self.addr, timeout=3)
-            # small writes back to back (an input, then its probe): Nagle would hold the second
-            # until the first is acknowledged, 40 ms later
-            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        except OSError as exc:
-            raise TargetError(f"cannot connect to {self.addr[0]}:{self.addr[1]}: "
-                              f"{exc.strerror or exc}") from None
-        self.closed = False
+            self.stream = TcpStream(host, port)
+        except TransportError as exc:
+            raise TargetError(str(exc)) from None
 
-    def _write(self, data):
-        if self.closed:
-            return
-        try:
-            self.sock.sendall(data)
-        except OSError:
-            self.closed = True
-
-    def _read(self, timeout):
-        if self.closed:
-            time.sleep(min(timeout, 0.005))
-            return b""
-        self.sock.settimeout(max(0.0005, timeout))
-        try:
-            data = self.sock.recv(65536)
-        except (socket.timeout, BlockingIOError):
-            return b""
-        except OSError:
-            data = b""
-        if not data:
-            self.closed = True
-        return data
-
-    def _drain(self):
-        out = b""
-        if self.closed:
-            return out
-        self.sock.setblocking(False)
-        try:
-            while True:
-                data = self.sock.recv(65536)
-                if not data:
-                    self.closed = True
-                    break
-                out += data
-        except (BlockingIOError, OSError):
-            pass
-        finally:
-            self.sock.setblocking(True)
-        return out
+    @property
+    def closed(self):
+        return self.stream.closed
 
     def recover(self):
         try:
-            self.sock.close()
-        except OSError:
-            pass
-        self._connect()
-
-    def close(self):
-        self.sock.close()
+            self.stream.reopen()
+        except TransportError as exc:
+            raise TargetError(str(exc)) from None

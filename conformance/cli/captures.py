@@ -110,11 +110,12 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
     else:
         dec = None
         if decoded:
-            from tetra_conformance.captures.recorder import _Decoder
+            from tetra_conformance.captures.recorder import DecodedChannel
             from tetra_conformance.spec import serial_grammar
-            dec = _Decoder(writer, board, board, serial_grammar(revision, profile))
+            dec = DecodedChannel(writer, board, board, serial_grammar(revision, profile))
         try:
-            rec = SerialRecorder(device, writer, board, dec)
+            rec = SerialRecorder(device, writer, board, dec,
+                                 log=lambda msg: click.echo(f"warning: {msg}", err=True))
         except RecorderError as exc:
             _discard(writer, out)
             raise CliError(str(exc)) from None

@@ -80,8 +80,10 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
             tcp_port = int(port) if port else 5100
         except ValueError:
             raise CliError(f"--port {port!r}: a TCP port is a number") from None
+        from tetra_conformance.conformance.clientcheck import TcpClientChecker
         return run_tcp_server(host, tcp_port, profile=profile, revision=revision,
-                              state_dir=state_dir, faults=faults, strict=strict,
+                              state_dir=state_dir, faults=faults,
+                              make_checker=TcpClientChecker if strict else None,
                               report_path=report_path)
     from tetra_conformance.conformance.reference_impl.serial_server import SerialServer, make_board
     try:

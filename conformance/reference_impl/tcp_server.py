@@ -12,6 +12,7 @@ import signal
 import sys
 import time
 
+from tetra_conformance.spec import default_profile
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
 from .tcp_robot import TcpRobot
@@ -105,16 +106,14 @@ class TcpServer:
 
 
 def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faults=(),
-                   strict=False, report_path=None) -> int:
-    from tetra_conformance.spec import default_profile
+                   make_checker=None, report_path=None) -> int:
+    """make_checker(grammar): a client checker (clientcheck's, given by the CLI: a server
+    does not reach up into the suite), or None."""
     profile = profile or default_profile()
     tcp = profile.board("tcp")
     robot = TcpRobot(revision or profile.revision_for("tcp"), state_dir, faults, time.monotonic(),
                      tcp.get("max_name_len", 64))
-    checker = None
-    if strict:
-        from tetra_conformance.conformance.clientcheck import TcpClientChecker
-        checker = TcpClientChecker(robot.grammar)
+    checker = make_checker(robot.grammar) if make_checker else None
     server = TcpServer(robot, tcp.get("max_request_len", 4096), tcp.get("idle_timeout_s", 300),
                        observer=checker.observe if checker else None)
 

@@ -1,0 +1,216 @@
+"""Byte streams to a device: a serial port (any pyserial URL or device) or a TCP socket, with
+one surface: write, read (waiting up to a timeout for the first byte, then taking what is
+there), pending, drain, reopen, close.
+
+Every drain is bounded by bytes and by time: a target that never stops sending (a babbling
+board) makes `drain` raise `Babbling`, "the target sends without being asked (N bytes in T s)",
+instead of hanging whoever waits for it to be quiet.
+"""
+from __future__ import annotations
+
+import os
+import select
+import socket
+import time
+
+import serial
+
+from tetra_conformance.spec.framing import BAUD
+
+from .address import Address
+
+DRAIN_MAX_BYTES = 4096   # more than any late answer (IC/IV's 1005 bytes) a board can owe us
+DRAIN_MAX_S = 0.5        # a quiet line is quiet well within this
+DRAIN_SETTLE_S = 0.01    # after a leftover byte, this much silence ends a drain
+
+
+class TransportError(OSError):
+    pass
+
+
+class Babbling(TransportError):
+    """The target sent more than a drain allows without being asked."""
+
+    def __init__(self, n_bytes: int, seconds: float, sample: bytes = b""):
+        self.n_bytes, self.seconds, self.sample = n_bytes, seconds, sample
+        super().__init__(f"the target sends without being asked ({n_bytes} bytes in {seconds:.2f} s)")
+
+
+def write_all(fd: int, data: bytes) -> None:
+    """os.write until all of `data` is out (a pty takes what fits)."""
+    while data:
+        try:
+            n = os.write(fd, data)
+        except BlockingIOError:
+            select.select([], [fd], [], 0.1)
+            continue
+        data = data[n:]
+
+
+class Stream:
+    """Subclasses: _write(bytes), read(timeout) -> bytes, pending() -> bool, reopen(), close()."""
+    closed = False
+
+    def write(self, data: bytes, flush: bool = True) -> None:
+        """flush=False: hand the bytes to the OS and return (a recorder forwarding them)."""
+        self._write(data) if flush else self._write_nowait(data)
+
+    def _write_nowait(self, data):
+        self._write(data)
+
+    def drain(self, quiet: float = 0.0, max_bytes: int = DRAIN_MAX_BYTES,
+              max_s: float = DRAIN_MAX_S) -> bytes:
+        """Take what is waiting (and, with `quiet`, what more comes until that much silence).
+        Once something came, it waits for at least DRAIN_SETTLE_S of silence: a late answer is
+        taken whole, and a target that goes on sending is seen to. Raises Babbling when more
+        than `max_bytes` arrive or it is not quiet within `max_s`."""
+        out = bytearray()
+        t0 = time.monotonic()
+        while True:
+            wait = max(quiet, DRAIN_SETTLE_S if out else 0.0)
+            if wait <= 0 and not self.pending():
+                return bytes(out)
+            chunk = self.read(wait)
+            if not chunk:
+                return bytes(out)  # quiet (a closed peer reads as pending but empty)
+            out += chunk
+            took = time.monotonic() - t0
+            if len(out) > max_bytes or took > max_s:
+                raise Babbling(len(out), took, bytes(out[:32]))
+
+
+class SerialStream(Stream):
+    def __init__(self, url: str, timeout: float = 0.01):
+        try:
+            self.port = serial.serial_for_url(url, baudrate=BAUD, timeout=timeout)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise TransportError(f"cannot open {url}: {exc}") from None
+        self.url = url
+        self._timeout = self.port.timeout
+
+    def _write(self, data):
+        self.port.write(data)
+        self.port.flush()
+
+    def _write_nowait(self, data):
+        self.port.write(data)
+
+    def read(self, timeout: float) -> bytes:
+        """What the port has, waiting up to `timeout` for the first byte. Setting pyserial's
+        timeout reconfigures the port (a tcsetattr), so only when it changes."""
+        t = round(max(0.0005, min(timeout, 0.05)), 4)
+        if t != self._timeout:
+            self.port.timeout = self._timeout = t
+        data = self.port.read(1)
+        if data and self.port.in_waiting:
+            data += self.port.read(self.port.in_waiting)
+        return data
+
+    def pending(self) -> bool:
+        return bool(self.port.in_waiting)
+
+    def reopen(self):
+        self.port.close()
+        self.port.open()
+
+    def close(self):
+        self.port.close()
+
+
+class TcpStream(Stream):
+    def __init__(self, host: str, port: int, connect_timeout: float = 3.0):
+        self.addr = (host, port)
+        self.connect_timeout = connect_timeout
+        self._connect()
+
+    def _connect(self):
+        try:
+            self.sock = socket.create_connection(self.addr, timeout=self.connect_timeout)
+            # small writes back to back (a request, then a probe): Nagle would hold the second
+            # until the first is acknowledged, 40 ms later
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        except OSError as exc:
+            raise TransportError(f"cannot connect to {self.addr[0]}:{self.addr[1]}: "
+                                 f"{exc.strerror or exc}") from None
+        self.closed = False
+
+    def _write(self, data):
+        if self.closed:
+            return
+        try:
+            self.sock.sendall(data)
+        except OSError:
+            self.closed = True
+
+    def read(self, timeout: float) -> bytes:
+        if self.closed:
+            time.sleep(min(timeout, 0.005))
+            return b""
+        self.sock.settimeout(max(0.0005, timeout))
+        try:
+            data = self.sock.recv(65536)
+        except (socket.timeout, BlockingIOError):
+            return b""
+        except OSError:
+            data = b""
+        if not data:
+            self.closed = True  # the peer closed; nothing more will come
+        return data
+
+    def pending(self) -> bool:
+        if self.closed:
+            return False
+        return bool(select.select([self.sock], [], [], 0)[0])
+
+    def reopen(self):
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        self._connect()
+
+    def close(self):
+        self.sock.close()
+
+
+def open_serial(url: str, timeout: float = 0.01) -> SerialStream:
+    return SerialStream(url, timeout)
+
+
+def open_stream(address: Address | str, board: str = "drive") -> Stream:
+    """A stream to a serial or TCP address (a reference target is started by its caller,
+    which then opens the pty or port it serves on)."""
+    if isinstance(address, str):
+        from .address import parse_target
+        address = parse_target(address, board)
+    if address.kind == "tcp":
+        return TcpStream(address.host, address.port)
+    if address.kind == "serial":
+        return SerialStream(address.url)
+    raise TransportError(f"{address.text}: start the {address.kind} target first, then open "
+                         f"the port it serves on")
+
+
+class UnaskedWatch:
+    """For a recorder: says once when a board sends on and on while the host sends nothing
+    ("the target sends without being asked (N bytes in T s)"); forwarding goes on."""
+
+    def __init__(self, report, max_bytes: int = DRAIN_MAX_BYTES, max_s: float = 1.0,
+                 clock=time.monotonic):
+        self.report, self.max_bytes, self.max_s, self.clock = report, max_bytes, max_s, clock
+        self.unasked = 0
+        self.since = None
+        self.told = False
+
+    def asked(self):
+        self.unasked, self.since = 0, None
+
+    def sent(self, n: int):
+        now = self.clock()
+        if self.since is None:
+            self.since = now
+        self.unasked += n
+        took = now - self.since
+        if not self.told and (self.unasked > self.max_bytes or (took > self.max_s and self.unasked > 64)):
+            self.told = True
+            self.report(str(Babbling(self.unasked, took)))
