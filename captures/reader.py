@@ -11,9 +11,10 @@ from dataclasses import dataclass
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Message, Metadata
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader
 
 from . import layout
+from .inflate import chunk_records
 
 try:
     from zstandard import ZstdError
@@ -72,11 +73,9 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
                 else:
                     rec = next(records)
                     if isinstance(rec, Chunk):
-                        # Broken up here, not in mcap: a corrupt size must not allocate gigabytes.
-                        if rec.uncompressed_size > record_size_limit:
-                            raise ValueError(f"a chunk claims {rec.uncompressed_size} bytes "
-                                             f"uncompressed (corrupt?)")
-                        inner = breakup_chunk(rec, validate_crc=True)[::-1]
+                        # Broken up here, not in mcap: neither a corrupt size nor a chunk that
+                        # inflates past what it claims may allocate gigabytes.
+                        inner = chunk_records(rec, _chunk_start(f, rec), record_size_limit)[::-1]
                         continue
             except StopIteration:
                 return
@@ -103,6 +102,12 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
                 channels[rec.id] = rec
             elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:
                 yield Meta(dict(rec.metadata))
+
+
+def _chunk_start(f, chunk):
+    """The file offset of the chunk record just read (the reader stands at its end)."""
+    body = 8 + 8 + 8 + 4 + 4 + len(chunk.compression.encode()) + 8 + len(chunk.data)
+    return f.tell() - 9 - body
 
 
 def _reason(exc):
