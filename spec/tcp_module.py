@@ -18,10 +18,21 @@ from .command import ALL_REVISIONS, MANUAL, REV_240125
 
 KILL_TEXT = " MAPPING / NAV MODE EXIT "
 NAK = b"NAK"
-NAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-INT_RE = re.compile(r"^-?\d+$")
-FLOAT_RE = re.compile(r"^-?\d+(\.\d+)?$")
-FLOAT3_RE = re.compile(r"^-?\d+\.\d{3}$")
+# \Z, not $: `$` also matches before a trailing newline, and a name becomes a file name
+NAME_RE = re.compile(r"[A-Za-z0-9_\-]{1,64}\Z")
+INT_RE = re.compile(r"-?\d+\Z")
+FLOAT_RE = re.compile(r"-?\d+(\.\d+)?\Z")
+FLOAT3_RE = re.compile(r"-?\d+\.\d{3}\Z")
+# No field of §6 comes near this; past Python's int-string limit (4300 digits) int() raises.
+MAX_DIGITS = 64
+CONTROL_RE = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def whole_number(text: str):
+    """-> the int `text` spells, or None when it is not a whole number of at most MAX_DIGITS."""
+    if len(text) > MAX_DIGITS + 1 or not INT_RE.match(text):
+        return None
+    return int(text)
 
 
 @dataclass(frozen=True)
@@ -220,17 +231,19 @@ class TcpGrammar:
     def _value(self, f: TField, text: str, where: str, response: bool, errors: list):
         if f.type == "name":
             if not NAME_RE.match(text) or len(text) > self.max_name_len:
-                errors.append(f"{where} '{f.name}': {text!r} is not a plain name "
+                errors.append(f"{where} '{f.name}': {_short(text)} is not a plain name "
                               f"(letters, digits, _ and -, at most {self.max_name_len})")
             return text
         if f.type == "int":
-            if not INT_RE.match(text):
-                errors.append(f"{where} '{f.name}': {text!r} is not a whole number")
+            v = whole_number(text)
+            if v is None:
+                errors.append(f"{where} '{f.name}': {_short(text)} is not a whole number "
+                              f"(of at most {MAX_DIGITS} digits)")
                 return None
-            v = int(text)
         else:
-            if not FLOAT_RE.match(text):
-                errors.append(f"{where} '{f.name}': {text!r} is not a number")
+            if not FLOAT_RE.match(text) or len(text) > 2 * MAX_DIGITS:
+                errors.append(f"{where} '{f.name}': {_short(text)} is not a number (of at most "
+                              f"{2 * MAX_DIGITS} characters)")
                 return None
             if response and not FLOAT3_RE.match(text):
                 errors.append(f"{where} '{f.name}': {text!r} must be printed with exactly three "
@@ -273,11 +286,17 @@ class TcpGrammar:
                               ("start marker must be 'DS' and end marker 'XX'",))
         body = parts[1:-1]
         errors = []
-        if not INT_RE.match(body[0]):
-            return TcpDecoded(raw, "invalid", None, None, (), {}, (f"field 2 (LEN): {body[0]!r} is not a number",))
-        length = int(body[0])
+        length = whole_number(body[0])
+        if length is None:
+            return TcpDecoded(raw, "invalid", None, None, (), {},
+                              (f"field 2 (LEN): {_short(body[0])} is not a number",))
+        control = CONTROL_RE.search(text)
+        if control:  # a field is printable text: a line feed inside one splits a log or a list
+            at = len(raw.decode("latin-1")) - len(raw.decode("latin-1").lstrip()) + control.start()
+            errors.append(f"byte {at}: control character 0x{ord(control.group()):02X} inside "
+                          f"the message (fields are printable text)")
         rest = body[1:]
-        if rest and INT_RE.match(rest[0]) and len(rest) >= 2 and rest[1] in self.commands:
+        if rest and whole_number(rest[0]) is not None and len(rest) >= 2 and rest[1] in self.commands:
             kind, mod, code, vals = "request", int(rest[0]), rest[1], rest[2:]
             want = 2 + len(vals)
         else:
@@ -288,7 +307,7 @@ class TcpGrammar:
                           f"after it (§6 LEN rule)")
         cmd = self.commands.get(code)
         if cmd is None:
-            errors.append(f"unknown command {code!r} at revision {self.revision}")
+            errors.append(f"unknown command {_short(code)} at revision {self.revision}")
             return TcpDecoded(raw, kind, code or None, mod, tuple(vals), {}, tuple(errors))
         if kind == "request":
             if mod != cmd.mod:
@@ -326,6 +345,11 @@ class TcpGrammar:
             f = spec[i] if i < len(spec) else spec[-1]
             out.append(format_value(f, v))
         return ",".join(["DS", str(1 + len(out)), code, *out, "XX"]).encode()
+
+
+def _short(text: str) -> str:
+    """A field for an error line: a 5000-digit number is named by its start and length."""
+    return repr(text) if len(text) <= 40 else f"{text[:20]!r}... ({len(text)} characters)"
 
 
 @lru_cache(maxsize=4)

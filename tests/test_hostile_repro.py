@@ -28,3 +28,111 @@ def test_reader_names_the_bomb_chunk(tmp_path):
     assert isinstance(items[-1], Stopped)
     assert f"chunk at byte {offset} claims 100 bytes" in items[-1].reason
     assert "decompression bomb" in items[-1].reason
+
+
+# --- 3. a number of more than 4300 digits (Python's int-string limit) -----------------------------
+
+HUGE = "9" * 5000
+
+
+@pytest.mark.parametrize("message", [
+    f"DS,3,2,SOUT,{HUGE},1,XX",        # an int field
+    f"DS,{HUGE},2,SPEED,1.0,XX",       # LEN
+    f"DS,3,{HUGE},SPEED,1.0,XX",       # MOD
+    f"DS,3,2,SPEED,{HUGE},XX",         # a float field (would be inf)
+])
+def test_decode_of_a_5000_digit_number_is_a_violation_not_a_crash(message):
+    r = run_cli(["decode", "--board", "tcp", message])
+    assert_handled(r)
+    assert r.rc in (1, 2)
+    assert "5000 characters" in r.out + r.err
+
+
+def _tcp_capture(path, requests):
+    from tetra_conformance.captures.writer import CaptureWriter
+    with CaptureWriter(path, board="tcp") as w:
+        for i, req in enumerate(requests):
+            w.add("tcp/0", "client_to_module", req, 10**18 + i * 10**8)
+            w.add("tcp/0", "module_to_client", b"NAK", 10**18 + i * 10**8 + 10**6)
+    return path
+
+
+def test_replay_of_a_5000_digit_number_exits_1(tmp_path):
+    path = _tcp_capture(tmp_path / "huge.mcap", [f"DS,3,2,SOUT,{HUGE},1,XX".encode(),
+                                                 f"DS,{HUGE},1,STATUS,XX".encode()])
+    r = run_cli(["replay", path])
+    assert_handled(r)
+    assert r.rc == 1
+
+
+@pytest.fixture
+def tcp_module(tmp_path):
+    from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+    server, addr, stop = start_tcp_thread(state_dir=tmp_path / "state", quiet=True)
+    yield server, addr
+    stop()
+
+
+def _ask(addr, data, timeout=3.0):
+    import socket
+    with socket.create_connection(addr, timeout=timeout) as s:
+        s.sendall(data)
+        got = b""
+        try:
+            while True:
+                piece = s.recv(4096)
+                if not piece:
+                    return got, True
+                got += piece
+                if got.endswith((b",XX", b"NAK")):
+                    return got, False
+        except socket.timeout:
+            return got, False
+
+
+def test_serve_tcp_naks_a_5000_digit_number_and_keeps_serving(tcp_module):
+    server, addr = tcp_module
+    assert _ask(addr, f"DS,3,2,SOUT,{HUGE},1,XX".encode())[0] == b"NAK"
+    assert _ask(addr, f"DS,{HUGE},1,STATUS,XX".encode())[0] == b"NAK"
+    assert _ask(addr, b"DS,2,1,STATUS,XX")[0].startswith(b"DS,6,STATUS")
+
+
+def test_serve_tcp_refuses_a_request_past_4096_bytes_even_when_it_ends(tcp_module):
+    server, addr = tcp_module
+    # padded to 8 KB, STATUS would be answered if the message were read at all
+    assert _ask(addr, b" " * 8000 + b"DS,2,1,STATUS,XX")[0] == b"NAK"
+    assert _ask(addr, b"DS,2,1,STATUS,XX")[0].startswith(b"DS,6,STATUS")
+    got, closed = _ask(addr, b"DS,2,1,STATUS" + b"0" * 8000)  # one that never ends: dropped
+    assert got == b"" and closed
+
+
+# --- 4. a name with a trailing newline ------------------------------------------------------------
+
+def test_a_name_with_a_trailing_newline_is_no_name(tcp_module, tmp_path):
+    server, addr = tcp_module
+    assert _ask(addr, b"DS,3,2,MSV,nl\n,XX")[0] == b"NAK"
+    assert not (tmp_path / "state" / "maps").exists() or \
+        not list((tmp_path / "state" / "maps").iterdir())
+    assert b"nl" not in _ask(addr, b"DS,2,1,MAPLIST,XX")[0]
+
+
+def test_decode_refuses_a_line_feed_inside_a_field():
+    r = run_cli(["decode", "--board", "tcp", "DS,3,MAPLIST,nl\n,other,XX"])
+    assert_handled(r)
+    assert r.rc == 1 and "byte 15: control character 0x0A" in r.out
+
+
+# --- 8. decode --board tcp with a byte that is not UTF-8 ------------------------------------------
+
+def test_decode_tcp_with_a_non_utf8_byte_in_its_argument():
+    # what Python makes of the byte 0xFF in argv (PEP 383 surrogateescape)
+    arg = b"DS,2,1,STAT\xffUS,XX".decode("utf-8", "surrogateescape")
+    r = run_cli(["decode", "--board", "tcp", arg])
+    assert_handled(r)
+    assert r.rc in (1, 2) and "STAT" in r.out
+
+
+def test_decode_tcp_stream_of_a_missing_file_is_one_line(tmp_path):
+    r = run_cli(["decode", "--board", "tcp", "--stream", tmp_path / "nope.txt"])
+    assert_handled(r)
+    assert r.rc == 2 and error_lines(r) == [f"error: {tmp_path / 'nope.txt'}: No such file or directory"]

@@ -155,19 +155,53 @@ def _decode_stream(g, path, board, as_json, summary):
     return _exit(worst)
 
 
+TCP_MESSAGE_LIMIT = 1 << 16  # bytes of a --stream without ',XX' before they are given up on
+
+
+def _tcp_stream(path):
+    """The messages of a TCP byte stream, read in pieces (a big file is never loaded whole, and
+    each ',XX' is found once: no copy of the rest per message)."""
+    try:
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise CliError(f"{path}: {exc.strerror}") from None
+    buf, offset = b"", 0
+    with fh:
+        while True:
+            chunk = fh.read(1 << 16)
+            buf += chunk
+            start = 0
+            while True:
+                end = buf.find(b",XX", start)
+                if end < 0:
+                    break
+                yield offset + start, buf[start:end + 3].strip(b" \r\n\t")
+                start = end + 3
+            offset, buf = offset + start, buf[start:]
+            if len(buf) > TCP_MESSAGE_LIMIT:
+                raise CliError(f"{path}: byte {offset}: no ',XX' in the {len(buf)} bytes from "
+                               f"there (not a TCP message stream?)")
+            if not chunk:
+                return
+
+
 def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
     g = _tcp_grammar(revision, profile_path)
     if stream_file:
-        text = Path(stream_file).read_bytes()
+        if tokens:
+            raise CliError("give either the TCP text or --stream FILE, not both")
+        msgs = (m for _, m in _tcp_stream(stream_file))
+        what = stream_file
     else:
         if not tokens:
             raise CliError("nothing to decode: give the TCP text, e.g. DS,2,1,STATUS,XX")
-        text = " ".join(tokens).encode()
-    worst = 0
-    msgs = g.split(text)
-    if not msgs:
-        raise CliError(f"not a TCP message: no DS ... XX in {text[:40]!r}")
+        # an argument's undecodable bytes come as surrogates (PEP 383): give back those bytes
+        text = " ".join(tokens).encode("utf-8", "surrogateescape")
+        msgs = g.split(text)
+        what = repr(text[:40])
+    worst, seen = 0, 0
     for m in msgs:
+        seen += 1
         d = g.decode(m)
         worst = max(worst, 0 if d.ok else (2 if d.kind == "invalid" else 1))
         if as_json:
@@ -176,6 +210,8 @@ def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
             click.echo(f"{d.command or '?'} {d.kind} {d.fields or list(d.values)}")
             for e in d.errors:
                 click.echo(f"  error: {e}")
+    if not seen:
+        raise CliError(f"not a TCP message: no DS ... XX in {what}")
     return _exit(worst)
 
 

@@ -12,6 +12,8 @@ import signal
 import sys
 import time
 
+from tetra_conformance.spec.tcp_module import NAK
+
 from .tcp_robot import TcpRobot
 
 TERMINATOR = b",XX"
@@ -60,12 +62,19 @@ class TcpServer:
                         end = buf.find(TERMINATOR)
                         if end < 0:
                             break
-                        messages.append(buf[:end + 3])
+                        # a request that ends past the limit is refused unread (NAK), as one
+                        # that never ends is dropped below
+                        messages.append(buf[:end + 3] if end + 3 <= self.max_request_len else None)
                         buf = buf[end + 3:]
                     if len(buf) > self.max_request_len:
                         self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
                         return
                 for msg in messages:
+                    if msg is None:
+                        self._log(f"{peer}: request longer than {self.max_request_len} bytes, refused")
+                        if "no-nak" not in self.faults:
+                            await self._write(writer, NAK, peer)
+                        continue
                     msg = msg.strip(b" \r\n\t")
                     if "long-field-crash" in self.faults and any(len(f) > 32 for f in msg.split(b",")):
                         return
