@@ -41,8 +41,7 @@ def parse_hexlog(text: str, name: str = "hexlog"):
         m = _STAMP.match(line)
         body = line[m.end():] if m else line
         if m:
-            h, mi, s, secs = m.groups()
-            stamp = float(secs) if secs is not None else int(h) * 3600 + int(mi) * 60 + float(s)
+            stamp = _stamp(m, name, number)
         body = body.strip()
         direction = None
         for arrows, d in ((_SENT, "host_to_board"), (_RECEIVED, "board_to_host")):
@@ -65,7 +64,32 @@ def parse_hexlog(text: str, name: str = "hexlog"):
         if not data:
             raise HexlogError(f"{name}, line {number}: an arrow with no bytes after it")
         out.append(Line(number, direction, bytes(data), stamp))
+    _check_span(out, name)
     return out, skipped
+
+
+# A capture stamps in nanoseconds as uint64: a log may span decades, not the 5000-digit stamp an
+# attacker (or a corrupt file) writes. Checked before the capture is written, so no cut-off file.
+MAX_SPAN_S = 10**9
+MAX_STAMP_DIGITS = 15
+
+
+def _stamp(m, name, number):
+    h, mi, s, secs = m.groups()
+    text = m.group().strip()
+    if any(g is not None and len(g.split(".")[0]) > MAX_STAMP_DIGITS for g in (h, mi, s, secs)):
+        raise HexlogError(f"{name}, line {number}: time stamp {text[:24]!r}"
+                          f"{'...' if len(text) > 24 else ''} is too large (at most "
+                          f"{MAX_STAMP_DIGITS} digits before the point)")
+    return float(secs) if secs is not None else int(h) * 3600 + int(mi) * 60 + float(s)
+
+
+def _check_span(lines, name):
+    first = next((ln.time for ln in lines if ln.time is not None), None)
+    for ln in lines:
+        if ln.time is not None and abs(ln.time - first) > MAX_SPAN_S:
+            raise HexlogError(f"{name}, line {ln.number}: time stamp {ln.time:.6g} s is more than "
+                              f"{MAX_SPAN_S:.0e} s from the first one ({first:.6g} s)")
 
 
 def write_hexlog_capture(lines, writer, link, start_ns=1_700_000_000 * 10**9, gap_s=0.002):

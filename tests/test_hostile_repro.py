@@ -136,3 +136,18 @@ def test_decode_tcp_stream_of_a_missing_file_is_one_line(tmp_path):
     r = run_cli(["decode", "--board", "tcp", "--stream", tmp_path / "nope.txt"])
     assert_handled(r)
     assert r.rc == 2 and error_lines(r) == [f"error: {tmp_path / 'nope.txt'}: No such file or directory"]
+
+
+# --- 5. import hexlog with a huge time stamp ------------------------------------------------------
+
+@pytest.mark.parametrize("stamp", ["99999999999999999999999", "9" * 5000, "99999999999999999:00:01",
+                                   "99999999999.5"])
+def test_import_hexlog_with_a_huge_time_stamp_leaves_no_file(tmp_path, stamp):
+    log = tmp_path / "tool.log"
+    log.write_text(f"0.000 <<— [02] 43 47 [03] 07\n{stamp} —>> [02] 30 [03] 33\n")
+    out = tmp_path / "out.mcap"
+    for _ in range(2):  # the rerun says the same, not "exists; give --force"
+        r = run_cli(["import", "hexlog", log, "-o", out, "--board", "power"])
+        assert_handled(r)
+        assert r.rc == 2 and len(error_lines(r)) == 1
+        assert "line 2: time stamp" in r.err and not out.exists()

@@ -42,6 +42,13 @@ def _discard(writer, path):
         pass
 
 
+def _remove(path):
+    try:
+        os.remove(path)
+    except OSError:
+        pass
+
+
 class _Stop:
     """SIGINT/SIGTERM end the recording cleanly (a valid file is closed)."""
 
@@ -258,8 +265,13 @@ def import_hexlog(file, output, board, force, profile_path, revision):
     if not lines:
         raise CliError(f"{file}: no line with a <<— or —>> arrow")
     out = _new_output(output, force)
-    with CaptureWriter(out, board=board, profile=profile.name,
-                       revision=revision or profile.revision, source=f"hexlog {os.path.basename(file)}") as w:
-        write_hexlog_capture(lines, w, board)
+    try:
+        with CaptureWriter(out, board=board, profile=profile.name,
+                           revision=revision or profile.revision,
+                           source=f"hexlog {os.path.basename(file)}") as w:
+            write_hexlog_capture(lines, w, board)
+    except BaseException:
+        _remove(out)  # a cut-off capture would make the rerun ask for --force
+        raise
     click.echo(f"wrote {out}: {len(lines)} frames" + (f", {skipped} other lines skipped" if skipped else ""))
     return 0
