@@ -90,7 +90,9 @@ def _enc(f):
 
 def _fields(key, where, fa, fb, response=False):
     out = []
-    names_a = [f["name"] for f in fa]
+    names_a = {}
+    for i, f in enumerate(fa):  # name -> first position: a dict, not list.index (big files)
+        names_a.setdefault(f["name"], i)
     for i in range(max(len(fa), len(fb))):
         x = fa[i] if i < len(fa) else None
         y = fb[i] if i < len(fb) else None
@@ -114,7 +116,7 @@ def _fields(key, where, fa, fb, response=False):
             if y["name"] in names_a:
                 out.append(Change(f"{fid}:position-changed", BREAKING, key, "field position changed",
                                   f"'{y['name']}' moved to {where} field {i + 1} (was "
-                                  f"{names_a.index(y['name']) + 1})"))
+                                  f"{names_a[y['name']] + 1})"))
                 continue
             out.append(Change(f"{fid}:renamed", DOCS, key, "field renamed",
                               f"{where} field {i + 1} '{x['name']}' is now '{y['name']}'"))
@@ -197,19 +199,42 @@ def load_approvals(path) -> dict[str, str]:
         import tomli as tomllib
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            data = tomllib.loads(fh.read(MAX_APPROVAL_BYTES + 1).decode("utf-8"))
     except FileNotFoundError:
         raise ApprovalError(f"{path}: no such approval file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ApprovalError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ApprovalError(f"{path}: cannot read it: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ApprovalError(f"{path}: not valid TOML: byte {exc.start} is not UTF-8") from None
+    except (ValueError, RecursionError) as exc:  # TOMLDecodeError; a number past 4300 digits
+        raise ApprovalError(f"{path}: not valid TOML: {str(exc)[:200] or 'nested too deep'}") from None
+    entries = data.get("approve", [])
+    if not isinstance(entries, list):
+        raise ApprovalError(f"{path}: approve: expected [[approve]] tables, got {_short(entries)}")
     out = {}
-    for i, entry in enumerate(data.get("approve", []), 1):
-        if not isinstance(entry, dict) or not entry.get("change"):
-            raise ApprovalError(f"{path}: approval {i} names no change (change = \"<id>\")")
-        if not str(entry.get("why", "")).strip():
-            raise ApprovalError(f"{path}: approval {i} ({entry['change']}) says not why (why = \"...\")")
-        out[entry["change"]] = str(entry["why"]).strip()
+    for i, entry in enumerate(entries, 1):
+        where = f"{path}: approve[{i - 1}] (approval {i})"
+        if not isinstance(entry, dict):
+            raise ApprovalError(f"{where}: expected a table (change = \"<id>\", why = \"...\"), "
+                                f"got {_short(entry)}")
+        change, why = entry.get("change"), entry.get("why", "")
+        if not isinstance(change, str) or not change.strip():
+            raise ApprovalError(f"{where}.change: names no change: expected a string "
+                                f"(change = \"<id>\"), got {_short(change)}")
+        if not isinstance(why, str):
+            raise ApprovalError(f"{where}.why: expected a string (why = \"...\"), got {_short(why)}")
+        if not why.strip():
+            raise ApprovalError(f"{where} ({_short(change)}) says not why (why = \"...\")")
+        out[change] = why.strip()
     return out
+
+
+MAX_APPROVAL_BYTES = 4 * 1024 * 1024
+
+
+def _short(v):
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def apply_approvals(changes, approvals):

@@ -13,7 +13,8 @@ import tempfile
 from pathlib import Path
 
 from .revisions import NAMES
-from .snapshot import FORMAT, snapshot
+from .snapshot import snapshot
+from .snapshot_schema import SchemaError, check_snapshot
 
 PROJECT = Path(__file__).resolve().parents[1]
 
@@ -34,22 +35,43 @@ def load_side(text: str, revision: str | None = None) -> tuple[dict, str]:
     return _from_git(ref, rev), f"git {ref}" + (f"@{rev}" if rev else "")
 
 
+MAX_FILE_BYTES = 16 * 1024 * 1024  # the whole grammar exports to about 60 KB
+MAX_DIGITS = 40                    # of a number in a grammar file (Python refuses past 4300)
+
+
+def _bounded_int(text):
+    if len(text) > MAX_DIGITS:
+        raise SourceError(f"a number of {len(text)} digits (at most {MAX_DIGITS})")
+    return int(text)
+
+
+def parse_snapshot(text: str, where: str) -> dict:
+    """JSON text -> a snapshot checked against its schema, or SourceError naming the place."""
+    try:
+        data = json.loads(text, parse_int=_bounded_int)
+    except json.JSONDecodeError as exc:
+        raise SourceError(f"{where}: not a grammar file (JSON from `spec export --format json`): "
+                          f"line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except SourceError as exc:
+        raise SourceError(f"{where}: not a grammar file: {exc}") from None
+    except RecursionError:
+        raise SourceError(f"{where}: not a grammar file: nested too deep") from None
+    try:
+        return check_snapshot(data)
+    except SchemaError as exc:
+        raise SourceError(f"{where}: not a grammar file: {exc}") from None
+
+
 def _from_file(path, rev):
     try:
-        data = json.loads(path.read_text())
+        if path.stat().st_size > MAX_FILE_BYTES:
+            raise SourceError(f"{path}: not a grammar file: larger than {MAX_FILE_BYTES} bytes")
+        text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"{path}: cannot read it: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise SourceError(f"{path}: not a grammar file (JSON from `spec export --format json`): "
-                          f"line {exc.lineno} column {exc.colno}: {exc.msg}") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("commands"), dict):
-        raise SourceError(f"{path}: not a grammar file: expected {{\"format\": {FORMAT}, \"commands\": "
-                          f"{{...}}}} as `spec export --format json` writes")
+    data = parse_snapshot(text, str(path))
     if rev and data.get("revision") != rev:
-        raise SourceError(f"{path} holds revision {data.get('revision')!r}, not {rev!r}")
-    for key, d in data["commands"].items():
-        if not isinstance(d, dict) or "request" not in d or "response" not in d:
-            raise SourceError(f"{path}: command {key!r} lacks its request or response")
+        raise SourceError(f"{path} holds revision {str(data.get('revision'))[:40]!r}, not {rev!r}")
     return data
 
 
@@ -58,6 +80,9 @@ def _git(*args):
 
 
 def _from_git(ref, rev):
+    if ref.startswith("-") or "\0" in ref:  # never an option to git
+        raise SourceError(f"{ref[:60]!r} is no revision ({', '.join(NAMES)}), no grammar file and "
+                          f"no git ref")
     ok = _git("rev-parse", "--verify", "--quiet", f"{ref}^{{commit}}")
     if ok.returncode != 0:
         raise SourceError(f"{ref!r} is no revision ({', '.join(NAMES)}), no grammar file and no git "
@@ -77,4 +102,4 @@ def _from_git(ref, rev):
     if r.returncode != 0:
         last = (r.stderr.strip().splitlines() or ["?"])[-1]
         raise SourceError(f"git ref {ref}: its grammar did not load: {last}")
-    return json.loads(r.stdout)
+    return parse_snapshot(r.stdout, f"git ref {ref}")

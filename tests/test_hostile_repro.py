@@ -151,3 +151,63 @@ def test_import_hexlog_with_a_huge_time_stamp_leaves_no_file(tmp_path, stamp):
         assert_handled(r)
         assert r.rc == 2 and len(error_lines(r)) == 1
         assert "line 2: time stamp" in r.err and not out.exists()
+
+
+# --- 6. spec diff with a malicious grammar file or approval file ----------------------------------
+
+def _grammar_file(tmp_path, mutate=None, text=None):
+    import json
+    from tetra_conformance.spec.snapshot import snapshot
+    path = tmp_path / "evil.json"
+    if text is None:
+        snap = snapshot("manual")
+        mutate(snap["commands"])
+        text = json.dumps(snap)
+    path.write_text(text)
+    return path
+
+
+def _set(key, *where_value):
+    def mutate(commands):
+        *where, value = where_value
+        node = commands[key]
+        for k in where[:-1]:
+            node = node[k]
+        node[where[-1]] = value
+    return mutate
+
+
+@pytest.mark.parametrize("mutate,text,place", [
+    (None, "[" * 100_000 + "]" * 100_000, "nested too deep"),
+    (None, '{"format": 1, "commands": {"tcp.X": {"mod": ' + "7" * 5000 + "}}}", "5000 digits"),
+    (_set("tcp.SPEED", "request", 5), None, 'commands[\'tcp.SPEED\'].request: expected an object, got 5'),
+    (_set("tcp.SPEED", "request", "fields", "abc"), None,
+     "commands['tcp.SPEED'].request.fields: expected a list, got 'abc'"),
+    (lambda c: c["tcp.SPEED"]["request"]["fields"][0].__setitem__("range", ["a", {}]), None,
+     "commands['tcp.SPEED'].request.fields[0].range[0]: expected a number, got 'a'"),
+    (lambda c: c["tcp.SPEED"]["request"]["fields"][0].__setitem__("range", [0, {}]), None,
+     "commands['tcp.SPEED'].request.fields[0].range[1]: expected a number, got an object of 0"),
+])
+def test_spec_diff_of_a_malicious_grammar_file_names_the_place(tmp_path, mutate, text, place):
+    path = _grammar_file(tmp_path, mutate, text)
+    for args in ((path, "manual"), ("manual", path)):
+        r = run_cli(["spec", "diff", *args])
+        assert_handled(r)
+        assert r.rc == 2 and len(error_lines(r)) == 1, r.err
+        assert place in r.err and str(path) in r.err, r.err
+
+
+@pytest.mark.parametrize("toml,place", [
+    ('[[approve]]\nchange = ["a"]\nwhy = "x"\n', "approve[0] (approval 1).change: names no change"),
+    ('[[approve]]\nchange = "a"\nwhy = 5\n', "approve[0] (approval 1).why: expected a string"),
+    ('approve = 5\n', "approve: expected [[approve]] tables"),
+    ('approve = [1]\n', "approve[0] (approval 1): expected a table"),
+    ("x = " + "9" * 5000 + "\n", "not valid TOML"),
+    ("x = " + "[" * 100_000 + "\n", "not valid TOML"),
+])
+def test_spec_diff_of_a_malicious_approval_file_names_the_place(tmp_path, toml, place):
+    approve = tmp_path / "ok.toml"
+    approve.write_text(toml)
+    r = run_cli(["spec", "diff", "manual", "2024-01-25", "--approve", approve])
+    assert_handled(r)
+    assert r.rc == 2 and len(error_lines(r)) == 1 and place in r.err, r.err

@@ -89,6 +89,24 @@ def export(fmt, output, revision):
         click.echo(text, nl=False)
 
 
+def _diff_text(changes, stale, breaks, la, lb):
+    """One line per change, grouped by class: built as one string (a rich table cost 0.8 ms a
+    change, minutes for a big grammar file); click drops the colours when not on a terminal."""
+    from tetra_conformance.spec.diff import BREAKING, CLASSES
+
+    colour = {BREAKING: "red", "compatible-for-clients": "green", "compatible-for-devices": "green"}
+    order = {k: i for i, k in enumerate(CLASSES)}
+    width = max((len(c.id) for c in changes), default=0)
+    lines = [f"{la} -> {lb}: {len(changes)} change(s)"]
+    for c in sorted(changes, key=lambda c: (order[c.klass], c.id)):
+        label = click.style(f"{c.klass:22}", fg=colour.get(c.klass), dim=c.klass not in colour)
+        lines.append(f"  {label} {c.id:{width}}  {c.detail}"
+                     + (f" (approved: {c.approved})" if c.approved else ""))
+    lines += [f"{click.style('stale approval', fg='yellow')}: {s} matches no change" for s in stale]
+    lines.append(f"{len(breaks)} unapproved breaking change(s)")
+    return "\n".join(lines)
+
+
 @spec.command("diff")
 @click.argument("a")
 @click.argument("b")
@@ -105,7 +123,7 @@ def diff_cmd(a, b, as_json, junit_path, fmt, approve_path, docs, revision):
 
     A and B: a revision (manual, 2024-01-25), a grammar file (`spec export --format json`), or a
     git ref of this project, optionally REF@REVISION."""
-    from tetra_conformance.spec.diff import (ApprovalError, BREAKING, CLASSES, apply_approvals, diff,
+    from tetra_conformance.spec.diff import (ApprovalError, BREAKING, apply_approvals, diff,
                            load_approvals, unapproved_breaks)
     from tetra_conformance.spec.sources import SourceError, load_side
     from .common import CliError
@@ -131,22 +149,7 @@ def diff_cmd(a, b, as_json, junit_path, fmt, approve_path, docs, revision):
         for s in stale:
             click.echo(f"::warning title=stale approval::{s} matches no change between {la} and {lb}")
     else:
-        out = Console()
-        out.print(f"{la} -> {lb}: {len(changes)} change(s)", highlight=False)
-        order = {k: i for i, k in enumerate(CLASSES)}
-        if changes:
-            table = Table()
-            for col in ("class", "change", "detail"):
-                table.add_column(col, overflow="fold")
-            colour = {BREAKING: "red", "compatible-for-clients": "green",
-                      "compatible-for-devices": "green", "no-wire-change": "dim"}
-            for c in sorted(changes, key=lambda c: (order[c.klass], c.id)):
-                label = f"[{colour[c.klass]}]{c.klass}[/]" + (" (approved)" if c.approved else "")
-                table.add_row(label, c.id, c.detail + (f"\n[dim]approved: {c.approved}[/]" if c.approved else ""))
-            out.print(table)
-        for s in stale:
-            out.print(f"[yellow]stale approval[/]: {s} matches no change", highlight=False)
-        out.print(f"{len(breaks)} unapproved breaking change(s)", highlight=False)
+        click.echo(_diff_text(changes, stale, breaks, la, lb))
     if junit_path:
         import xml.etree.ElementTree as ET
         suite = ET.Element("testsuite", name=f"spec diff {la} -> {lb}", tests=str(len(changes)),
