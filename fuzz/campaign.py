@@ -263,10 +263,9 @@ def write_finding(directory: Path, f: Finding, meta: dict) -> Path:
 
 
 def read_finding(path):
+    from .finding_file import load_finding
     try:
-        data = json.loads(Path(path).read_text())
+        data = load_finding(path)  # checked first: pauses, sizes, types (FindingFileError)
         return data, FuzzInput.from_json(data["input"])
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such file") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: not a finding file ({type(exc).__name__}: {exc})") from None

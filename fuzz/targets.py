@@ -162,9 +162,23 @@ class SerialTarget(_RealTarget):
             out += self.port.read(self.port.in_waiting)
         return out
 
+    def exchange(self, chunks, listen_s, frames_done=None):
+        try:
+            return super().exchange(chunks, listen_s, frames_done)
+        except TargetError:
+            raise
+        except (serial.SerialException, OSError) as exc:  # a peer that hung up, a pulled cable
+            raise TargetError(f"the link failed: {exc}") from None
+
     def recover(self):
-        self.port.close()
-        self.port.open()
+        # a new port object, not close() and open(): pyserial's ports are io.RawIOBase, which
+        # stays closed for flush() after a close (loop:// then fails "I/O operation on closed file")
+        try:
+            self.port.close()
+            self.port = serial.serial_for_url(self.url, baudrate=115200, timeout=0.01)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise TargetError(f"cannot reopen {self.url}: {exc}") from None
+        self._reader = PortReader(self.port)
 
     def close(self):
         self.port.close()

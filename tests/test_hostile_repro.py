@@ -211,3 +211,98 @@ def test_spec_diff_of_a_malicious_approval_file_names_the_place(tmp_path, toml, 
     r = run_cli(["spec", "diff", "manual", "2024-01-25", "--approve", approve])
     assert_handled(r)
     assert r.rc == 2 and len(error_lines(r)) == 1 and place in r.err, r.err
+
+
+# --- 7. fuzz against a peer that accepts and closes, or loop:// -----------------------------------
+
+@pytest.fixture
+def hang_up_peer():
+    """A TCP server that accepts every connection and closes it at once."""
+    import socket
+    import threading
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(16)
+    stop = threading.Event()
+
+    def serve():
+        srv.settimeout(0.05)
+        while not stop.is_set():
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                continue
+            c.close()
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    yield srv.getsockname()
+    stop.set()
+    t.join(2)
+    srv.close()
+
+
+def test_fuzz_serial_url_to_a_peer_that_hangs_up_exits_2_in_one_line(hang_up_peer, tmp_path):
+    host, port = hang_up_peer
+    r = run_cli(["fuzz", "power", "--target", f"socket://{host}:{port}", "--cases", "5",
+                 "--findings", tmp_path / "f"])
+    assert_handled(r)
+    assert r.rc == 2 and len(error_lines(r)) == 1 and "the link failed" in r.err, r.err
+
+
+def test_fuzz_tcp_to_a_peer_that_hangs_up_ends_by_itself(hang_up_peer, tmp_path):
+    host, port = hang_up_peer
+    r = run_cli(["fuzz", "tcp", "--target", f"{host}:{port}", "--cases", "2", "--max-findings", "1",
+                 "--findings", tmp_path / "f"], seconds=30)
+    assert_handled(r)
+    assert r.rc in (1, 2)
+
+
+def test_fuzz_on_loop_url_reports_the_echo_and_replays_it(tmp_path):
+    r = run_cli(["fuzz", "power", "--target", "loop://", "--cases", "3", "--max-findings", "1",
+                 "--findings", tmp_path / "f"], seconds=30)
+    assert_handled(r)
+    assert r.rc == 1 and "malformed-answer" in r.out  # the port echoes what is sent
+    finding = next((tmp_path / "f").iterdir())
+    r = run_cli(["fuzz", "power", "--target", "loop://", "--replay", finding])
+    assert_handled(r)
+    assert r.rc == 1 and r.out.startswith("reproduced")
+
+
+# --- 9. fuzz --replay of a finding with a pause of 1e9 s or NaN -----------------------------------
+
+def _finding(tmp_path, pause, name="f.json"):
+    import json
+    path = tmp_path / name
+    path.write_text(json.dumps({
+        "rule": "no-answer", "board": "drive", "faults": [], "revision": "manual",
+        "input": {"kind": "valid", "base": "CG", "notes": [],
+                  "chunks": [{"hex": "02 43", "pause_s": pause}, {"hex": "47 03 07", "pause_s": 0}]}}))
+    return path
+
+
+@pytest.mark.parametrize("pause", [1e9, float("nan"), -1, "1", float("inf")])
+def test_fuzz_replay_of_a_finding_with_an_absurd_pause_exits_2(tmp_path, pause):
+    path = _finding(tmp_path, pause)
+    for target in ("model", "reference"):
+        r = run_cli(["fuzz", "drive", "--target", target, "--replay", path])
+        assert_handled(r)
+        assert r.rc == 2 and error_lines(r) == [
+            f"error: {path}: not a finding file: input.chunks[0].pause_s: expected seconds from 0 "
+            f"to 60, got {pause!r}"], r.err
+
+
+def test_fuzz_replay_of_a_sane_finding_still_runs(tmp_path):
+    r = run_cli(["fuzz", "drive", "--target", "model", "--replay", _finding(tmp_path, 0.001)])
+    assert_handled(r)
+    assert r.rc == 0 and r.out.startswith("not reproduced")  # a good board answers CG
+
+
+def test_fuzz_replay_of_a_finding_naming_another_boards_command_exits_2(tmp_path):
+    import json
+    path = _finding(tmp_path, 0.0)
+    data = json.loads(path.read_text())
+    data["board"] = "power"
+    path.write_text(json.dumps(data))
+    r = run_cli(["fuzz", "power", "--target", "model", "--replay", path])
+    assert_handled(r)
+    assert r.rc == 2 and "unknown command 'CG'" in r.err

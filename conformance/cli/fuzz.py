@@ -97,7 +97,11 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
     console = Console(stderr=True)
     out = Console()
     if recorded is not None:
-        return _replay(recorded, inp, opener, oracle, ends, board, out)
+        from tetra_conformance.spec import GrammarError
+        try:
+            return _replay(recorded, inp, opener, oracle, ends, board, out)
+        except GrammarError as exc:  # the file names a command this board does not have
+            raise CliError(f"{replay_path}: {exc}") from None
 
     with Progress(TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
                   transient=True) as bar:
@@ -157,6 +161,8 @@ def _replay(recorded, inp, opener, oracle, ends, board, out):
         else:
             problems, *_ = Campaign(board=board, opener=opener, oracle=oracle,
                                     generator=None).execute(target, inp, thorough=True)
+    except TargetError as exc:
+        raise CliError(f"target: {exc}") from None
     finally:
         opener.close(target)
     same = [p for p in problems if p.rule == rule]
