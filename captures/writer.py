@@ -69,6 +69,8 @@ class CaptureWriter:
             t_ns = self._clock_ns() if t_ns is None else t_ns
             cid = self.channel(link, direction)
             group = self._groups.setdefault(cid, [])
+            if group and t_ns < group[-1][0]:
+                t_ns = group[-1][0]  # a wall clock stepped back: pieces stay in order
             if group and (t_ns - group[0][0] > layout.WINDOW_S * 1e9
                           or len(group) >= layout.MAX_PIECES
                           or self._group_bytes[cid] + len(data) > layout.MAX_MESSAGE_BYTES):

@@ -119,6 +119,8 @@ def load_profile(path: str | Path | None) -> Profile:
             over = tomllib.load(fh)
     except FileNotFoundError:
         raise ProfileError(f"{path}: no such profile file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProfileError(f"{path}: not valid TOML: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # TOMLDecodeError, bad UTF-8, 5000-digit numbers
+        raise ProfileError(f"{path}: not valid TOML: {str(exc)[:200] or 'nested too deep'}") from None
+    from .profile_types import check_types
+    check_types(default_profile().data, over, str(path))  # each value of the type it replaces
     return Profile(_merge(default_profile().data, over), str(path))

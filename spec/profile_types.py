@@ -1,0 +1,84 @@
+"""A profile file's values must have the type of the default profile's value they replace (a
+timeout a number, a flag true or false, a table a table), numbers finite and of a sane size, a
+revision one the grammar knows: checked when the file is loaded, so a wrong value is one error
+naming the file and the key, not a crash where the value is first used.
+
+Keys the default profile lacks are allowed when plain (a newer profile may carry more); a new
+row of a table whose rows are tables (a parameter) must have the shape of the other rows.
+"""
+from __future__ import annotations
+
+import math
+
+from .revisions import NAMES
+
+MAX_NUMBER = 10**12
+MAX_DEPTH = 6
+
+
+def check_types(default: dict, over: dict, source: str, where: str = "") -> None:
+    from .profile import ProfileError
+
+    def fail(path, msg):
+        raise ProfileError(f"{source}: {path}: {msg}")
+
+    def walk(base, value, path, depth):
+        if depth > MAX_DEPTH:
+            fail(path, "nested too deep")
+        if isinstance(value, bool) or value is None:
+            kind = "bool"
+        elif isinstance(value, (int, float)):
+            if isinstance(value, float) and not math.isfinite(value) or abs(value) > MAX_NUMBER:
+                fail(path, f"{_short(value)} is not a number of sane size (finite, at most "
+                           f"{MAX_NUMBER:.0e})")
+            kind = "number"
+        elif isinstance(value, str):
+            kind = "str"
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                walk(base[0] if isinstance(base, list) and base else None, item, f"{path}[{i}]",
+                     depth + 1)
+            kind = "list"
+        elif isinstance(value, dict):
+            for k, item in value.items():
+                if isinstance(base, dict):
+                    sub = base.get(k)
+                    if sub is None and base and all(isinstance(v, dict) for v in base.values()):
+                        sub = next(iter(base.values()))  # a new row of a table of rows
+                else:
+                    sub = None
+                walk(sub, item, f"{path}.{k}" if path else str(k), depth + 1)
+            kind = "table"
+        else:  # tomllib also gives dates and times
+            kind = type(value).__name__
+        if base is not None:
+            want = _kind(base)
+            if want != kind:
+                fail(path, f"expected {_NAMES.get(want, want)}, got {_short(value)}")
+        if path.rsplit(".", 1)[-1] == "revision" and kind == "str" and value not in NAMES:
+            fail(path, f"unknown revision {_short(value)}; known: {', '.join(NAMES)}")
+
+    walk(default, over, where, 0)
+
+
+_NAMES = {"bool": "true or false", "number": "a number", "str": "a string", "list": "a list",
+          "table": "a table"}
+
+
+def _kind(v):
+    if isinstance(v, bool):
+        return "bool"
+    if isinstance(v, (int, float)):
+        return "number"
+    if isinstance(v, str):
+        return "str"
+    if isinstance(v, list):
+        return "list"
+    if isinstance(v, dict):
+        return "table"
+    return type(v).__name__
+
+
+def _short(v):
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."

@@ -1,0 +1,339 @@
+"""The hostile-input layer: Hypothesis mutates what every CLI entry point reads (a file or an
+argument) and each input is held to the user's promise (tests/hostile.py): exit 0, 1 or 2, one
+line per error, no traceback, bounded time and memory.
+
+CI runs a bounded number of examples per entry point; HOSTILE_EXAMPLES=N runs N each (the long
+run in the README), and HOSTILE_REPORT=FILE writes the totals (inputs, the longest one).
+Mutations are of real inputs (the seed vectors, the sample captures, an exported grammar, a
+finding file, the default profile): byte flips and splices, and structural ones that keep the
+file parseable but put hostile values (huge numbers, deep nesting, wrong types, control
+characters, NaN) where the reader expects something else.
+"""
+from __future__ import annotations
+
+import atexit
+import json
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hostile import assert_handled, run_cli
+
+REPO = Path(__file__).resolve().parent.parent
+SAMPLES = sorted((REPO / "captures" / "samples").glob("*.mcap"))
+VECTORS = json.loads((REPO / "spec" / "vectors" / "seed-examples.json").read_text())
+PROFILE = (REPO / "spec" / "profiles" / "default.toml").read_text()
+
+EXAMPLES = int(os.environ.get("HOSTILE_EXAMPLES", "25"))
+HOSTILE = settings(max_examples=EXAMPLES, deadline=None, database=None if EXAMPLES > 1000 else
+                   settings.default.database,
+                   suppress_health_check=list(HealthCheck))
+
+# --- what every input cost (for the long run's figure) --------------------------------------------
+
+TOTALS = {"inputs": 0, "longest_s": 0.0, "longest": None, "peak_mb": 0.0, "by_entry": {}}
+
+
+def _report():
+    path = os.environ.get("HOSTILE_REPORT")
+    if path and TOTALS["inputs"]:
+        Path(f"{path}.{os.getpid()}").write_text(json.dumps(TOTALS, indent=1))
+
+
+atexit.register(_report)
+
+
+def check(entry, argv, seconds=10.0):
+    r = run_cli(argv, seconds)
+    TOTALS["inputs"] += 1
+    TOTALS["by_entry"][entry] = TOTALS["by_entry"].get(entry, 0) + 1
+    if r.seconds > TOTALS["longest_s"]:
+        TOTALS["longest_s"], TOTALS["longest"] = round(r.seconds, 4), f"{entry}: {r.argv[:6]}"[:300]
+    if r.peak_mb is not None:
+        TOTALS["peak_mb"] = max(TOTALS["peak_mb"], round(r.peak_mb, 1))
+    assert_handled(r)
+    return r
+
+
+# --- mutations ------------------------------------------------------------------------------------
+
+INTERESTING = [b"\x00", b"\xff", b"\x7f", b"\x80", b"\x02", b"\x03", b"\n", b"\r", b",", b",XX",
+               b"9" * 5000, b"-", b"[" * 2000, b"{", b'"', b"\\u0000", b"NaN", b"1e999", b"\xc3\x28"]
+
+
+@st.composite
+def mutated(draw, seed: bytes, max_ops=6):
+    data = bytearray(seed)
+    for _ in range(draw(st.integers(0, max_ops))):
+        op = draw(st.sampled_from(["flip", "set", "insert", "delete", "dup", "truncate", "splice"]))
+        n = len(data)
+        at = draw(st.integers(0, max(n - 1, 0)))
+        if op == "flip" and n:
+            data[at] ^= 1 << draw(st.integers(0, 7))
+        elif op == "set" and n:
+            data[at] = draw(st.integers(0, 255))
+        elif op == "insert":
+            data[at:at] = draw(st.sampled_from(INTERESTING) | st.binary(max_size=16))
+        elif op == "delete" and n:
+            del data[at:at + draw(st.integers(1, 64))]
+        elif op == "dup" and n:
+            data[at:at] = data[at:at + draw(st.integers(1, 256))]
+        elif op == "truncate":
+            del data[at:]
+        elif op == "splice" and n:
+            other = draw(st.integers(0, max(n - 1, 0)))
+            data[at:at + 8] = data[other:other + 8]
+    return bytes(data)
+
+
+HUGE_INT, DEEP = "__HUGE_INT__", "__DEEP__"
+hostile_scalar = st.one_of(
+    st.none(), st.booleans(), st.integers(), st.integers(-2**70, 2**70), st.floats(),
+    st.text(max_size=30), st.sampled_from(["", "\n", "a\x00b", "x" * 20_000, HUGE_INT, DEEP]))
+hostile_value = st.recursive(hostile_scalar, lambda c: st.lists(c, max_size=4) |
+                             st.dictionaries(st.text(max_size=8), c, max_size=4), max_leaves=8)
+
+
+@st.composite
+def json_mutated(draw, seed):
+    """A copy of `seed` with a few nodes replaced by hostile values, as JSON text."""
+    data = json.loads(json.dumps(seed))
+    for _ in range(draw(st.integers(1, 4))):
+        node, key = _pick(draw, data)
+        if node is None:
+            data = draw(hostile_value)
+            break
+        choice = draw(st.sampled_from(["replace", "delete", "add"]))
+        if choice == "delete" and isinstance(node, dict):
+            node.pop(key, None)
+        elif choice == "add" and isinstance(node, dict):
+            node[draw(st.text(max_size=8))] = draw(hostile_value)
+        else:
+            node[key] = draw(hostile_value)
+    text = json.dumps(data, allow_nan=True)
+    return text.replace(f'"{HUGE_INT}"', "9" * 5000).replace(f'"{DEEP}"', "[" * 50_000 + "]" * 50_000)
+
+
+def _pick(draw, data):
+    """A random (container, key) on a path down from the root; (None, None) for the root."""
+    node, key, parent = data, None, None
+    for _ in range(draw(st.integers(0, 8))):
+        if isinstance(node, dict) and node:
+            k = draw(st.sampled_from(sorted(node, key=str)))
+        elif isinstance(node, list) and node:
+            k = draw(st.integers(0, len(node) - 1))
+        else:
+            break
+        parent, key, node = node, k, node[k]
+    return parent, key
+
+
+def _write(tmp_path, name, data):
+    path = tmp_path / name
+    path.write_bytes(data if isinstance(data, bytes) else data.encode("utf-8", "surrogateescape"))
+    return path
+
+
+# --- decode ---------------------------------------------------------------------------------------
+
+SERIAL_HEX = [bytes.fromhex(v["hex"]) for v in VECTORS["serial"]]
+TCP_TEXT = [v["text"].encode() for v in VECTORS["tcp"]]
+BOARD = st.sampled_from([[], ["--board", "power"], ["--board", "drive"]])
+
+
+@HOSTILE
+@given(st.sampled_from(SERIAL_HEX).flatmap(mutated), BOARD, st.booleans(),
+       st.sampled_from([[], ["--answer-to", "PN"], ["--answer-to", "AC1"], ["--answer-to", "ZZ"]]))
+def test_decode_hex(raw, board, as_json, answer_to):
+    check("decode", ["decode", *board, *answer_to, *(["--json"] if as_json else []),
+                     raw.hex(" ") or "00"])
+
+
+@HOSTILE
+@given(st.lists(st.text(max_size=12), max_size=6))
+def test_decode_hex_tokens_of_any_text(tokens):
+    check("decode", ["decode", "--", *tokens])
+
+
+@HOSTILE
+@given(st.sampled_from(TCP_TEXT).flatmap(mutated), st.booleans())
+def test_decode_tcp_argument(raw, as_json):
+    arg = raw.decode("utf-8", "surrogateescape").replace("\x00", "")  # argv cannot hold NUL
+    check("decode", ["decode", "--board", "tcp", *(["--json"] if as_json else []), "--", arg or "DS"])
+
+
+@HOSTILE
+@given(st.lists(st.sampled_from(SERIAL_HEX), min_size=1, max_size=8).map(b"".join).flatmap(mutated),
+       BOARD, st.sampled_from([[], ["--summary"], ["--json"], ["--summary", "--json"]]))
+def test_decode_stream(tmp_path_factory, data, board, flags):
+    path = _write(tmp_path_factory.mktemp("s"), "s.bin", data)
+    check("decode --stream", ["decode", "--stream", path, *board, *flags])
+
+
+@HOSTILE
+@given(st.lists(st.sampled_from(TCP_TEXT), min_size=1, max_size=8).map(b"\r\n".join).flatmap(mutated))
+def test_decode_tcp_stream(tmp_path_factory, data):
+    path = _write(tmp_path_factory.mktemp("s"), "s.txt", data)
+    check("decode --stream", ["decode", "--board", "tcp", "--stream", path])
+
+
+# --- replay ---------------------------------------------------------------------------------------
+
+@HOSTILE
+@given(st.sampled_from([p.read_bytes() for p in SAMPLES]).flatmap(lambda b: mutated(b, 4)))
+def test_replay_mutated_capture(tmp_path_factory, data):
+    path = _write(tmp_path_factory.mktemp("c"), "c.mcap", data)
+    check("replay", ["replay", path])
+
+
+pieces = st.lists(st.tuples(st.sampled_from(["drive", "power", "tcp/0", ""]),
+                            st.sampled_from(["host_to_board", "board_to_host", "client_to_module",
+                                             "module_to_client", "sideways"]),
+                            st.one_of(st.sampled_from(SERIAL_HEX + TCP_TEXT).flatmap(mutated),
+                                      st.binary(max_size=40)),
+                            st.integers(0, 2**63 - 1)), max_size=30)
+
+
+@HOSTILE
+@given(pieces, st.sampled_from(["drive", "power", "tcp", "nonsense"]))
+def test_replay_capture_of_hostile_traffic(tmp_path_factory, items, board):
+    """Well-formed files (CRCs right) whose traffic is anything: the reader's checks pass, so
+    the replay's own reassembly and judging are what is attacked."""
+    from tetra_conformance.captures.writer import CaptureWriter
+    path = tmp_path_factory.mktemp("c") / "c.mcap"
+    with CaptureWriter(path, board=board) as w:
+        for link, direction, data, t in items:
+            w.add(link, direction, data, t)
+    check("replay", ["replay", path])
+
+
+# --- import hexlog --------------------------------------------------------------------------------
+
+hexlog_line = st.tuples(
+    st.sampled_from(["", "12:00:01.250 ", "3.250 ", "99999999999999999999 ", "0:0:0 ", "1e9 ", "-1 "]),
+    st.sampled_from(["<<— ", "—>> ", "<<- ", "->> ", ">> ", "<< ", "?? "]),
+    st.sampled_from([v["hex"] for v in VECTORS["serial"]] + ["[02] 43 47 [03] 07", "zz", ""]),
+).map("".join)
+
+
+@HOSTILE
+@given(st.lists(hexlog_line, min_size=1, max_size=12).map("\n".join)
+       .map(lambda s: s.encode()).flatmap(lambda b: mutated(b, 3)))
+def test_import_hexlog(tmp_path_factory, data):
+    d = tmp_path_factory.mktemp("h")
+    log = _write(d, "tool.log", data)
+    out = d / "out.mcap"
+    r = check("import hexlog", ["import", "hexlog", log, "-o", out, "--board", "drive"])
+    assert out.exists() == (r.rc == 0), "a failed import left a file, or a good one none"
+
+
+# --- spec diff: grammar files and approval files --------------------------------------------------
+
+def _snapshot():
+    from tetra_conformance.spec.snapshot import snapshot
+    return snapshot("manual")
+
+
+SNAPSHOT = _snapshot()
+SNAPSHOT_TEXT = json.dumps(SNAPSHOT).encode()
+
+
+@HOSTILE
+@given(st.one_of(json_mutated(SNAPSHOT).map(str.encode), mutated(SNAPSHOT_TEXT, 3)),
+       st.booleans(), st.sampled_from([[], ["--json"], ["--format", "github"]]))
+def test_spec_diff_grammar_file(tmp_path_factory, data, first, flags):
+    path = _write(tmp_path_factory.mktemp("g"), "g.json", data)
+    sides = [path, "2024-01-25"] if first else ["manual", path]
+    check("spec diff", ["spec", "diff", *sides, *flags])
+
+
+approval_entry = st.dictionaries(st.sampled_from(["change", "why", "other"]),
+                                 st.one_of(st.text(max_size=20), st.integers(), st.lists(st.text(max_size=3)),
+                                           st.sampled_from(["tcp.LDL:added", "drive.CG:removed"])),
+                                 max_size=3)
+
+
+def _toml(entries):
+    out = []
+    for e in entries:
+        out.append("[[approve]]")
+        for k, v in e.items():
+            out.append(f"{k} = {json.dumps(v)}")  # JSON strings, ints and arrays are TOML too
+    return "\n".join(out) + "\n"
+
+
+@HOSTILE
+@given(st.lists(approval_entry, max_size=4).map(_toml).map(str.encode).flatmap(lambda b: mutated(b, 3)))
+def test_spec_diff_approval_file(tmp_path_factory, data):
+    path = _write(tmp_path_factory.mktemp("a"), "ok.toml", data)
+    check("spec diff --approve", ["spec", "diff", "manual", "2024-01-25", "--approve", path])
+
+
+# --- fuzz --replay: finding files -----------------------------------------------------------------
+
+FINDING = {
+    "finding": "no-answer: x", "rule": "no-answer", "board": "drive", "target": "model", "faults": [],
+    "profile": "default", "revision": "manual", "seed": 0, "case": 3,
+    "input_hex": "02 43 47 03 07", "written_hex": "02 43 47 03 07",
+    "input": {"kind": "byte-by-byte", "base": "CG", "notes": [],
+              "chunks": [{"hex": "02 43", "pause_s": 0.01}, {"hex": "47 03 07", "pause_s": 0.0}]},
+    "length": 5, "original_length": 5, "confirmed": True, "expected": [], "got": [],
+}
+
+
+@HOSTILE
+@given(st.one_of(json_mutated(FINDING).map(str.encode), mutated(json.dumps(FINDING).encode(), 3)))
+def test_fuzz_replay_finding_file(tmp_path_factory, data):
+    path = _write(tmp_path_factory.mktemp("f"), "f.json", data)
+    check("fuzz --replay", ["fuzz", "drive", "--target", "model", "--replay", path])
+
+
+# --- profile files --------------------------------------------------------------------------------
+
+def _profile_values():
+    import tomllib
+    return tomllib.loads(PROFILE)
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return repr(v) if v == v and abs(v) != float("inf") else "nan"
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{json.dumps(str(k))} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    return json.dumps(str(v))
+
+
+PROFILE_KEYS = [(s, k) for s, t in _profile_values().items() if isinstance(t, dict)
+                for k, v in t.items() if not isinstance(v, dict)]
+def _profile_toml(pairs):
+    sections = {}
+    for (s, k), v in pairs:
+        sections.setdefault(s, {})[k] = 10**30 if v in (HUGE_INT, DEEP) else v
+    return "\n".join(f"[{s}]\n" + "\n".join(f"{k} = {_toml_value(v)}" for k, v in kv.items())
+                     for s, kv in sections.items())
+
+
+profile_override = st.lists(st.tuples(st.sampled_from(PROFILE_KEYS), hostile_scalar), min_size=1,
+                            max_size=3).map(_profile_toml)
+
+
+@HOSTILE
+@given(st.one_of(profile_override.map(str.encode), mutated(PROFILE.encode(), 3)),
+       st.sampled_from([["decode", "--board", "drive", "02 43 47 03 07"],
+                        ["decode", "--board", "tcp", "DS,2,1,STATUS,XX"],
+                        ["replay", str(REPO / "captures" / "samples" / "drive-every-command.mcap")],
+                        ["fuzz", "drive", "--target", "model", "--cases", "5"]]))
+def test_profile_file(tmp_path_factory, data, command):
+    d = tmp_path_factory.mktemp("p")
+    path = _write(d, "p.toml", data)
+    argv = [*command, "--profile", path]
+    if command[0] == "fuzz":
+        argv += ["--findings", d / "f"]
+    check("--profile", argv)
