@@ -20,6 +20,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from . import settings as _settings
+from .profile_types import check_types
 
 PROFILES_DIR = Path(__file__).with_name("profiles")
 DEFAULT_PROFILE = PROFILES_DIR / "default.toml"
@@ -180,8 +181,8 @@ def _read(path: Path) -> dict:
         raise ProfileError(f"{path}: no such profile file") from None
     except IsADirectoryError:
         raise ProfileError(f"{path}: is a folder, not a profile file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProfileError(f"{path}: not valid TOML: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # TOMLDecodeError, bad UTF-8, 5000-digit numbers
+        raise ProfileError(f"{path}: not valid TOML: {str(exc)[:200] or 'nested too deep'}") from None
     except OSError as exc:
         raise ProfileError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
@@ -247,6 +248,7 @@ def load_profile(ref: str | Path | None) -> Profile:
     over = _read(path)
     base = _base_of(over, path, ())
     over.pop("base", None)
+    check_types(base.data, over, str(path))  # each value of the type it replaces
     origins = dict(base.origins)
     origins.update({k: str(path) for k in _set_keys(over)})
     return Profile(_merge(base.data, over), str(path), name=over.get("name") or path.stem,

@@ -12,6 +12,7 @@ import signal
 import sys
 import time
 
+from tetra_conformance.spec.tcp_module import NAK
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
 from .tcp_robot import TcpRobot
@@ -59,8 +60,15 @@ class TcpServer:
                         if isinstance(m, TcpOverflow):
                             self._log(f"{peer}: request longer than {self.max_request_len} bytes, dropped")
                             return
-                        messages.append(m.raw)
+                        # a request that ends past the limit is refused unread (NAK), as one
+                        # that never ends is dropped above
+                        messages.append(m.raw if m.end - m.offset <= self.max_request_len else None)
                 for msg in messages:
+                    if msg is None:
+                        self._log(f"{peer}: request longer than {self.max_request_len} bytes, refused")
+                        if "no-nak" not in self.faults:
+                            await self._write(writer, NAK, peer)
+                        continue
                     msg = msg.strip(b" \r\n\t")
                     if "long-field-crash" in self.faults and any(len(f) > 32 for f in msg.split(b",")):
                         return
