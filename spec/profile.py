@@ -131,6 +131,10 @@ class Profile:
     def max_frame_len(self, board: str) -> int:
         return self.get(board, "max_frame_len", 64)
 
+    def tcp_silent(self) -> frozenset:
+        """TCP commands this module does not answer (`[tcp] silent`): its declared deviations."""
+        return frozenset(self.get("tcp", "silent", ()))
+
     def _validate(self):
         for s in _settings.SETTINGS:
             value = _settings.lookup(self.data, s.key, s.default)
@@ -139,6 +143,14 @@ class Profile:
                 where = ".".join(s.path[:-1])
                 raise ProfileError(f"{self.origins.get(s.key, self.source)}: [{where}] "
                                    f"{s.path[-1]} = {value!r}: {problem}")
+        tcp = self.board("tcp")
+        if tcp.get("unknown_command", "NAK") not in ("NAK", "silence"):
+            raise ProfileError(f"{self.source}: [tcp] unknown_command = {tcp['unknown_command']!r}: "
+                               f"expected NAK or silence")
+        silent = tcp.get("silent", [])
+        if not isinstance(silent, list) or not all(isinstance(c, str) for c in silent):
+            raise ProfileError(f"{self.source}: [tcp] silent = {silent!r}: expected a list of "
+                               f"command names, e.g. [\"NAV\"]")
         for board in ("power", "drive"):
             sec = self.board(board)
             for key in ("unframeable", "bad_lrc", "unknown_command"):
