@@ -14,6 +14,24 @@ from dataclasses import dataclass
 from tetra_conformance.spec import FramingError, StreamDecoder
 
 
+# Each rule's level and the one-line fix an integrator reads beside the frame.
+RULE_HELP = {
+    "framing": ("MUST", "frame every request as STX, command, fields, ETX, LRC (§2.1)"),
+    "grammar": ("MUST", "encode the request as the grammar declares it: LRC, field syntax, range, "
+                        "a command this profile has (`tetra-conform spec CMD`)"),
+    "one-request-at-a-time": ("MUST", "wait for the answer (or the response timeout) before the next request"),
+    "velocity-before-mode": ("MUST", "send CZ11 before BE or BV"),
+    "pw-without-pf": ("MUST", "send PF after the last PW"),
+    "client-exit": ("MUST", "the client must exit 0: a crash at start is not a pass"),
+    "no-frame": ("MUST", "the client sent nothing: check it opens the port it was given ({port})"),
+    "client-timeout": ("MUST", "the client must finish within --timeout"),
+}
+
+
+def rule_help(rule):
+    return RULE_HELP.get(rule, ("MUST", ""))
+
+
 @dataclass
 class Violation:
     time: float
@@ -21,8 +39,17 @@ class Violation:
     frame: str
     detail: str
 
+    @property
+    def level(self):
+        return rule_help(self.rule)[0]
+
+    @property
+    def fix(self):
+        return rule_help(self.rule)[1]
+
     def to_json(self):
-        return {"time": round(self.time, 6), "rule": self.rule, "frame": self.frame, "detail": self.detail}
+        return {"rule": self.rule, "level": self.level, "t": round(self.time, 6),
+                "frame": self.frame, "detail": self.detail, "fix": self.fix}
 
 
 class ClientChecker:
@@ -75,18 +102,41 @@ class ClientChecker:
     def _add(self, t, rule, raw, detail):
         self.violations.append(Violation(t - (self.t0 or t), rule, raw.hex(" "), detail))
 
-    def finish(self, report_path=None):
+    def finish(self, report_path=None, client=None):
+        """client: what became of the client program ({"exit": code, "timed_out": bool}), for
+        the report; its failures are the caller's (`client_failures`)."""
         if self.pending_pw is not None:
             t, raw = self.pending_pw
             self._add(t, "pw-without-pf", raw, "PW was never followed by PF: lost at power off (§4)")
             self.pending_pw = None
         if report_path:
             with open(report_path, "w") as fh:
-                json.dump({"board": self.board, "frames": self.frames,
-                           "violations": [v.to_json() for v in self.violations]}, fh, indent=1)
+                json.dump(self.to_json(client), fh, indent=1)
+
+    def to_json(self, client=None):
+        out = {"board": self.board, "frames": self.frames,
+               "violations": [v.to_json() for v in self.violations]}
+        if client is not None:
+            out["client"] = client
+            out["client_failures"] = [{"rule": r, "level": rule_help(r)[0], "detail": d,
+                                       "fix": rule_help(r)[1]} for r, d in client_failures(self, client)]
+        return out
 
     def failed(self):
         return bool(self.violations)
+
+
+def client_failures(checker, client) -> list[tuple[str, str]]:
+    """(rule, detail) for what the client program itself did wrong: a CI job that runs its
+    client here must not go green when the client died, hung or never spoke."""
+    out = []
+    if client.get("timed_out"):
+        out.append(("client-timeout", f"the client ran longer than {client['timeout']:g} s and was stopped"))
+    elif client.get("exit") not in (0, None):
+        out.append(("client-exit", f"the client exited {client['exit']}"))
+    if checker.frames == 0:
+        out.append(("no-frame", "the client sent no frame"))
+    return out
 
 
 class TcpClientChecker(ClientChecker):

@@ -63,3 +63,44 @@ def test_serve_strict_writes_a_report(tmp_path):
     assert p.wait(5) == 1
     data = json.loads(report.read_text())
     assert data["violations"][0]["frame"] == "02 43 47 03 08"
+
+
+def test_a_client_that_exits_3_before_sending_anything_fails(tmp_path):
+    import json
+    import xml.etree.ElementTree as ET
+    report, junit = tmp_path / "c.json", tmp_path / "c.xml"
+    r = subprocess.run([sys.executable, "-m", "tetra_conformance", "clientcheck", "drive",
+                        "--json", str(report), "--junit", str(junit), "--",
+                        sys.executable, "-c", "raise SystemExit(3)"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1, r.stdout + r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    assert last.startswith("FAIL:") and "exited 3" in last and "no frame" in last
+    rules = {f["rule"] for f in json.loads(report.read_text())["client_failures"]}
+    assert rules == {"client-exit", "no-frame"}
+    failed = [c.get("name") for c in ET.parse(junit).iter("testcase") if c.find("failure") is not None]
+    assert failed == ["client run"]
+
+
+def test_a_client_that_hangs_is_stopped_and_fails(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "tetra_conformance", "clientcheck", "drive",
+                        "--timeout", "0.5", "--", sys.executable, "-c", "import time; time.sleep(30)"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "ran longer than 0.5 s" in r.stdout.splitlines()[-1], r.stdout + r.stderr
+
+
+def test_violations_carry_level_and_fix(tmp_path):
+    import json
+    import xml.etree.ElementTree as ET
+    report, junit = tmp_path / "c.json", tmp_path / "c.xml"
+    r = subprocess.run([sys.executable, "-m", "tetra_conformance", "clientcheck", "drive",
+                        "--json", str(report), "--junit", str(junit), "--",
+                        sys.executable, CLIENT, "{port}", "no-mode"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1
+    assert "fix: send CZ11 before BE" in r.stdout
+    v = json.loads(report.read_text())["violations"][0]
+    assert (v["rule"], v["level"], v["fix"]) == ("velocity-before-mode", "MUST", "send CZ11 before BE or BV")
+    assert {"t", "frame", "detail"} <= set(v)
+    failed = [c.get("name") for c in ET.parse(junit).iter("testcase") if c.find("failure") is not None]
+    assert failed == ["velocity-before-mode"]

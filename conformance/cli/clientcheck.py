@@ -14,15 +14,22 @@ from .serve import fault_option
 
 @cli.command(context_settings={"ignore_unknown_options": True})
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
-@click.option("--report", "report_path", type=OutputPath(), help="JSON report of violations.")
-@click.option("--timeout", default=300.0, show_default=True, help="Seconds the client may run.")
+@click.option("--report", "--json", "report_path", type=OutputPath(), help="JSON report of violations.")
+@click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report (one case per rule).")
+@click.option("--timeout", default=300.0, show_default=True,
+              help="Seconds the client may run; a client still running then is stopped and fails.")
 @fault_option
 @profile_option
 @click.argument("command", nargs=-1, required=True, type=click.UNPROCESSED)
-def clientcheck(board, report_path, timeout, faults, profile_path, command):
+def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, command):
     """Start a reference BOARD, run COMMAND with {port} replaced by its pty path (or HOST:PORT),
-    and report every frame the client sent that breaks the protocol. Exit 1 on a MUST rule."""
-    from tetra_conformance.conformance.clientcheck import ClientChecker, TcpClientChecker
+    and report every frame the client sent that breaks the protocol.
+
+    Exit 0 the client exited 0, sent frames and broke no rule; 1 a rule was broken, or the
+    client exited non-zero, sent no frame or ran past --timeout; 2 bad arguments or a client
+    that cannot be started."""
+    from tetra_conformance.conformance.clientcheck import (ClientChecker, TcpClientChecker,
+                                                           client_failures)
     profile = open_profile(profile_path)
     if board == "tcp":
         from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
@@ -38,18 +45,60 @@ def clientcheck(board, report_path, timeout, faults, profile_path, command):
         stop = server.shutdown
         where = server.path
     argv = [a.replace("{port}", where) for a in command]
+    client = {"argv": argv, "exit": None, "timed_out": False, "timeout": timeout}
     try:
-        proc = subprocess.run(argv, timeout=timeout)
-    except FileNotFoundError:
+        proc = subprocess.Popen(argv)
+    except (FileNotFoundError, PermissionError) as exc:
         stop()
-        raise CliError(f"cannot run {argv[0]!r}: no such program") from None
+        raise CliError(f"cannot run {argv[0]!r}: {exc.strerror or exc}") from None
+    try:
+        client["exit"] = proc.wait(timeout)
     except subprocess.TimeoutExpired:
+        client["timed_out"] = True
+        proc.kill()
+        client["exit"] = proc.wait()
+    finally:
         stop()
-        raise CliError(f"the client ran longer than {timeout:g} s") from None
-    stop()
-    checker.finish(report_path)
+    checker.finish(report_path, client)
+    failures = client_failures(checker, client)
     for v in checker.violations:
-        click.echo(f"{v.time:9.3f}s  {v.rule:22} {v.frame}  {v.detail}")
-    click.echo(f"client exited {proc.returncode}; {checker.frames} frame(s), "
-               f"{len(checker.violations)} violation(s)")
+        click.echo(f"{v.time:9.3f}s  {v.level:4} {v.rule:22} {v.frame}  {v.detail}")
+        if v.fix:
+            click.echo(f"{'':11}  fix: {v.fix}")
+    if junit_path:
+        _write_junit(junit_path, board, checker, failures)
+    counts = f"{checker.frames} frame(s), {len(checker.violations)} violation(s)"
+    if failures:
+        click.echo(f"FAIL: {'; '.join(d for _, d in failures)}; {counts}")
+        return 1
+    click.echo(f"{'FAIL' if checker.failed() else 'ok'}: client exited {client['exit']}; {counts}")
     return 1 if checker.failed() else 0
+
+
+def _write_junit(path, board, checker, failures):
+    """One test case per rule (the client's own run is one more), failed where it was broken."""
+    import xml.etree.ElementTree as ET
+    from tetra_conformance.conformance.clientcheck import RULE_HELP
+
+    by_rule = {}
+    for v in checker.violations:
+        by_rule.setdefault(v.rule, []).append(v)
+    client = dict(failures)
+    rules = [r for r in RULE_HELP if r not in ("client-exit", "no-frame", "client-timeout")]
+    rules += [r for r in by_rule if r not in rules]
+    failed = sum(1 for r in rules if r in by_rule) + bool(client)
+    root = ET.Element("testsuites")
+    suite = ET.SubElement(root, "testsuite", name=f"tetra-conform clientcheck {board}",
+                          tests=str(len(rules) + 1), failures=str(failed))
+    case = ET.SubElement(suite, "testcase", classname=f"clientcheck.{board}", name="client run")
+    if client:
+        ET.SubElement(case, "failure", message="; ".join(client.values())).text = "\n".join(
+            f"{r}: {d}" for r, d in client.items())
+    for rule in rules:
+        case = ET.SubElement(suite, "testcase", classname=f"clientcheck.{board}", name=rule)
+        if rule in by_rule:
+            vs = by_rule[rule]
+            f = ET.SubElement(case, "failure", message=f"{len(vs)} x {rule}: {vs[0].detail}")
+            f.text = "\n".join(f"t={v.time:.3f} {v.frame}: {v.detail}" for v in vs[:50]) + \
+                (f"\nfix: {vs[0].fix}" if vs[0].fix else "")
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
