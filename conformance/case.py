@@ -9,7 +9,16 @@ PASS, FAIL, NONSTRICT, SKIPPED = "pass", "fail", "non-strict", "skipped"
 
 
 class CaseFailed(AssertionError):
-    pass
+    """`rule`: the id of what broke (`late-answer`, `wrong-flag`, ...; None for a case's own
+    check). Context.judge adds the exchange, command and step (setup/test/restore) it came from."""
+
+    def __init__(self, detail="", rule=None):
+        super().__init__(detail)
+        self.rule = rule
+        self.exchange = None
+        self.command = None
+        self.step = None
+        self.expected = None
 
 
 class CaseSkipped(Exception):
@@ -26,9 +35,9 @@ def case_id(base: str, revisions) -> str:
     return f"{base}@{revisions[0]}"
 
 
-def check(condition, detail: str):
+def check(condition, detail: str, rule: str | None = None):
     if not condition:
-        raise CaseFailed(detail)
+        raise CaseFailed(detail, rule)
 
 
 @dataclass
@@ -52,10 +61,13 @@ class Result:
     detail: str
     exchanges: list = field(default_factory=list)
     seconds: float = 0.0
+    # where a failure came from: {rule, step, command, frame (index in exchanges) or None}
+    failure: dict | None = None
 
     def to_json(self):
         c = self.case
         return {"id": c.id, "title": c.title, "section": c.section, "level": c.level,
                 "board": c.board, "command": c.command, "motion": c.motion,
                 "revisions": list(c.revisions), "verdict": self.verdict, "detail": self.detail,
+                "failure": self.failure,
                 "seconds": round(self.seconds, 4), "frames": [e.to_json() for e in self.exchanges]}

@@ -87,7 +87,8 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
                     d, _ = ctx.ask(cmd.code, vals)
                 finally:
                     if old is not None:  # a parameter write: put the value back at once
-                        ctx.ask(cmd.code, [vals[0], old])
+                        with ctx.step("restore"):
+                            ctx.ask(cmd.code, [vals[0], old])
                 return f"{cmd.code}{vals or ''} -> {d.kind} {d.fields or list(d.values)[:6]}"
             return run
 
@@ -167,7 +168,7 @@ def behavioural_cases(board: str) -> list[Case]:
     def split(ctx):
         raw = ctx.frame(R)
         ctx.link.drain()
-        ctx.link._write(raw[:2])
+        ctx.link.write_ahead(raw[:2])  # recorded with the rest: the report shows both pieces
         ctx.link.pause(min(0.005, ctx.inter_byte / 4))
         ex = ctx.send(raw[2:], R, drain=False)
         d = ctx.judge(ex, R)

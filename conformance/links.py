@@ -22,9 +22,14 @@ class Exchange:
     first_byte: float | None  # seconds after sending
     last_byte: float | None
     max_gap: float = 0.0      # longest silence between two received pieces
+    step: str = "test"        # setup | test | restore: what the case was doing
+    command: str | None = None  # the command asked (a binary answer names none itself)
+    pieces: tuple = ()        # lengths of the pieces `sent` was written in, when more than one
 
     def to_json(self):
         return {"sent": self.sent.hex(" "), "received": self.received.hex(" "),
+                "step": self.step, "command": self.command,
+                **({"pieces": list(self.pieces)} if self.pieces else {}),
                 "t": round(self.t_sent, 6),
                 "first_byte_ms": None if self.first_byte is None else round(self.first_byte * 1e3, 3),
                 "last_byte_ms": None if self.last_byte is None else round(self.last_byte * 1e3, 3),
@@ -44,6 +49,15 @@ class Link:
         # at line rate cannot save. `silence_window` is the profile's response timeout.
         self.required_wait = 0.0
         self.silence_window = 0.1
+        self.step = "test"    # tags each exchange (Context.setup, the restores set it)
+        self._ahead: list[bytes] = []
+
+    def write_ahead(self, data: bytes):
+        """Write the first piece(s) of a request now; the next exchange records them as part of
+        what it sent (a split request's report shows all of it)."""
+        self._write(data)
+        self.bytes_sent += len(data)
+        self._ahead.append(data)
 
     # subclasses: _write(bytes), _read(timeout) -> bytes, close()
 
@@ -94,7 +108,9 @@ class Link:
         elif quiet > 0:
             self.required_wait += quiet
         self.bytes_received += len(got)
-        ex = Exchange(data, got, start - self.t0, first, last, gap)
+        ahead, self._ahead = self._ahead, []
+        ex = Exchange(b"".join(ahead) + data, got, start - self.t0, first, last, gap, self.step,
+                      pieces=tuple(len(p) for p in ahead + [data]) if ahead else ())
         self.log.append(ex)
         return ex
 

@@ -1,14 +1,21 @@
 """Reports of a run: JSON (everything, with frames), JUnit XML (CI), one self-contained HTML page
-(people), and the comparison with a baseline (regressions only)."""
+(people: conformance/report_site.py), and the comparison with a baseline (regressions only)."""
 from __future__ import annotations
 
-import html
 import json
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED
+
+
+def tool_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("tetra-conformance")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def summary(results):
@@ -51,33 +58,9 @@ def _frames_text(r):
 
 
 def write_html(path, results, meta):
-    s = summary(results)
-    rows = []
-    for r in results:
-        frames = "".join(
-            f"<div class=fr><span class=tx>&rarr; {html.escape(e.sent.hex(' '))}</span><br>"
-            f"<span class=rx>&larr; {html.escape(e.received.hex(' ') or '(nothing)')}</span>"
-            f"<span class=t> {'' if e.first_byte is None else f'{e.first_byte * 1e3:.2f} ms'}</span></div>"
-            for e in r.exchanges)
-        rows.append(f"<tr class={r.verdict.replace('-', '')}><td>{html.escape(r.case.id)}</td>"
-                    f"<td>{html.escape(r.case.title)}</td><td>{html.escape(r.case.section)}</td>"
-                    f"<td>{r.case.level}</td><td><b>{r.verdict}</b></td>"
-                    f"<td>{html.escape(r.detail)}<details><summary>frames ({len(r.exchanges)})</summary>"
-                    f"{frames}</details></td></tr>")
-    page = f"""<!doctype html><html><head><meta charset=utf-8>
-<title>tetra-conformance: {html.escape(meta['board'])} @ {html.escape(str(meta['target']))}</title>
-<style>body{{font:14px system-ui,sans-serif;margin:2em}}table{{border-collapse:collapse;width:100%}}
-td,th{{border-bottom:1px solid #ddd;padding:4px 8px;vertical-align:top;text-align:left}}
-tr.fail td{{background:#fde8e8}}tr.nonstrict td{{background:#fff6dd}}tr.skipped td{{color:#888}}
-.fr{{font:12px monospace;margin:4px 0}}.rx{{color:#036}}.t{{color:#888}}</style></head><body>
-<h1>Conformance: {html.escape(meta['board'])} board</h1>
-<p>Target <code>{html.escape(str(meta['target']))}</code>, revision {html.escape(meta['revision'])},
-profile {html.escape(meta['profile'])}{', faults ' + html.escape(', '.join(meta['faults'])) if meta['faults'] else ''}.</p>
-<p><b>{s[PASS]}</b> passed, <b>{s[FAIL]}</b> failed, <b>{s[NONSTRICT]}</b> non-strict,
-<b>{s[SKIPPED]}</b> skipped.</p>
-<table><tr><th>id</th><th>case</th><th>section</th><th>level</th><th>verdict</th><th>detail</th></tr>
-{''.join(rows)}</table></body></html>"""
-    Path(path).write_text(page, encoding="utf-8")
+    """The offline site of one run (conformance/report_site.py)."""
+    from .report_site import write_site
+    write_site(path, [to_json(results, meta)])
 
 
 class BaselineError(ValueError):

@@ -106,31 +106,51 @@ def _snapshot(ctx):
     return snap
 
 
-def _restore(ctx, snap):
+def _restore(ctx, snap, warnings=None):
+    """Put back what the cases changed. A restore the device refuses or does not answer is
+    added to `warnings` (the report shows it): the device may not be as it was found."""
     notes = []
-    ctx.stop_motion()
-    try:
-        if ctx.board == "power" and snap:
-            ctx.link.exchange(ctx.frame("PO", (snap["out"],)), ctx.wait)
-            ctx.link.exchange(ctx.frame("PE", (snap["regulators"],)), ctx.wait)
-            now = list(ctx.ask("PR")[0].values)
-            changed = [i for i, (a, b) in enumerate(zip(snap["params"], now)) if a != b]
-            for i in changed:
-                ctx.link.exchange(ctx.frame("PW", (i, snap["params"][i])), ctx.wait)
-            if changed:
-                ctx.link.exchange(ctx.frame("PF"), ctx.wait)
-                notes.append(f"parameters {changed} restored")
-        elif ctx.board == "drive" and snap:
-            for i, v in snap["params"].items():
-                if ctx.ask("XL", (i,))[0].fields["value"] != v:
-                    ctx.link.exchange(ctx.frame("XB", (i, v)), ctx.wait)
-                    notes.append(f"parameter {i} restored")
-    except (CaseFailed, OSError):
-        notes.append("could not read back every value to restore")
+    warnings = [] if warnings is None else warnings
+
+    def put(code, vals=()):
+        ex = ctx.link.exchange(ctx.frame(code, vals), ctx.wait)
+        ex.command = code
+        frames, _ = ctx.replies(ex, code)
+        ok = ctx.grammar.lookup(code, ctx.board).reply.ok
+        what = f"restore {code}{';'.join(map(str, vals))}"
+        if not frames:
+            warnings.append(f"{what} got no answer: the device may not be as it was found")
+        elif frames[-1].flag != ok:
+            flag = frames[-1].flag
+            warnings.append(f"{what} was refused ({'0x%02X' % flag if flag is not None else frames[-1].kind}): "
+                            f"the device may not be as it was found")
+
+    with ctx.step("restore"):
+        ctx.stop_motion()
+        try:
+            if ctx.board == "power" and snap:
+                put("PO", (snap["out"],))
+                put("PE", (snap["regulators"],))
+                now = list(ctx.ask("PR")[0].values)
+                changed = [i for i, (a, b) in enumerate(zip(snap["params"], now)) if a != b]
+                for i in changed:
+                    put("PW", (i, snap["params"][i]))
+                if changed:
+                    put("PF")
+                    notes.append(f"parameters {changed} restored")
+            elif ctx.board == "drive" and snap:
+                for i, v in snap["params"].items():
+                    if ctx.ask("XL", (i,))[0].fields["value"] != v:
+                        put("XB", (i, v))
+                        notes.append(f"parameter {i} restored")
+        except (CaseFailed, OSError):
+            notes.append("could not read back every value to restore")
+            warnings.append("could not read back every value to restore")
     return notes
 
 
-def run_cases(ctx, cases, server, revision, no_motion=False, progress=None):
+def run_cases(ctx, cases, server, revision, no_motion=False, progress=None, restore_log=None):
+    """restore_log: a dict that receives the run's final restore (`warnings`, `frames`)."""
     results = []
     snap = _snapshot(ctx) if ctx.__class__ is Context else {}
     try:
@@ -142,8 +162,26 @@ def run_cases(ctx, cases, server, revision, no_motion=False, progress=None):
             if progress:
                 progress(case, r)
     finally:
-        restore_notes = _restore(ctx, snap) if ctx.__class__ is Context else (ctx.stop_motion() or [])
+        mark, warnings = ctx.link.mark(), []
+        restore_notes = _restore(ctx, snap, warnings) if ctx.__class__ is Context else (ctx.stop_motion() or [])
+        if restore_log is not None:
+            restore_log["warnings"] = warnings
+            restore_log["frames"] = ctx.link.log[mark:]
     return results, restore_notes
+
+
+def device_label(ctx):
+    """What the device says it is: the power board's VR (firmware version), where the profile
+    has the extension commands; None otherwise."""
+    if getattr(ctx, "board", None) != "power" or not ctx.profile.get("power", "extensions", False):
+        return None
+    try:
+        d, _ = ctx.ask("VR")
+    except (CaseFailed, OSError, KeyError):
+        return None
+    finally:
+        del ctx.link.log[-1:]
+    return "VR " + ".".join(str(v) for v in d.values)
 
 
 def _run_one(ctx, case, server, revision, no_motion):
@@ -155,6 +193,7 @@ def _run_one(ctx, case, server, revision, no_motion):
         return Result(case, SKIPPED, case.needs_reference)
     mark = ctx.link.mark()
     t0 = time.monotonic()
+    failed = None
     try:
         detail = case.run(ctx) or "ok"
         verdict = PASS
@@ -162,10 +201,26 @@ def _run_one(ctx, case, server, revision, no_motion):
         verdict, detail = SKIPPED, str(exc)
     except CaseFailed as exc:
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), str(exc)
+        failed = exc
     except Exception as exc:  # a device that answers nonsense must not end the run
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), \
             f"{type(exc).__name__}: {exc}"
+        failed = CaseFailed(detail, "internal")
     finally:
         if case.motion:
             ctx.stop_motion()
-    return Result(case, verdict, detail, ctx.link.log[mark:], time.monotonic() - t0)
+    log = ctx.link.log[mark:]
+    return Result(case, verdict, detail, log, time.monotonic() - t0,
+                  _where(failed, log) if failed is not None else None)
+
+
+def _where(exc, log):
+    """Where a failure came from: its rule, step, command and the exchange (index in log);
+    a case's own check names the last exchange before it failed."""
+    index = next((i for i, e in enumerate(log) if e is exc.exchange), None)
+    if index is None and log:
+        index = max((i for i, e in enumerate(log) if e.step != "restore"), default=len(log) - 1)
+    ex = log[index] if index is not None else None
+    return {"rule": exc.rule or "case-check", "step": exc.step or (ex.step if ex else "test"),
+            "command": exc.command or (ex.command if ex else None), "frame": index,
+            "expected": exc.expected}

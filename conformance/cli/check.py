@@ -19,7 +19,9 @@ from .serve import fault_option
               help="reference, a serial device or pyserial URL, or HOST:PORT (tcp).")
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
 @click.option("--json", "json_path", type=OutputPath(), help="JSON report with frames.")
-@click.option("--html", "html_path", type=OutputPath(), help="Self-contained HTML report.")
+@click.option("--html", "html_path", type=OutputPath(),
+              help="Offline HTML report: a folder, or NAME.html (its pages go in NAME_files/).")
+@click.option("--label", default=None, help="Name of the device in reports (default: what VR answers, if it can).")
 @click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False),
               help="Accepted failures (a previous --json or a list of case ids): exit on regressions only.")
 @click.option("--no-motion", is_flag=True, help="Skip every case that moves the robot.")
@@ -28,12 +30,17 @@ from .serve import fault_option
 @fault_option
 @profile_option
 @revision_option
-def check(board, target, junit_path, json_path, html_path, baseline_path, no_motion, line_rate,
+def check(board, target, junit_path, json_path, html_path, label, baseline_path, no_motion, line_rate,
           only, faults, profile_path, revision):
-    """Run the conformance suite for BOARD against a target (default: our reference board)."""
+    """Run the conformance suite for BOARD against a target (default: our reference board).
+
+    Exit 0 no MUST case failed (with --baseline: nothing regressed), 1 failures (regressions),
+    2 bad arguments or a target that cannot be reached."""
+    import time
     from tetra_conformance.conformance import reports
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
-    from tetra_conformance.conformance.runner import TargetError, cases_for, open_target, run_cases
+    from tetra_conformance.conformance.runner import (TargetError, cases_for, device_label,
+                                                      open_target, run_cases)
 
     profile = open_profile(profile_path)
     revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
@@ -54,12 +61,20 @@ def check(board, target, junit_path, json_path, html_path, baseline_path, no_mot
         raise CliError(f"no case matches {', '.join(only)}")
     console = Console(stderr=True)
     meta = {"board": board, "target": target, "revision": revision, "profile": profile.name,
-            "faults": list(faults)}
+            "faults": list(faults), "label": label, "tool_version": reports.tool_version(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    sec = profile.board(board)
+    meta["limits"] = {"response_timeout_ms": sec.get("response_timeout_ms", 1000 if board == "tcp" else 100),
+                      "inter_byte_timeout_ms": sec.get("inter_byte_timeout_ms", 50)}
+    restore_log = {}
+    t_start = time.monotonic()
     try:
         with open_target(board, target, profile, revision, faults, line_rate) as (ctx, server), \
                 Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                          console=console, transient=True) as bar:
             ctx.no_motion = no_motion
+            if meta["label"] is None:
+                meta["label"] = device_label(ctx)
             task = bar.add_task("", total=len(cases))
 
             def progress(case, result):
@@ -67,11 +82,15 @@ def check(board, target, junit_path, json_path, html_path, baseline_path, no_mot
                     bar.update(task, description=f"{case.id:14}")
                 else:
                     bar.advance(task)
-            results, restored = run_cases(ctx, cases, server, revision, no_motion, progress)
+            results, restored = run_cases(ctx, cases, server, revision, no_motion, progress,
+                                          restore_log)
             meta["bytes"] = {"sent": ctx.link.bytes_sent, "received": ctx.link.bytes_received}
     except TargetError as exc:
         raise CliError(f"target {target}: {exc}") from None
     meta["restored"] = restored
+    meta["restore_warnings"] = restore_log.get("warnings", [])
+    meta["restore_frames"] = [e.to_json() for e in restore_log.get("frames", [])]
+    meta["duration_s"] = round(time.monotonic() - t_start, 3)
 
     _print_table(results)
     s = reports.summary(results)
@@ -82,6 +101,8 @@ def check(board, target, junit_path, json_path, html_path, baseline_path, no_mot
     if html_path:
         reports.write_html(html_path, results, meta)
     out = Console()
+    for w in meta["restore_warnings"]:
+        out.print(f"[yellow]warning: {w}[/]", highlight=False)
     out.print(f"{len(results)} cases: {s['pass']} passed, {s['fail']} failed, "
               f"{s['non-strict']} non-strict, {s['skipped']} skipped", highlight=False)
     if accepted is not None:

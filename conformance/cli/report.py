@@ -1,0 +1,112 @@
+"""`report`: the runs of `check` (their --json files) as one offline site, a matrix of case ids
+× runs with the regressions marked, and the same as JSON and JUnit for CI."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from . import cli
+from .common import CliError, OutputPath
+
+
+def _load(path):
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CliError(f"{path}: {exc.strerror or exc}") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CliError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("cases"), list):
+        raise CliError(f"{path}: not a `tetra-conform check --json` report (no \"cases\" list)")
+    for i, c in enumerate(data["cases"]):
+        if not isinstance(c, dict) or "id" not in c or "verdict" not in c:
+            raise CliError(f"{path}: case {i} has no id or verdict")
+    return data
+
+
+class HtmlDir(click.Path):
+    """A folder to write (made if missing) or NAME.html; its parent must exist now."""
+
+    def __init__(self):
+        super().__init__(file_okay=True, dir_okay=True, writable=True)
+
+    def convert(self, value, param, ctx):
+        value = super().convert(value, param, ctx)
+        parent = Path(value).absolute().parent
+        if not parent.is_dir():
+            self.fail(f"{value}: the folder {parent} does not exist", param, ctx)
+        return value
+
+
+@cli.command()
+@click.argument("runs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--html", "html_path", type=HtmlDir(),
+              help="Folder for the site (index.html inside), or NAME.html (pages in NAME_files/).")
+@click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False),
+              help="A run (--json) every run is compared with; default: the column to the left.")
+@click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML: one suite per run.")
+@click.option("--json", "json_path", type=OutputPath(),
+              help="JSON: per run its name, causes, regressions and fixes.")
+def report(runs, html_path, baseline_path, junit_path, json_path):
+    """Compare runs of `check` (their --json reports) as a matrix of cases × runs.
+
+    Exit 0 nothing regressed (a single run without --baseline: no MUST case failed), 1 a
+    regression (a failure), 2 a file that is not a check report or a bad argument."""
+    from tetra_conformance.conformance.report_site import compare, write_site
+    from tetra_conformance.conformance import causes
+
+    data = [_load(p) for p in runs]
+    baseline = _load(baseline_path) if baseline_path else None
+    if html_path:
+        site = write_site(html_path, data, baseline)
+        click.echo(f"wrote {site['index']}")
+    else:
+        marks = compare(data, baseline)
+        from tetra_conformance.conformance.report_site import run_name
+        site = {"runs": [{"name": run_name(r), "summary": r.get("summary"),
+                          "causes": [{k: g[k] for k in ("rule", "text", "count", "cases", "steps")}
+                                     for g in causes.group(r)],
+                          "regressions": sorted(c for c, m in marks[i].items() if m == "regression"),
+                          "fixed": sorted(c for c, m in marks[i].items() if m == "fixed")}
+                         for i, r in enumerate(data)]}
+    for i, (path, r) in enumerate(zip(runs, site["runs"])):
+        s = r["summary"] or {}
+        line = (f"run {i + 1} {path}: {r['name']}: {s.get('pass', 0)} passed, {s.get('fail', 0)} failed")
+        if r["regressions"]:
+            line += f", {len(r['regressions'])} REGRESSED"
+        click.echo(line)
+        for g in r["causes"][:5]:
+            click.echo(f"  {g['text']}")
+    if json_path:
+        Path(json_path).write_text(json.dumps({"tool": "tetra-conform report",
+                                               "baseline": baseline_path, "files": list(runs),
+                                               **site}, indent=1))
+    if junit_path:
+        _write_junit(junit_path, runs, data, site)
+    if any(r["regressions"] for r in site["runs"]):
+        return 1
+    if len(data) == 1 and baseline is None:
+        return 1 if (data[0].get("summary") or {}).get("fail") else 0
+    return 0
+
+
+def _write_junit(path, files, data, site):
+    import xml.etree.ElementTree as ET
+    root = ET.Element("testsuites", name="tetra-conform report")
+    for f, run, info in zip(files, data, site["runs"]):
+        regs = set(info["regressions"])
+        cases = run["cases"]
+        suite = ET.SubElement(root, "testsuite", name=f"{info['name']} ({f})", tests=str(len(cases)),
+                              failures=str(sum(1 for c in cases if c["verdict"] == "fail")),
+                              skipped=str(sum(1 for c in cases if c["verdict"] == "skipped")))
+        for c in cases:
+            tc = ET.SubElement(suite, "testcase", classname=f"{run.get('board')}.{c.get('section', '')}",
+                               name=f"{c['id']} {c.get('title', '')}")
+            if c["verdict"] == "fail":
+                prefix = "REGRESSION: " if c["id"] in regs else ""
+                ET.SubElement(tc, "failure", message=prefix + c.get("detail", ""))
+            elif c["verdict"] == "skipped":
+                ET.SubElement(tc, "skipped", message=c.get("detail", ""))
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
