@@ -41,11 +41,13 @@ class Violation:
     hex: str
     detail: str
     around: list = field(default_factory=list)   # frames before and after: {t, direction, hex}
+    command: str | None = None   # the request's command (an answer: the one it answers)
+    request: str | None = None   # an answer's request, hex
 
     def to_json(self):
         return {"rule": self.rule, "link": self.link, "t": round(self.t, 6),
                 "direction": self.direction, "frame": self.hex, "detail": self.detail,
-                "around": self.around}
+                "command": self.command, "request": self.request, "around": self.around}
 
 
 class _Context:
@@ -103,6 +105,7 @@ class SerialReplay:
         self.clean: dict[tuple[bytes, bytes], tuple[str, int]] = {}
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
+        self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
@@ -186,12 +189,16 @@ class SerialReplay:
             self.ctx.violate("unanswered", pt, "host_to_board", praw,
                              f"{code or 'request'} got no answer before the next request "
                              f"{(t - pt) * 1e3:.1f} ms later")
+            self.ctx.violations[-1].command = code
         d = self._decode(raw)
         code = None
         if not isinstance(d, Exception):
             code = d.command
             self.commands[code or "?"] += 1
+        seen = len(self.ctx.violations)
         self._judge_frame(d, t, "host_to_board", raw)
+        for v in self.ctx.violations[seen:]:
+            v.command = code
         self.pending = (t, code, raw)
         cmd = self.grammar.commands[self.board].get(code) if code else None
         self.replies.expect(cmd.ok_reply_len if cmd is not None else None)
@@ -209,10 +216,11 @@ class SerialReplay:
                              "an answer with no request waiting for it")
             self._judge_frame(self._decode(raw), t, "board_to_host", raw, "wrong-shape")
             return
-        pt, code, _ = self.pending
+        pt, code, praw = self.pending
         self.pending = None
         self.replies.expect(None)
         candidate, self._candidate = self._candidate, None
+        seen = len(self.ctx.violations)
         # A pty read sees the answer at once; on a real line the first byte came a wire time
         # earlier than the last: judge the first byte, the moment the timeout is about.
         latency = max(0.0, min(first, t - len(raw) * BYTE_TIME) - pt)
@@ -221,6 +229,10 @@ class SerialReplay:
                              f"answer to {code or 'the request'} began {latency * 1e3:.1f} ms after "
                              f"it, the profile allows {self.timeout * 1e3:.0f} ms")
         self._judge_frame(self._decode(raw, code), t, "board_to_host", raw, "wrong-shape")
+        for v in self.ctx.violations[seen:]:  # the answer with its request, for the report
+            v.command, v.request = code, praw.hex(" ")
+        if self.latencies is not None:
+            self.latencies.append((t - self.ctx.t0[0], code, latency * 1e3))
         if (candidate is not None and candidate[1] == len(self.ctx.violations)
                 and first == t and not self.replies._buf):
             # judged clean, the answer read in one piece: the same bytes again are clean too
@@ -236,6 +248,7 @@ class SerialReplay:
             pt, code, praw = self.pending
             self.ctx.violate("unanswered", pt, "host_to_board", praw,
                              f"{code or 'request'} got no answer before the capture ends")
+            self.ctx.violations[-1].command = code
             self.pending = None
 
 
@@ -249,6 +262,7 @@ class TcpReplay:
         self.buf = {"client_to_module": b"", "module_to_client": b""}
         self.pending: deque = deque()   # (time, code, raw) awaiting a framed answer
         self.commands = Counter()
+        self.latencies = None
 
     def feed(self, t, direction, data):
         buf = self.buf[direction] + data
@@ -283,15 +297,26 @@ class TcpReplay:
                 cmd = self.grammar.commands.get(d.command)
                 if cmd is not None and cmd.answers == "framed":
                     self.pending.append((t, d.command, raw))
+            seen = len(self.ctx.violations)
             if d.errors:
                 self._error(d, t, direction, raw)
             elif d.kind not in ("request", "kill"):
                 self.ctx.violate("malformed", t, direction, raw, f"a {d.kind} message from the client")
+            for v in self.ctx.violations[seen:]:
+                v.command = d.command
             return
         if not self.pending:
             self.ctx.violate("unsolicited-answer", t, direction, raw, "a response with no request waiting")
             return
-        pt, code, _ = self.pending.popleft()
+        pt, code, praw = self.pending.popleft()
+        seen = len(self.ctx.violations)
+        self._response(d, t, direction, raw, pt, code)
+        for v in self.ctx.violations[seen:]:  # the response with its request, for the report
+            v.command, v.request = code, praw.hex(" ")
+        if self.latencies is not None:
+            self.latencies.append((t - self.ctx.t0[0], code, (t - pt) * 1e3))
+
+    def _response(self, d, t, direction, raw, pt, code):
         if t - pt > self.timeout:
             self.ctx.violate("late-answer", t, direction, raw,
                              f"response to {code} {(t - pt) * 1e3:.1f} ms after it, the profile "
@@ -316,6 +341,7 @@ class TcpReplay:
         while self.pending:
             pt, code, raw = self.pending.popleft()
             self.ctx.violate("unanswered", pt, "client_to_module", raw, f"{code} got no response")
+            self.ctx.violations[-1].command = code
 
 
 @dataclass
@@ -328,6 +354,7 @@ class ReplayReport:
     messages: int = 0
     bytes: int = 0
     span_s: float = 0.0
+    latencies: list | None = None   # with timing=True: (t, link, command, ms) of every answer
 
     @property
     def by_rule(self):
@@ -349,9 +376,12 @@ REORDER_S = 4 * layout.WINDOW_S
 _BATCH = 20000  # pieces held per link before a release is tried
 
 
-def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -> ReplayReport:
-    """fast=False judges every exchange the slow way (the tests compare the two)."""
-    report = ReplayReport(str(path))
+def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
+                timing=False) -> ReplayReport:
+    """fast=False judges every exchange the slow way (the tests compare the two); timing=True
+    (implies the slow way) keeps every answer's latency in report.latencies, for plots."""
+    fast = fast and not timing
+    report = ReplayReport(str(path), latencies=[] if timing else None)
     links: dict[str, object] = {}
     held: dict[str, list] = {}
     t0 = [None]
@@ -375,7 +405,9 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
         rev = revision or report.meta.get("revision") or profile.revision
         if name.startswith("tcp"):
             tcp = profile.board("tcp")
-            return TcpReplay(name, tcp_grammar(rev), tcp.get("response_timeout_ms", 1000) / 1000, t0)
+            r = TcpReplay(name, tcp_grammar(rev), tcp.get("response_timeout_ms", 1000) / 1000, t0)
+            r.latencies = [] if timing else None
+            return r
         board = name if name in ("power", "drive") else report.meta.get("board", "drive")
         if board not in ("power", "drive"):
             raise ValueError(f"link {name!r} is no board this grammar knows")
@@ -383,6 +415,8 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
                          profile.board(board).get("response_timeout_ms", 100) / 1000, t0)
         if not fast:
             r.clean = _NeverClean()
+        if timing:
+            r.latencies = []
         return r
 
     def release(name, upto):
@@ -417,6 +451,8 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
         r.end(last_t / 1e9)
         report.frames.update(r.commands)
         report.violations.extend(r.ctx.violations[:max_violations])
+        if report.latencies is not None and r.latencies:
+            report.latencies.extend((t, r.ctx.link, code, ms) for t, code, ms in r.latencies)
     if t0[0] is not None:
         report.span_s = last_t / 1e9 - t0[0]
     report.violations.sort(key=lambda v: (v.t, v.link))

@@ -14,7 +14,8 @@ def _plt():
     return plt
 
 
-def _svg(fig, title) -> str:
+def _svg(fig, title, data=None) -> str:
+    """data: what was drawn, kept on the element (data-values, JSON) for readers and tests."""
     buf = io.StringIO()
     fig.savefig(buf, format="svg", bbox_inches="tight")
     _plt().close(fig)
@@ -25,7 +26,10 @@ def _svg(fig, title) -> str:
     text = re.sub(r'id="([^"]+)"', lambda m: f'id="{tag}{m.group(1)}"', text)
     text = re.sub(r'#([A-Za-z_][\w.-]*)\)', lambda m: f'#{tag}{m.group(1)})', text)
     text = re.sub(r'href="#([^"]+)"', lambda m: f'href="#{tag}{m.group(1)}"', text)
-    return text.replace("<svg ", f'<svg class="plot" data-plot="{title}" role="img" aria-label="{title}" ', 1)
+    import html
+    import json
+    extra = f' data-values="{html.escape(json.dumps(data))}"' if data is not None else ""
+    return text.replace("<svg ", f'<svg class="plot" data-plot="{title}" role="img" aria-label="{title}"{extra} ', 1)
 
 
 def response_times(samples: dict, limit_ms: float | None, title="response times") -> str:
@@ -69,7 +73,7 @@ def timeline(events: dict, span_s: float, title="violations over time") -> str:
     ax.set_xlabel("t (s) since the capture's first byte")
     ax.set_title(title)
     ax.grid(axis="x", alpha=0.3)
-    return _svg(fig, title)
+    return _svg(fig, title, {r: [round(t, 4) for t in events[r]] for r in rules})
 
 
 def percentiles(times_ms: list, span_s: float, limit_ms: float | None, bins: int = 20,
@@ -97,7 +101,7 @@ def percentiles(times_ms: list, span_s: float, limit_ms: float | None, bins: int
     ax.set_xlabel("t (s)")
     ax.set_ylabel("answer latency (ms)")
     ax.set_ylim(bottom=0)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="lower right")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     return _svg(fig, title)

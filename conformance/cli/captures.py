@@ -136,21 +136,26 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--json", "json_path", type=OutputPath(), help="JSON report.")
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
-@click.option("--show", default=20, show_default=True, help="Violations printed per file.")
+@click.option("--html", "html_path", type=OutputPath(),
+              help="Offline HTML page: violations on a timeline, response-time plots, every bad frame.")
+@click.option("--show", default=20, show_default=True, help="Bad frames printed per file.")
 @profile_option
 @revision_option
-def replay(files, json_path, junit_path, show, profile_path, revision):
-    """Replay captures against the grammar and report every violation.
+def replay(files, json_path, junit_path, html_path, show, profile_path, revision):
+    """Replay captures against the grammar and report every violation: one row per bad frame
+    with every rule it broke.
+
     Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
     from tetra_conformance.captures.reader import CaptureError
     from tetra_conformance.captures.replay import replay_file
+    from tetra_conformance.conformance import replay_report
 
     profile = open_profile(profile_path)
     out = Console()
     reports, worst = [], 0
     for path in files:
         try:
-            rep = replay_file(path, profile, revision)
+            rep = replay_file(path, profile, revision, timing=bool(html_path))
         except CaptureError as exc:
             click.echo(f"error: {exc}", err=True)
             worst = 2
@@ -162,16 +167,28 @@ def replay(files, json_path, junit_path, show, profile_path, revision):
             worst = 2
         elif rep.violations:
             worst = max(worst, 1)
-    data = [r.to_json() if hasattr(r, "to_json") else r for r in reports]
+    data = [dict(r.to_json(), rows=replay_report.rows(r)) if hasattr(r, "to_json") else r
+            for r in reports]
+    total = replay_report.summary(reports)
+    if len(files) > 1:
+        rules = ", ".join(f"{k} {v}" for k, v in total["violations_per_rule"].items()) or "none"
+        out.print(f"[bold]all {total['files']} files[/]: {total['requests']} requests, "
+                  f"{total['bad_frames']} bad frame(s), {total['violations']} violation(s) "
+                  f"(per rule: {rules})" + (f", {total['unreadable']} unreadable" if total["unreadable"] else ""),
+                  highlight=False)
     if json_path:
-        Path(json_path).write_text(json.dumps({"tool": "tetra-conform replay", "files": data},
-                                              indent=1))
+        Path(json_path).write_text(json.dumps({"tool": "tetra-conform replay", "summary": total,
+                                               "files": data}, indent=1))
     if junit_path:
         _write_junit(junit_path, reports)
+    if html_path:
+        replay_report.write_html(html_path, reports, profile)
     return worst
 
 
 def _print_report(out, rep, show):
+    from tetra_conformance.conformance.frame_view import cut
+    from tetra_conformance.conformance.replay_report import LEGEND, arrow, rows
     frames = sum(rep.frames.values())
     out.print(f"[bold]{rep.path}[/]: {rep.meta.get('board', '?')} at revision "
               f"{rep.meta.get('revision', '?')}, {frames} requests over {rep.span_s:.1f} s, "
@@ -182,17 +199,20 @@ def _print_report(out, rep, show):
     if rep.violations:
         out.print("  per rule: " + ", ".join(f"{k} {v}" for k, v in sorted(rep.by_rule.items())),
                   highlight=False)
-        table = Table(show_lines=False)
-        for col in ("t (s)", "link", "rule", "frame / detail"):
+        bad = rows(rep)
+        table = Table(show_lines=False, caption=LEGEND, caption_justify="left")
+        for col in ("t (s)", "link", "rules", "frame / detail"):
             table.add_column(col, overflow="fold")
-        for v in rep.violations[:show]:
-            around = "\n".join(f"[dim]{'>' if a['direction'] in ('host_to_board', 'client_to_module') else '<'}"
-                               f" {a['t']:.4f} {a['hex'][:60]}[/]" for a in v.around)
-            table.add_row(f"{v.t:.4f}", v.link, v.rule, f"{v.hex[:80]}\n{v.detail}" +
+        for r in bad[:show]:
+            around = "\n".join(f"[dim]{arrow(a['direction'])} {a['t']:.4f} {cut(a['hex'], 60)}[/]"
+                               for a in r["around"])
+            asked = f" (answer to {r['command']})" if r["request"] and r["command"] else ""
+            table.add_row(f"{r['t']:.4f}", r["link"], "\n".join(r["rules"]),
+                          f"{arrow(r['direction'])} {cut(r['frame'], 80)}{asked}\n" + "\n".join(r["details"]) +
                           (f"\n{around}" if around else ""))
         out.print(table)
-        if len(rep.violations) > show:
-            out.print(f"  ... and {len(rep.violations) - show} more (see --json)")
+        if len(bad) > show:
+            out.print(f"  … and {len(bad) - show} more bad frames (see --json)")
     if rep.stopped is not None:
         out.print(f"  [red]read stopped at byte {rep.stopped.offset}: {rep.stopped.reason}[/]; "
                   f"the report covers what came before", highlight=False)
