@@ -55,6 +55,8 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @click.option("--max-findings", type=click.IntRange(1), default=10, show_default=True,
               help="Stop after this many distinct findings.")
 @click.option("--json", "json_path", type=OutputPath(), help="JSON summary.")
+@click.option("--html", "html_path", type=OutputPath(),
+              help="Offline HTML page: findings, findings against executions, commands × mutation kinds.")
 @click.option("--replay", "replay_path", type=click.Path(dir_okay=False),
               help="Reproduce one finding file instead of running a campaign.")
 @click.option("--allow-motion", is_flag=True, help="Real hardware: also send commands that move the robot.")
@@ -64,8 +66,8 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @fault_option
 @profile_option
 @revision_option
-def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, replay_path,
-         allow_motion, allow_writes, line_rate, faults, profile_path, revision):
+def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
+         replay_path, allow_motion, allow_writes, line_rate, faults, profile_path, revision):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
@@ -92,6 +94,9 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         raise CliError(str(exc)) from None
     opener, oracle, gen, ends = _parts(board, target, profile, revision, faults, allow_motion,
                                        allow_writes, line_rate)
+    if html_path:  # count what was tried, for the page's heatmap
+        from tetra_conformance.conformance.fuzz_report import Tally
+        gen = Tally(gen)
     meta = {"board": board, "target": target, "faults": list(faults), "profile": profile.name,
             "revision": revision, "tool": "tetra-conform fuzz"}
     console = Console(stderr=True)
@@ -134,6 +139,9 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
                           "input_hex": f.input.data.hex(" "), "length": len(f.input),
                           "original_length": f.original_length, "file": f.path}
                          for f in s.findings]}, indent=1))
+    if html_path:
+        from tetra_conformance.conformance.fuzz_report import write_html
+        write_html(html_path, s, meta, gen.counts, seed)
     return 1 if s.findings else 0
 
 
