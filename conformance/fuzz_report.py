@@ -11,19 +11,64 @@ E = html.escape
 
 
 class Tally:
-    """Wraps a generator and counts the inputs it made by (command, mutation kind)."""
+    """Wraps a generator and counts the inputs it made by (command, mutation kind); with a
+    Coverage, also feeds it every request frame the inputs hold."""
 
-    def __init__(self, gen):
+    def __init__(self, gen, coverage=None):
         self.gen = gen
         self.counts: Counter = Counter()
+        self.coverage = coverage
+        self.last = None
 
     def case(self, rnd):
         inp = self.gen.case(rnd)
         self.counts[(inp.base or "(none)", inp.kind)] += 1
+        self.last = inp
+        if self.coverage is not None:
+            self._requests(inp.data)
         return inp
+
+    def _requests(self, data):
+        cov = self.coverage
+        if cov.tcp:
+            for msg in data.split(b",XX")[:-1]:
+                cov.request(msg + b",XX")
+            return
+        from tetra_conformance.spec import FramingError, StreamDecoder
+        for e in StreamDecoder("request").feed(data):
+            if isinstance(e, FramingError):
+                cov.malformed += 1
+            else:
+                cov.request(e.raw)
 
     def __getattr__(self, name):
         return getattr(self.gen, name)
+
+
+class AnswerTally:
+    """Wraps the oracle: the first answer to each input goes to the coverage, as the answer to
+    the command the input was made from."""
+
+    def __init__(self, oracle, tally):
+        self.oracle = oracle
+        self.tally = tally
+
+    def judge(self, exps, pieces, write_end, **kw):
+        inp, cov = self.tally.last, self.tally.coverage
+        if inp is not None and inp.base:
+            stream = b"".join(d for _, d in pieces)
+            if cov.tcp:
+                first = stream.split(b",XX")[0] + b",XX" if b",XX" in stream else (stream or None)
+            else:
+                from .frame_view import split_replies
+                frames = [f for f, stray in split_replies(stream, inp.base, cov.revision) if not stray]
+                first = frames[0] if frames else None
+            cov.answer(first, inp.base)
+            self.tally.last = None  # the read-back of the same input is not its answer
+        return self.oracle.judge(exps, pieces, write_end, **kw)
+
+    def __getattr__(self, name):
+        return getattr(self.oracle, name)
 
 
 def write_html(path, summary, meta, tried: Counter, seed):

@@ -57,6 +57,8 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @click.option("--json", "json_path", type=OutputPath(), help="JSON summary.")
 @click.option("--html", "html_path", type=OutputPath(),
               help="Offline HTML page: findings, findings against executions, commands × mutation kinds.")
+@click.option("--coverage", "show_coverage", is_flag=True,
+              help="Print the protocol coverage of the campaign (also in --json).")
 @click.option("--replay", "replay_path", type=click.Path(dir_okay=False),
               help="Reproduce one finding file instead of running a campaign.")
 @click.option("--allow-motion", is_flag=True, help="Real hardware: also send commands that move the robot.")
@@ -67,7 +69,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @profile_option
 @revision_option
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
-         replay_path, allow_motion, allow_writes, line_rate, faults, profile_path, revision):
+         show_coverage, replay_path, allow_motion, allow_writes, line_rate, faults, profile_path, revision):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
@@ -94,9 +96,15 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         raise CliError(str(exc)) from None
     opener, oracle, gen, ends = _parts(board, target, profile, revision, faults, allow_motion,
                                        allow_writes, line_rate)
-    if html_path:  # count what was tried, for the page's heatmap
-        from tetra_conformance.conformance.fuzz_report import Tally
-        gen = Tally(gen)
+    cov = None
+    if html_path or show_coverage:  # count what was tried (the page's heatmap, the coverage)
+        from tetra_conformance.conformance.coverage import Coverage
+        from tetra_conformance.conformance.fuzz_report import AnswerTally, Tally
+        cov = Coverage(board, revision, profile)
+        cov.faults.update(faults)
+        cov.sources.append(f"fuzz {target} seed {seed}")
+        gen = Tally(gen, cov)
+        oracle = AnswerTally(oracle, gen)
     meta = {"board": board, "target": target, "faults": list(faults), "profile": profile.name,
             "revision": revision, "tool": "tetra-conform fuzz"}
     console = Console(stderr=True)
@@ -129,8 +137,12 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         out.print(f"    input ({len(f.input)} bytes, from {f.original_length}): "
                   f"{f.input.data.hex(' ')[:96]}" + (f"\n    file: {f.path}" if f.path else ""),
                   highlight=False)
+    if show_coverage:
+        from .report import print_coverage
+        print_coverage(cov.to_json(), out)
     if json_path:
         Path(json_path).write_text(json.dumps({
+            **({"coverage": cov.to_json()} if show_coverage else {}),
             **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
             "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
             "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case} for f in s.unconfirmed],

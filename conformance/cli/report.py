@@ -110,3 +110,65 @@ def _write_junit(path, files, data, site):
             elif c["verdict"] == "skipped":
                 ET.SubElement(tc, "skipped", message=c.get("detail", ""))
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+
+
+@cli.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--json", "json_path", type=OutputPath(), help="The coverage as JSON.")
+def coverage(inputs, json_path):
+    """Protocol coverage of check runs (their --json reports) or captures (.mcap): which
+    commands, fields, range edges, answer FLAGs and faults they exercised. All inputs are of one
+    board (the first one's).
+
+    Exit 0 the coverage was read, 2 an input that cannot be read."""
+    from tetra_conformance.captures.reader import CaptureError
+    from tetra_conformance.conformance.coverage import from_capture, from_check_report
+
+    cov = None
+    for path in inputs:
+        if str(path).endswith(".mcap"):
+            try:
+                cov = from_capture(path, cov)
+            except CaptureError as exc:
+                raise CliError(str(exc)) from None
+            except OSError as exc:
+                raise CliError(f"{path}: {exc.strerror or exc}") from None
+        else:
+            data = _load(path)
+            if cov is not None and data.get("board") != cov.board:
+                raise CliError(f"{path}: a {data.get('board')} run; the others are {cov.board}")
+            cov = from_check_report(data, cov)
+    data = cov.to_json()
+    print_coverage(data)
+    if json_path:
+        Path(json_path).write_text(json.dumps(data, indent=1))
+    return 0
+
+
+def print_coverage(data, console=None):
+    from rich.console import Console
+    from rich.table import Table
+    console = console or Console()
+    t = data["totals"]
+    table = Table(title=f"coverage of the {data['board']} board (revision {data['revision']})",
+                  title_justify="left")
+    for col in ("command", "requests", "answers", "fields (values seen; range edges min/max/below/above)"):
+        table.add_column(col, overflow="fold")
+    mark = {True: "✓", False: "·"}
+    for code, e in data["commands"].items():
+        fields = []
+        for name, f in (e.get("fields") or {}).items():
+            edges = f.get("edges")
+            fields.append(f"{name} {f['values']}" + (
+                " " + "".join(mark[edges[k]] for k in ("min", "max", "below", "above")) if edges else ""))
+        answers = ", ".join(f"{k} {v}" for k, v in e["answers"].items())
+        style = "" if e["requests"] else "dim"
+        table.add_row(code, str(e["requests"]), answers, "; ".join(fields), style=style)
+    console.print(table)
+    faults = ", ".join(n for n, hit in data["faults"].items() if hit) or "none"
+    console.print(f"commands {t['commands'][0]}/{t['commands'][1]}, fields {t['fields'][0]}/{t['fields'][1]}, "
+                  f"range edges {t['range_edges'][0]}/{t['range_edges'][1]}, answer outcomes "
+                  f"{', '.join(data['answer_outcomes']) or 'none'}; faults {t['faults'][0]}/{t['faults'][1]}"
+                  f" ({faults})", highlight=False)
+    if data["not_exercised"]:
+        console.print(f"not exercised: {', '.join(data['not_exercised'])}", highlight=False)
