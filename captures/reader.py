@@ -83,7 +83,7 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
             except READ_ERRORS as exc:
                 offset = f.tell()
                 if not seen_any and offset <= 8:
-                    raise CaptureError(f"{path}: not an MCAP file ({_reason(exc)})") from None
+                    raise CaptureError(f"{path}: not an MCAP file: {_what_it_is(path)}") from None
                 yield Stopped(offset, _reason(exc))
                 return
             seen_any = True
@@ -103,6 +103,21 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
                 channels[rec.id] = rec
             elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:
                 yield Meta(dict(rec.metadata))
+
+
+def _what_it_is(path) -> str:
+    """What a file that is no capture starts with, in words."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+    except OSError:
+        head = b""
+    if not head:
+        return "it is empty"
+    if head.startswith(b"\x89MCAP"):
+        return "its header is damaged"
+    shown = head[:12].decode("ascii", "replace") if all(32 <= b < 127 or b in (9, 10, 13) for b in head) else head[:8].hex(" ")
+    return f"it starts with {shown!r}, a capture starts with the bytes 89 4d 43 41 50 (\"\\x89MCAP\")"
 
 
 def _reason(exc):

@@ -48,7 +48,7 @@ def test_bad_field_syntax_gives_byte_offset():
 
 
 @pytest.mark.parametrize("args,needle", [
-    (("43", "47", "03"), "stray"), (("02", "zz"), "not whole hex"), ((), "nothing to decode")])
+    (("43", "47", "03"), "stray"), (("02", "zz"), "not a hex digit"), ((), "nothing to decode")])
 def test_not_a_frame_exits_2_without_traceback(args, needle):
     r = run("decode", *args)
     assert r.returncode == 2

@@ -6,6 +6,7 @@ unreachable target. No traceback reaches the user: errors are caught here and pr
 """
 from __future__ import annotations
 
+import re
 import sys
 
 import click
@@ -15,7 +16,28 @@ from .common import CliError
 EXIT_USAGE = 2
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def summary_line(cmd) -> str:
+    """A command's first sentence, whole (click's own short help cuts it with '...')."""
+    if cmd.short_help:
+        return cmd.short_help
+    text = " ".join((cmd.help or "").split("\n\n")[0].split())
+    m = re.search(r"\.\s+(?=[A-Z])", text)
+    return text[:m.start() + 1] if m else text
+
+
+class Group(click.Group):
+    def format_commands(self, ctx, formatter):
+        rows = [(name, summary_line(cmd)) for name, cmd in
+                ((n, self.get_command(ctx, n)) for n in self.list_commands(ctx))
+                if cmd is not None and not cmd.hidden]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+@click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]},
+             epilog="Exit codes everywhere: 0 good, 1 violations or failures found, 2 bad input, "
+                    "bad usage or an unreachable target, 3 an internal error (a bug).")
 @click.version_option(package_name="tetra-conformance")
 def cli():
     """Conformance and fuzz testing for the TETRA-DS V control protocol."""
@@ -38,8 +60,14 @@ def main(argv=None):
         return rv if isinstance(rv, int) else 0
     except click.exceptions.Exit as exc:
         return exc.exit_code
+    except click.UsageError as exc:  # one error style: `error: ...`, after the usage line
+        if exc.ctx is not None:
+            click.echo(exc.ctx.get_usage(), err=True)
+            click.echo(f"Try '{exc.ctx.command_path} --help' for help.", err=True)
+        click.echo(f"error: {exc.format_message()}", err=True)
+        return EXIT_USAGE
     except click.ClickException as exc:
-        exc.show()
+        click.echo(f"error: {exc.format_message()}", err=True)
         return EXIT_USAGE
     except click.exceptions.Abort:
         click.echo("aborted", err=True)

@@ -61,7 +61,8 @@ class _Stop:
 
 @cli.command()
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
-@click.option("--device", help="power/drive: the board's port (a device or pyserial URL).")
+@click.option("--target", "--device", "device",
+              help="power/drive: the board's port (a device or pyserial URL; --device is the old name).")
 @click.option("--pty", "use_pty", is_flag=True, default=True,
               help="power/drive: give the host a new pseudo-terminal (the default and only host side).")
 @click.option("--upstream", help="tcp: the module's HOST:PORT.")
@@ -74,7 +75,9 @@ class _Stop:
 @revision_option
 def record(board, device, use_pty, upstream, listen, output, force, decoded, profile_path, revision):
     """Record the traffic between host software and a board (or TCP module), forwarding it
-    unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file."""
+    unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file.
+
+    Exit 0 recorded, 2 bad arguments, an output that exists or a target that cannot be opened."""
     from tetra_conformance.captures.recorder import RecorderError, SerialRecorder, TcpRecorder
     from tetra_conformance.captures.writer import CaptureWriter
 
@@ -86,7 +89,10 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
             raise CliError("record tcp needs --upstream HOST:PORT")
         up, lis = _host_port(upstream, "--upstream"), _host_port(listen, "--listen")
     elif not device:
-        raise CliError(f"record {board} needs --device (a serial device or pyserial URL)")
+        raise CliError(f"record {board} needs --target (a serial device or pyserial URL)")
+    else:
+        from .common import check_serial_target
+        check_serial_target(device)
     out = _new_output(output, force)
     writer = CaptureWriter(out, board=board, profile=profile.name, revision=revision,
                            source="tcp-proxy" if board == "tcp" else "pty-proxy")
@@ -251,7 +257,7 @@ def _write_junit(path, reports):
 
 @cli.group(name="import")
 def import_group():
-    """Turn other records of traffic into captures."""
+    """Turn other records of traffic into captures. Exit 0 written, 2 unreadable input."""
 
 
 @import_group.command(name="hexlog")
@@ -262,7 +268,9 @@ def import_group():
 @profile_option
 @revision_option
 def import_hexlog(file, output, board, force, profile_path, revision):
-    """Import the vendor test tool's hex log (`<<— [02] 43 47 [03] 07` sent, `—>> ...` received)."""
+    """Import the vendor test tool's hex log (`<<— [02] 43 47 [03] 07` sent, `—>> ...` received).
+
+    Exit 0 written, 2 a log with no frames, a bad line or an output that exists."""
     from tetra_conformance.captures.hexlog import HexlogError, parse_hexlog, write_hexlog_capture
     from tetra_conformance.captures.writer import CaptureWriter
 

@@ -9,7 +9,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from . import cli
-from .common import CliError, OutputPath, open_profile, profile_option, revision_option
+from .common import (CliError, OutputPath, check_serial_target, open_profile, profile_option,
+                     revision_option)
 from .serve import fault_option
 
 
@@ -42,6 +43,8 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
     from tetra_conformance.conformance.runner import (TargetError, cases_for, device_label,
                                                       open_target, run_cases)
 
+    if board != "tcp":
+        check_serial_target(target)
     profile = open_profile(profile_path)
     revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
                             else profile.revision)

@@ -46,6 +46,17 @@ def open_profile(path):
         raise CliError(str(exc)) from None
 
 
+def check_serial_target(target, option="--target"):
+    """A serial board given as HOST:PORT would be opened as a file: say what to write instead."""
+    import os
+    import re
+    if target in (None, "reference", "model") or "://" in target or os.path.exists(target):
+        return
+    if re.fullmatch(r"(\[[0-9a-fA-F:]+\]|[\w.-]+):\d{1,5}", target):
+        raise CliError(f"{option} {target}: a serial board is not reached at HOST:PORT; give "
+                       f"socket://{target} (a raw TCP serial bridge) or rfc2217://{target}")
+
+
 def parse_hex(tokens) -> bytes:
     """'02 43 47 03 07', '0243470307', '0x02,0x43', '[02] 43' all read as the same bytes."""
     text = " ".join(tokens)
@@ -53,8 +64,13 @@ def parse_hex(tokens) -> bytes:
     out = bytearray()
     for i, tok in enumerate(cleaned.split()):
         t = tok[2:] if tok.lower().startswith("0x") else tok
-        if len(t) % 2 or not t or any(ch not in "0123456789abcdefABCDEF" for ch in t):
-            raise CliError(f"hex token {i + 1} {tok!r} is not whole hex bytes")
+        bad = next((ch for ch in t if ch not in "0123456789abcdefABCDEF"), None)
+        if bad is not None:
+            raise CliError(f"hex token {i + 1} {tok!r}: {bad!r} is not a hex digit")
+        if len(t) % 2 or not t:
+            raise CliError(f"hex token {i + 1} {tok!r}: {len(t)} hex digits, an odd number "
+                           f"(a byte is two: is one missing?)" if t else
+                           f"hex token {i + 1} {tok!r}: no hex digits")
         out += bytes.fromhex(t)
     if not out:
         raise CliError("no bytes given")

@@ -187,7 +187,9 @@ def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
 @revision_option
 @grammar_errors
 def encode(board, code, values, profile_path, revision):
-    """Build a request frame and print it as hex: encode --board drive BE 320 320."""
+    """Build a request frame and print it as hex: encode --board drive BE 320 320.
+
+    Exit 0, 2 an unknown command or values that do not fit it."""
     if board == "tcp":
         g = _tcp_grammar(revision, profile_path)
         click.echo(g.encode_request(code, list(values)).decode())

@@ -76,6 +76,9 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
     from tetra_conformance.fuzz.campaign import Campaign, read_finding
     from tetra_conformance.fuzz.targets import TargetError
 
+    if board != "tcp":
+        from .common import check_serial_target
+        check_serial_target(target)
     profile = open_profile(profile_path)
     revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
                             else profile.revision)

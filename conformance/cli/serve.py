@@ -26,7 +26,7 @@ def fault_option(f):
 @cli.command()
 @click.option("--json", "as_json", is_flag=True, help="A JSON list of {name, boards, description}.")
 def faults(as_json):
-    """List every fault of every board and of the TCP server."""
+    """List every fault of every board and of the TCP server. Exit 0."""
     if as_json:
         click.echo(json.dumps([{"name": f.name, "boards": list(f.boards), "description": f.description}
                                for f in FAULTS], indent=1))
@@ -54,8 +54,9 @@ def _read_events(server, out):
 @cli.command()
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
 @click.option("--pty", "use_pty", is_flag=True, help="Serve on a new pseudo-terminal (the default).")
-@click.option("--port", "port", default=None,
-              help="Serial: a device or pyserial URL to serve on. TCP: the port (default 5100).")
+@click.option("--target", "--port", "port", default=None,
+              help="Serial: a device or pyserial URL to serve on. TCP: the port (default 5100). "
+                   "--port is the old name.")
 @click.option("--host", default="127.0.0.1", show_default=True, help="TCP: address to bind.")
 @click.option("--state", "state_dir", type=click.Path(file_okay=False),
               help="Directory for persistent state (parameters, maps, locations).")
@@ -68,7 +69,10 @@ def _read_events(server, out):
 @revision_option
 def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path, faults,
           profile_path, revision):
-    """Serve a reference board on a pty (prints its path first) or the TCP module."""
+    """Serve a reference board on a pty (prints its path first) or the TCP module.
+
+    Exit 0 stopped (Ctrl-C, SIGTERM), 1 with --strict: the client broke a rule, 2 bad arguments
+    or a port that cannot be opened."""
     profile = open_profile(profile_path)
     try:
         check_faults(faults, board)

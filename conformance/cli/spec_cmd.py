@@ -38,7 +38,73 @@ def _shape(d):
     return r["kind"] if r["kind"] != "flag" else f"FLAG (ok {r['ok_flag']})"
 
 
-@cli.group(invoke_without_command=True)
+class SpecGroup(click.Group):
+    """`spec BE` (any command code) shows that command; `spec export` and `spec diff` stay
+    subcommands."""
+
+    def get_command(self, ctx, name):
+        found = super().get_command(ctx, name)
+        if found is not None or name.startswith("-"):
+            return found
+
+        @click.command(name=name, help=f"Show the command {name}.")
+        @click.pass_context
+        def show(sub, name=name):
+            params = sub.parent.params if sub.parent else {}
+            return show_command(name, params.get("revision"), params.get("profile_path"),
+                                params.get("as_json"), params.get("board") or ())
+        return show
+
+    def format_usage(self, ctx, formatter):
+        formatter.write_usage(ctx.command_path, "[OPTIONS] [CMD | export | diff] ...")
+
+
+def show_command(code, revision, profile_path, as_json, boards=()):
+    from .common import CliError
+    rows = [d for d in listing(revision, profile_path, boards or ("power", "drive", "tcp"))
+            if d["code"] == code]
+    if not rows:
+        near = sorted({d["code"] for d in listing(revision, profile_path, ("power", "drive", "tcp"))
+                       if d["code"].lower() == code.lower()})
+        hint = f" (did you mean {', '.join(near)}? codes are case-sensitive)" if near else ""
+        raise CliError(f"no command {code!r} in the grammar{hint}; `tetra-conform spec` lists them")
+    if as_json:
+        click.echo(json.dumps(rows if len(rows) > 1 else rows[0], indent=1))
+        return 0
+    from rich.markup import escape
+    out = Console()
+    for d in rows:
+        out.print(f"[bold]{d['code']}[/] ({d['board']} board): {d['title']}"
+                  f"{' (extension)' if d.get('extension') else ''}", highlight=False)
+        out.print(f"  source {d['section']} {escape('[' + d['source'] + ']')}; revisions {', '.join(d['revisions'])}",
+                  highlight=False)
+        req = d.get("request", {})
+        out.print(f"  request ({req.get('encoding', '?')}):" + ("" if req.get("fields") else " no fields"),
+                  highlight=False)
+        for f in req.get("fields", []):
+            rng = f.get("range")
+            bits = [f.get("encoding") or f.get("type", "")]
+            if rng:
+                bits.append(f"{rng[0]}..{rng[1]}")
+            if f.get("unit"):
+                bits.append(f["unit"])
+            if f.get("note"):
+                bits.append(f"({f['note']})")
+            out.print(f"    {f['name']}: {' '.join(b for b in bits if b)}", highlight=False)
+        resp = d.get("response", {})
+        if resp:
+            shape = _shape(d) if "kind" in resp and d["board"] != "tcp" else resp.get("kind", "?")
+            out.print(f"  response: {shape}", highlight=False)
+            for f in resp.get("fields", []) if d["board"] == "tcp" else []:
+                out.print(f"    {f['name']}: {f.get('type', '')} {f.get('unit', '')}".rstrip(), highlight=False)
+        for key in ("requires", "motion", "persistent", "notes"):
+            if d.get(key):
+                val = ", ".join(d[key]) if isinstance(d[key], list) else "yes" if d[key] is True else d[key]
+                out.print(f"  {key}: {val}", highlight=False)
+    return 0
+
+
+@cli.group(cls=SpecGroup, invoke_without_command=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the listing as JSON.")
 @click.option("--board", type=click.Choice(["power", "drive", "tcp"]), multiple=True,
               help="Only these boards (repeatable).")
@@ -47,7 +113,10 @@ def _shape(d):
 @click.pass_context
 @grammar_errors
 def spec(ctx, as_json, board, profile_path, revision):
-    """List every command the grammar knows (board, code, revision, source, shapes)."""
+    """List every command the grammar knows (board, code, revision, source, shapes); `spec CMD`
+    (e.g. `spec BE`) shows one command: its fields, ranges, answer and source.
+
+    Exit 0, 2 an unknown command or bad arguments."""
     if ctx.invoked_subcommand:
         return
     rows = listing(revision, profile_path, board or ("power", "drive", "tcp"))
@@ -74,7 +143,9 @@ def spec(ctx, as_json, board, profile_path, revision):
 @revision_option
 @grammar_errors
 def export(fmt, output, revision):
-    """Print the protocol reference for a revision, from the grammar (default: the latest)."""
+    """Print the protocol reference for a revision, from the grammar (default: the latest).
+
+    Exit 0, 2 an unknown revision or an output that cannot be written."""
     from tetra_conformance.spec.export import export_json, export_markdown
     from tetra_conformance.spec.revisions import LATEST, NAMES
     from .common import CliError
@@ -104,7 +175,10 @@ def diff_cmd(a, b, as_json, junit_path, fmt, approve_path, docs, revision):
     """What changed from A to B, each change classified; exit 1 on an unapproved break.
 
     A and B: a revision (manual, 2024-01-25), a grammar file (`spec export --format json`), or a
-    git ref of this project, optionally REF@REVISION."""
+    git ref of this project, optionally REF@REVISION.
+
+    Exit 0 no unapproved breaking change, 1 one or more, 2 a side or approval file that cannot
+    be read."""
     from tetra_conformance.spec.diff import (ApprovalError, BREAKING, CLASSES, apply_approvals, diff,
                            load_approvals, unapproved_breaks)
     from tetra_conformance.spec.sources import SourceError, load_side
