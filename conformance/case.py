@@ -9,7 +9,7 @@ PASS, FAIL, NONSTRICT, SKIPPED = "pass", "fail", "non-strict", "skipped"
 
 
 class CaseFailed(AssertionError):
-    """`rule`: the id of what broke (`late-answer`, `wrong-flag`, ...; None for a case's own
+    """`rule`: the id of what broke (`late-answer`, `wrong-answer`, ...; None for a case's own
     check). Context.judge adds the exchange, command and step (setup/test/restore) it came from."""
 
     def __init__(self, detail="", rule=None):

@@ -27,7 +27,7 @@ def _generic(detail: str) -> str:
 def cause_key(case) -> tuple:
     f = case.get("failure") or {}
     rule = f.get("rule") or "case-check"
-    if rule in ("late-answer", "split-answer", "unanswered", "bad-lrc", "stray-bytes"):
+    if rule in ("late-answer", "answer-in-pieces", "unanswered", "bad-lrc", "stray-bytes"):
         return (rule,)
     return (rule, _generic(case.get("detail", "")))
 
@@ -43,7 +43,7 @@ def describe(key, cases, limits) -> str:
     if rule == "late-answer":
         firsts = [f["first_byte_ms"] for f in frames if f.get("first_byte_ms") is not None]
         return f"answers arrive after {_ms(firsts)}, the profile allows {timeout:g} ms"
-    if rule == "split-answer":
+    if rule == "answer-in-pieces":
         gaps = [f["max_gap_ms"] for f in frames if f.get("max_gap_ms")]
         return (f"answers come in pieces {_ms(gaps)} apart, the inter-byte timeout is "
                 f"{limits.get('inter_byte_timeout_ms', 50):g} ms")

@@ -95,7 +95,7 @@ class Context:
               f"{self.timeout * 1e3:.0f} ms", "late-answer")
         check(ex.max_gap <= self.inter_byte,
               f"{code}: the answer came in pieces, {ex.max_gap * 1e3:.1f} ms between them "
-              f"(inter-byte timeout {self.inter_byte * 1e3:.0f} ms)", "split-answer")
+              f"(inter-byte timeout {self.inter_byte * 1e3:.0f} ms)", "answer-in-pieces")
         frames, strays = self.replies(ex, code if code != "the request" else None)
         check(not strays, f"{code}: {strays[0]}" if strays else "", "stray-bytes")
         check(len(frames) == 1, f"{code}: expected one answer frame, got {len(frames)}", "wrong-shape")
@@ -114,13 +114,13 @@ class Context:
             else:
                 check(d.flag == cmd.reply.ok, f"{code}: expected FLAG 0x{cmd.reply.ok:02X}, got "
                                               f"{'0x%02X' % d.flag if d.flag is not None else d.kind}",
-                      "wrong-flag")
+                      "wrong-answer")
                 if isinstance(cmd.reply, AsciiReply):
                     check(d.fields, f"{code}: the answer lacks its payload fields", "wrong-shape")
         elif expect_flag is not None:
             check(d.flag == expect_flag, f"{code}: expected FLAG 0x{expect_flag:02X}, got "
                                          f"{'0x%02X' % d.flag if d.flag is not None else d.kind}"
-                                         f" ({d.raw.hex(' ')})", "wrong-flag")
+                                         f" ({d.raw.hex(' ')})", "wrong-answer")
         return d
 
     def expect_error_answer(self, raw, code, answer: str, what: str):
