@@ -93,6 +93,24 @@ class CaptureWriter:
             self._mcap.add_message(cid, log_time=t_ns, publish_time=t_ns, sequence=self._seq,
                                    data=json.dumps(frame_json).encode())
 
+    def add_violation(self, link: str, violation_json: dict, t_ns: int):
+        """Optional channel beside the decoded one: one JSON message per violation (replay's
+        rules, judged as the traffic passes)."""
+        with self._lock:
+            if self._closed:
+                return
+            if getattr(self, "_violation_schema", None) is None:
+                self._violation_schema = self._mcap.register_schema(
+                    "tetra.Violation", "jsonschema", json.dumps(VIOLATION_SCHEMA).encode())
+            t = layout.topic(link, "violations")
+            cid = self._channels.get(t)
+            if cid is None:
+                cid = self._mcap.register_channel(t, "json", self._violation_schema, {"link": link})
+                self._channels[t] = cid
+            self._seq += 1
+            self._mcap.add_message(cid, log_time=t_ns, publish_time=t_ns, sequence=self._seq,
+                                   data=json.dumps(violation_json).encode())
+
     def _write_group(self, cid):
         group = self._groups.pop(cid, None)
         self._group_bytes[cid] = 0
@@ -143,5 +161,14 @@ DECODED_SCHEMA = {
         "direction": {"type": "string"}, "kind": {"type": "string"},
         "command": {"type": ["string", "null"]}, "hex": {"type": "string"},
         "fields": {"type": "object"}, "errors": {"type": "array", "items": {"type": "string"}},
+    },
+}
+
+VIOLATION_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "rule": {"type": "string"}, "link": {"type": "string"}, "t": {"type": "number"},
+        "direction": {"type": "string"}, "frame": {"type": "string"}, "detail": {"type": "string"},
+        "command": {"type": ["string", "null"]}, "request": {"type": ["string", "null"]},
     },
 }

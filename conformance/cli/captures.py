@@ -70,10 +70,14 @@ class _Stop:
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap to write.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--decoded", is_flag=True,
-              help="power/drive: also write a decoded JSON channel (/tetra/<board>/decoded) for Foxglove.")
+              help="power/drive: also write a decoded JSON channel (/tetra/<board>/decoded) and the "
+                   "violations replay would report (/tetra/<board>/violations), for Foxglove.")
+@click.option("--live", "live", default=None, is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]",
+              help="Also serve every channel as it happens over the Foxglove WebSocket protocol "
+                   "(default 127.0.0.1:8765); implies --decoded.")
 @profile_option
 @revision_option
-def record(board, device, use_pty, upstream, listen, output, force, decoded, profile_path, revision):
+def record(board, device, use_pty, upstream, listen, output, force, decoded, live, profile_path, revision):
     """Record the traffic between host software and a board (or TCP module), forwarding it
     unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file.
 
@@ -93,9 +97,23 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
     else:
         from .common import check_serial_target
         check_serial_target(device)
+    live_at = _host_port(live, "--live") if live else None
     out = _new_output(output, force)
     writer = CaptureWriter(out, board=board, profile=profile.name, revision=revision,
                            source="tcp-proxy" if board == "tcp" else "pty-proxy")
+    if live_at:
+        from tetra_conformance.captures.live import LiveError, LiveServer, LiveWriter
+        try:
+            server = LiveServer(*live_at)
+        except LiveError as exc:
+            _discard(writer, out)
+            raise CliError(str(exc)) from None
+        if board != "tcp":
+            server.advertise(board, ("host_to_board", "board_to_host"))
+        writer = LiveWriter(writer, server)
+        click.echo(f"live view: ws://{server.host}:{server.port} (Foxglove: open a connection, "
+                   f"Foxglove WebSocket)", err=True)
+        decoded = True
     if board == "tcp":
         import asyncio
 
@@ -117,12 +135,17 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
     else:
         dec = None
         if decoded:
+            from tetra_conformance.captures.live import LiveJudge, fan_out
             from tetra_conformance.captures.recorder import _Decoder
             from tetra_conformance.spec import serial_grammar
-            dec = _Decoder(writer, board, board, serial_grammar(revision, profile))
+            g = serial_grammar(revision, profile)
+            dec = fan_out(_Decoder(writer, board, board, g),
+                          LiveJudge(writer, board, board, g, profile.timeout_s(board)))
         try:
             rec = SerialRecorder(device, writer, board, dec)
         except RecorderError as exc:
+            if dec is not None:
+                dec.close()
             _discard(writer, out)
             raise CliError(str(exc)) from None
         rec.start()
@@ -130,6 +153,10 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
         sys.stdout.flush()
         with _Stop(rec.stop.set):
             rec.run()
+        if dec is not None:  # the decoded and judged frames still held go out before the file closes
+            for t in rec._threads:
+                t.join(1.0)
+            dec.close()
         rec.close()
         if rec.error:
             click.echo(f"stopped: {rec.error}", err=True)
