@@ -12,19 +12,22 @@ import json
 from dataclasses import dataclass
 
 from tetra_conformance.spec import FramingError, StreamDecoder
+from tetra_conformance.spec.procedures import SETUP
+from tetra_conformance.spec.rules import Rule
+from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 
 
 # Each rule's level and the one-line fix an integrator reads beside the frame.
 RULE_HELP = {
-    "framing": ("MUST", "frame every request as STX, command, fields, ETX, LRC (§2.1)"),
-    "grammar": ("MUST", "encode the request as the grammar declares it: LRC, field syntax, range, "
+    Rule.FRAMING: ("MUST", "frame every request as STX, command, fields, ETX, LRC (§2.1)"),
+    Rule.GRAMMAR: ("MUST", "encode the request as the grammar declares it: LRC, field syntax, range, "
                         "a command this profile has (`tetra-conform spec CMD`)"),
-    "one-request-at-a-time": ("MUST", "wait for the answer (or the response timeout) before the next request"),
-    "velocity-before-mode": ("MUST", "send CZ11 before BE or BV"),
-    "pw-without-pf": ("MUST", "send PF after the last PW"),
-    "client-exit": ("MUST", "the client must exit 0: a crash at start is not a pass"),
-    "no-frame": ("MUST", "the client sent nothing: check it opens the port it was given ({port})"),
-    "client-timeout": ("MUST", "the client must finish within --timeout"),
+    Rule.ONE_REQUEST_AT_A_TIME: ("MUST", "wait for the answer (or the response timeout) before the next request"),
+    Rule.VELOCITY_BEFORE_MODE: ("MUST", "send CZ11 before BE or BV"),
+    Rule.PW_WITHOUT_PF: ("MUST", "send PF after the last PW"),
+    Rule.CLIENT_EXIT: ("MUST", "the client must exit 0: a crash at start is not a pass"),
+    Rule.NO_FRAME: ("MUST", "the client sent nothing: check it opens the port it was given ({port})"),
+    Rule.CLIENT_TIMEOUT: ("MUST", "the client must finish within --timeout"),
 }
 
 
@@ -35,7 +38,7 @@ def rule_help(rule):
 @dataclass
 class Violation:
     time: float
-    rule: str
+    rule: Rule
     frame: str
     detail: str
 
@@ -72,27 +75,29 @@ class ClientChecker:
             return
         for ev in self.dec.feed(data, t):
             if isinstance(ev, FramingError):
-                self._add(t, "framing", ev.raw, ev.reason)
+                self._add(t, Rule.FRAMING, ev.raw, ev.reason)
                 continue
             self.frames += 1
             self._frame(t, ev.raw)
 
     def _frame(self, t, raw):
         if self.outstanding is not None:
-            self._add(t, "one-request-at-a-time", raw,
+            self._add(t, Rule.ONE_REQUEST_AT_A_TIME, raw,
                       f"sent before the answer to {self.outstanding} arrived (§1)")
         d = self.grammar.decode(raw, self.board)
         self.outstanding = d.command or "?"
         if d.errors:
-            self._add(t, "grammar", raw, "; ".join(d.errors))
+            self._add(t, Rule.GRAMMAR, raw, "; ".join(d.errors))
             return
         if d.command not in self.enabled:
-            self._add(t, "grammar", raw, f"{d.command} is not a command of this profile")
+            self._add(t, Rule.GRAMMAR, raw, f"{d.command} is not a command of this profile")
             return
-        if d.command == "CZ":
-            self.velocity_mode = d.values == (1, 1)
-        elif d.command in ("BE", "BV") and not self.velocity_mode and any(d.values):
-            self._add(t, "velocity-before-mode", raw,
+        mode_code, mode_values = SETUP["velocity_mode"]
+        if d.command == mode_code:
+            self.velocity_mode = d.values == mode_values
+        elif "velocity_mode" in self.grammar.lookup(d.command, self.board).requires \
+                and not self.velocity_mode and any(d.values):
+            self._add(t, Rule.VELOCITY_BEFORE_MODE, raw,
                       f"{d.command} before CZ11: the board is in position mode and will not move (§5)")
         elif d.command == "PW":
             self.pending_pw = (t, raw)
@@ -107,7 +112,7 @@ class ClientChecker:
         the report; its failures are the caller's (`client_failures`)."""
         if self.pending_pw is not None:
             t, raw = self.pending_pw
-            self._add(t, "pw-without-pf", raw, "PW was never followed by PF: lost at power off (§4)")
+            self._add(t, Rule.PW_WITHOUT_PF, raw, "PW was never followed by PF: lost at power off (§4)")
             self.pending_pw = None
         if report_path:
             with open(report_path, "w") as fh:
@@ -131,11 +136,11 @@ def client_failures(checker, client) -> list[tuple[str, str]]:
     client here must not go green when the client died, hung or never spoke."""
     out = []
     if client.get("timed_out"):
-        out.append(("client-timeout", f"the client ran longer than {client['timeout']:g} s and was stopped"))
+        out.append((Rule.CLIENT_TIMEOUT, f"the client ran longer than {client['timeout']:g} s and was stopped"))
     elif client.get("exit") not in (0, None):
-        out.append(("client-exit", f"the client exited {client['exit']}"))
+        out.append((Rule.CLIENT_EXIT, f"the client exited {client['exit']}"))
     if checker.frames == 0:
-        out.append(("no-frame", "the client sent no frame"))
+        out.append((Rule.NO_FRAME, "the client sent no frame"))
     return out
 
 
@@ -155,12 +160,12 @@ class TcpClientChecker(ClientChecker):
         self.t0 = t if self.t0 is None else self.t0
         if direction == "tx":
             return
-        buf = self.bufs.get(peer, b"") + data
-        while b",XX" in buf:
-            end = buf.index(b",XX") + 3
-            msg, buf = buf[:end].strip(), buf[end:]
+        framer = self.bufs.setdefault(peer, TcpFramer("request", max_len=1 << 20))
+        for m in framer.feed(data):
+            if not isinstance(m, TcpMessage):
+                continue
+            msg = m.raw
             self.frames += 1
             d = self.grammar.decode(msg)
             if d.errors or d.kind != "request":
-                self._add(t, "grammar", msg, "; ".join(d.errors) or "not a request")
-        self.bufs[peer] = buf
+                self._add(t, Rule.GRAMMAR, msg, "; ".join(d.errors) or "not a request")

@@ -7,6 +7,7 @@ import pytest
 from tetra_conformance.conformance.cli import main
 from tetra_conformance.conformance.runner import _restore, open_target
 from tetra_conformance.spec import default_profile
+from tetra_conformance.spec.procedures import Saved
 
 from browser import Dom, dump_dom
 
@@ -97,5 +98,6 @@ def test_a_refused_restore_is_a_warning():
     profile = default_profile()
     with open_target("drive", "reference", profile, "manual") as (ctx, _):
         warnings = []
-        _restore(ctx, {"params": {4: 501}}, warnings)  # outside 50..500: the board refuses
+        # parameter 4 as if it had been 501 before the run: outside 50..500, the board refuses it
+        _restore(ctx, {"saved": [Saved("XB", (4, 501), "XL", (4,), 501)], "params": None}, warnings)
     assert warnings and "XB4;501 was refused (0x32)" in warnings[0]

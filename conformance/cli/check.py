@@ -46,8 +46,7 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
     if board != "tcp":
         check_serial_target(target)
     profile = open_profile(profile_path)
-    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
-                            else profile.revision)
+    revision = revision or profile.revision_for(board)
     try:
         check_faults(faults, board)
     except FaultError as exc:

@@ -80,8 +80,7 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         from .common import check_serial_target
         check_serial_target(target)
     profile = open_profile(profile_path)
-    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
-                            else profile.revision)
+    revision = revision or profile.revision_for(board)
     recorded = None
     if replay_path:
         try:
