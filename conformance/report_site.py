@@ -41,7 +41,7 @@ td.regression{outline:3px solid #d00000;outline-offset:-3px;background:#ff9c9c}
 .meta td{border:none;padding:1px 10px 1px 0}.small{font-size:12px;color:#555}
 .frames td{font-family:ui-monospace,monospace;font-size:12px}
 .frames td.dec{font-family:system-ui,sans-serif}
-tr.failing td{background:#ffd6d6}tr.failing td.arrow{border-left:5px solid #d00000}
+tr.failing td{background:#ffd6d6}tr.refused td{background:#fff0d9}tr.failing td.arrow{border-left:5px solid #d00000}
 .step{display:inline-block;border-radius:3px;padding:0 4px;font:11px system-ui,sans-serif;color:#fff}
 .step.setup{background:#6d4c41}.step.test{background:#1565c0}.step.restore{background:#6a1b9a}
 .expected{background:#fffbe0}.badge{display:inline-block;border-radius:4px;padding:1px 8px}
@@ -134,7 +134,7 @@ def _frame_rows(frames, board, revision, failing=None, expected=None, start=0):
     for i, f in enumerate(frames, start):
         sent = bytes.fromhex(f.get("sent", ""))
         got = bytes.fromhex(f.get("received", ""))
-        cls = " class=failing" if i == failing else ""
+        cls = " class=failing" if i == failing else (" class=refused" if _refused(f) is not None else "")
         step = f.get("step", "test")
         pieces = f.get("pieces")
         hex_sent = sent.hex(" ")
@@ -203,6 +203,13 @@ def case_page(run, case, run_href, index_href, mark=None):
     else:
         body.append(f"<div class=ok>{E(case.get('detail', ''))}</div>")
     frames = case.get("frames") or []
+    for i, fr in enumerate(frames):
+        flag = _refused(fr)
+        if flag is not None:
+            sent = bytes.fromhex(fr.get("sent", ""))
+            body.append(f"<div class=warn data-refused-restore={i}><b>Restore refused:</b> exchange "
+                        f"#{i + 1} {E(frame_text(sent))} was answered FLAG 0x{flag:02X}: the device "
+                        f"may not be as the case found it.</div>")
     body.append(f"<h2>Exchanges ({len(frames)})</h2>")
     if frames:
         failing = f.get("frame") if verdict in FAILED else None
@@ -216,6 +223,16 @@ def _code_of(sent_hex):
     raw = bytes.fromhex(sent_hex)
     code = raw[1:3].decode("ascii", "replace") if len(raw) > 3 and raw[0] == 0x02 else ""
     return code if code.isalpha() else "other"
+
+
+def _refused(frame):
+    """The FLAG of a restore step's answer that is not 0x30 (a refusal), else None."""
+    if frame.get("step") != "restore":
+        return None
+    got = bytes.fromhex(frame.get("received", ""))
+    if len(got) == 4 and got[0] == 0x02 and got[2] == 0x03 and 0x31 <= got[1] <= 0x3F:
+        return got[1]
+    return None
 
 
 def _samples(run):

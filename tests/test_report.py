@@ -101,3 +101,18 @@ def test_a_refused_restore_is_a_warning():
         # parameter 4 as if it had been 501 before the run: outside 50..500, the board refuses it
         _restore(ctx, {"saved": [Saved("XB", (4, 501), "XL", (4,), 501)], "params": None}, warnings)
     assert warnings and "XB4;501 was refused (0x32)" in warnings[0]
+
+
+def test_a_case_page_warns_of_a_refused_restore_step(tmp_path):
+    from tetra_conformance.conformance.report_site import case_page
+    run = {"board": "drive", "revision": "manual", "cases": []}
+    case = {"id": "DRV-X-001", "verdict": "pass", "detail": "ok", "frames": [
+        {"sent": "02 42 45 30 3b 30 03 3f", "received": "02 32 03 31", "step": "restore", "command": "BE"},
+        {"sent": "02 44 42 30 30 03 05", "received": "02 30 03 33", "step": "restore", "command": "DB"}]}
+    page = tmp_path / "case.html"
+    page.write_text(case_page(run, case, "run.html", "index.html"))
+    dom = Dom(dump_dom(page))
+    warn = dom.find("div", cls="warn")
+    assert len(warn) == 1 and "Restore refused" in warn[0][2] and "0x32" in warn[0][2]
+    assert len(dom.find("tr", cls="refused")) == 2  # the request row and the answer row of #1
+
