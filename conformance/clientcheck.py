@@ -19,9 +19,12 @@ from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 
 # Each rule's level and the one-line fix an integrator reads beside the frame.
 RULE_HELP = {
-    Rule.FRAMING: ("MUST", "frame every request as STX, command, fields, ETX, LRC (§2.1)"),
-    Rule.GRAMMAR: ("MUST", "encode the request as the grammar declares it: LRC, field syntax, range, "
-                        "a command this profile has (`tetra-conform spec CMD`)"),
+    Rule.MALFORMED: ("MUST", "frame every request as STX, command, fields, ETX, LRC and write each "
+                             "field as its type says (`tetra-conform spec CMD`)"),
+    Rule.STRAY_BYTES: ("MUST", "send nothing between frames"),
+    Rule.BAD_LRC: ("MUST", "send the XOR of the bytes after STX up to ETX as the LRC (§2.1)"),
+    Rule.OUT_OF_RANGE: ("MUST", "keep every value in its declared range (`tetra-conform spec CMD`)"),
+    Rule.UNKNOWN_COMMAND: ("MUST", "send only commands this profile has (`tetra-conform spec`)"),
     Rule.ONE_REQUEST_AT_A_TIME: ("MUST", "wait for the answer (or the response timeout) before the next request"),
     Rule.VELOCITY_BEFORE_MODE: ("MUST", "send CZ11 before BE or BV"),
     Rule.PW_WITHOUT_PF: ("MUST", "send PF after the last PW"),
@@ -29,6 +32,15 @@ RULE_HELP = {
     Rule.NO_FRAME: ("MUST", "the client sent nothing: check it opens the port it was given ({port})"),
     Rule.CLIENT_TIMEOUT: ("MUST", "the client must finish within --timeout"),
 }
+
+
+def frame_rule(d) -> Rule:
+    """The rule of a frame the grammar rejects, named as replay names it for the same bytes."""
+    from tetra_conformance.spec.rules import first_rule
+    if not getattr(d, "lrc_ok", True):
+        return Rule.BAD_LRC
+    named = (Rule.UNKNOWN_COMMAND, Rule.OUT_OF_RANGE) if getattr(d, "syntax_ok", True) else (Rule.UNKNOWN_COMMAND,)
+    return first_rule(d.errors, named, Rule.MALFORMED)
 
 
 def rule_help(rule):
@@ -74,8 +86,9 @@ class ClientChecker:
             self.outstanding = None
             return
         for ev in self.dec.feed(data, t):
-            if isinstance(ev, FramingError):
-                self._add(t, Rule.FRAMING, ev.raw, ev.reason)
+            if isinstance(ev, FramingError):  # the rule ids replay gives the same bytes
+                self._add(t, Rule.STRAY_BYTES if ev.rule is Rule.STRAY_BYTES else Rule.MALFORMED,
+                          ev.raw, ev.reason)
                 continue
             self.frames += 1
             self._frame(t, ev.raw)
@@ -87,10 +100,10 @@ class ClientChecker:
         d = self.grammar.decode(raw, self.board)
         self.outstanding = d.command or "?"
         if d.errors:
-            self._add(t, Rule.GRAMMAR, raw, "; ".join(d.errors))
+            self._add(t, frame_rule(d), raw, "; ".join(d.errors))
             return
         if d.command not in self.enabled:
-            self._add(t, Rule.GRAMMAR, raw, f"{d.command} is not a command of this profile")
+            self._add(t, Rule.UNKNOWN_COMMAND, raw, f"{d.command} is not a command of this profile")
             return
         mode_code, mode_values = SETUP["velocity_mode"]
         if d.command == mode_code:
@@ -168,4 +181,5 @@ class TcpClientChecker(ClientChecker):
             self.frames += 1
             d = self.grammar.decode(msg)
             if d.errors or d.kind != "request":
-                self._add(t, Rule.GRAMMAR, msg, "; ".join(d.errors) or "not a request")
+                self._add(t, frame_rule(d) if d.errors else Rule.MALFORMED, msg,
+                          "; ".join(d.errors) or "not a request")

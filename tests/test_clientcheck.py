@@ -21,8 +21,8 @@ def test_well_behaved_client_passes():
 
 
 @pytest.mark.parametrize("bad,rule,frame", [
-    ("lrc", "grammar", "02 43 47 03 08"), ("range", "grammar", "02 42 45 33 30 30 30"),
-    ("unknown", "grammar", "02 5a 5a"), ("syntax", "grammar", "02 42 45 31 78"),
+    ("lrc", "bad-lrc", "02 43 47 03 08"), ("range", "out-of-range", "02 42 45 33 30 30 30"),
+    ("unknown", "unknown-command", "02 5a 5a"), ("syntax", "malformed", "02 42 45 31 78"),
     ("no-mode", "velocity-before-mode", "02 42 45 31 30 30"),
     ("burst", "one-request-at-a-time", "02 41 41 03 03"),
 ])
@@ -104,3 +104,20 @@ def test_violations_carry_level_and_fix(tmp_path):
     assert {"t", "frame", "detail"} <= set(v)
     failed = [c.get("name") for c in ET.parse(junit).iter("testcase") if c.find("failure") is not None]
     assert failed == ["velocity-before-mode"]
+
+
+@pytest.mark.parametrize("frame", ["02 43 47 03 08", "02 42 45 33 30 30 30 3b 30 03 3d", "02 5a 5a 03 03",
+                                   "02 42 45 31 78 3b 30 03 0e", "ff 00 02 43 47 03 07"])
+def test_clientcheck_and_replay_name_the_same_bytes_alike(frame):
+    from tetra_conformance.captures.replay import SerialReplay
+    from tetra_conformance.conformance.clientcheck import ClientChecker
+    from tetra_conformance.spec import default_profile, serial_grammar
+    g = serial_grammar("manual", default_profile())
+    raw = bytes.fromhex(frame)
+    cc = ClientChecker("drive", g)
+    cc.observe(0.0, "rx", raw)
+    rp = SerialReplay("drive", "drive", g, 0.1, [0.0])
+    rp.feed(0.0, "host_to_board", raw)
+    rp.end(0.001)
+    replay_rules = {str(v.rule) for v in rp.ctx.violations} - {"unanswered"}
+    assert {str(v.rule) for v in cc.violations} == replay_rules and replay_rules
