@@ -53,6 +53,7 @@ class Case:
     revisions: tuple | None = None  # None: every revision there is (spec/revisions.py), read now
     needs_reference: str = ""  # non-empty: only the reference target can do this (the reason)
     command: str | None = None
+    setting: str | None = None  # the profile setting (spec/settings.py) its verdict depends on
 
     def __post_init__(self):
         if self.revisions is None:
@@ -75,4 +76,5 @@ class Result:
                 "board": c.board, "command": c.command, "motion": c.motion,
                 "revisions": list(c.revisions), "verdict": self.verdict, "detail": self.detail,
                 "failure": self.failure,
+                **({"setting": c.setting} if c.setting else {}),
                 "seconds": round(self.seconds, 4), "frames": [e.to_json() for e in self.exchanges]}

@@ -16,6 +16,8 @@ from tetra_conformance.spec.procedures import SETUP
 from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 
+from .client_rules import UseRules
+
 
 # Each rule's level and the one-line fix an integrator reads beside the frame.
 RULE_HELP = {
@@ -31,6 +33,10 @@ RULE_HELP = {
     Rule.CLIENT_EXIT: ("MUST", "the client must exit 0: a crash at start is not a pass"),
     Rule.NO_FRAME: ("MUST", "the client sent nothing: check it opens the port it was given ({port})"),
     Rule.CLIENT_TIMEOUT: ("MUST", "the client must finish within --timeout"),
+    # the rules of use (client_rules.py)
+    "servo-off-command-while-servo-on": ("MUST", "send DB00 (servo off) before CX or XD"),
+    "mask-encoding": ("MUST", "write the mask as this profile parses it (`tetra-conform spec PO`)"),
+    "reply-left-unread": ("MUST", "read the whole answer before sending the next request"),
 }
 
 
@@ -53,10 +59,7 @@ class Violation:
     rule: Rule
     frame: str
     detail: str
-
-    @property
-    def level(self):
-        return rule_help(self.rule)[0]
+    level: str = "MUST"
 
     @property
     def fix(self):
@@ -68,9 +71,11 @@ class Violation:
 
 
 class ClientChecker:
-    def __init__(self, board, grammar):
+    def __init__(self, board, grammar, unread_probe=None):
         self.board = board
         self.grammar = grammar
+        # rules of use (conformance/client_rules.py); the transport may hand in an unread probe
+        self.rules = UseRules(board, grammar, unread_probe)
         self.dec = StreamDecoder("request")
         self.enabled = {c.code for c in grammar.enabled(board)}
         self.violations: list[Violation] = []
@@ -99,6 +104,11 @@ class ClientChecker:
                       f"sent before the answer to {self.outstanding} arrived (§1)")
         d = self.grammar.decode(raw, self.board)
         self.outstanding = d.command or "?"
+        found = self.rules.request(t, raw, d)
+        for f in found:
+            self._add(t, f.rule.id, raw, f.detail, f.rule.level)
+        if any(f.explains for f in found):
+            return  # the rule said why the grammar rejects it: one report per frame
         if d.errors:
             self._add(t, frame_rule(d), raw, "; ".join(d.errors))
             return
@@ -117,8 +127,8 @@ class ClientChecker:
         elif d.command == "PF":
             self.pending_pw = None
 
-    def _add(self, t, rule, raw, detail):
-        self.violations.append(Violation(t - (self.t0 or t), rule, raw.hex(" "), detail))
+    def _add(self, t, rule, raw, detail, level="MUST"):
+        self.violations.append(Violation(t - (self.t0 or t), rule, raw.hex(" "), detail, level))
 
     def finish(self, report_path=None, client=None):
         """client: what became of the client program ({"exit": code, "timed_out": bool}), for
@@ -133,12 +143,17 @@ class ClientChecker:
 
     def to_json(self, client=None):
         out = {"board": self.board, "frames": self.frames,
-               "violations": [v.to_json() for v in self.violations]}
+               "violations": [v.to_json() for v in self.violations],
+               "not_checked": self.notes()}
         if client is not None:
             out["client"] = client
             out["client_failures"] = [{"rule": r, "level": rule_help(r)[0], "detail": d,
                                        "fix": rule_help(r)[1]} for r, d in client_failures(self, client)]
         return out
+
+    def notes(self) -> list[str]:
+        """What this run could not check (say it, do not pass it silently)."""
+        return self.rules.notes()
 
     def failed(self):
         return bool(self.violations)
@@ -168,6 +183,9 @@ class TcpClientChecker(ClientChecker):
         self.pending_pw = None
         self.t0 = None
         self.bufs = {}
+
+    def notes(self):
+        return []  # the serial rules of use do not apply to the TCP module
 
     def observe(self, t, direction, data, peer=None):
         self.t0 = t if self.t0 is None else self.t0

@@ -25,8 +25,11 @@ def test_a_check_run_covers_the_edges_its_cases_sent(tmp_path, capsys):
 
 def test_captures_cover_what_they_hold():
     from tetra_conformance.conformance.coverage import from_capture
+    from tetra_conformance.captures.replay import replay_file
+    from tetra_conformance.spec import default_profile
     every = from_capture(SAMPLES / "drive-every-command.mcap").to_json()
-    assert every["not_exercised"] == [] and every["totals"]["commands"][0] == 14
+    held = set(replay_file(SAMPLES / "drive-every-command.mcap", default_profile()).frames)
+    assert {c for c, e in every["commands"].items() if e["requests"]} == held and len(held) >= 14
     manual = from_capture(SAMPLES / "power-manual-examples.mcap").to_json()
     assert manual["not_exercised"] and manual["totals"]["commands"][0] < manual["totals"]["commands"][1]
 

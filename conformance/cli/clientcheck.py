@@ -42,6 +42,8 @@ def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, c
         from tetra_conformance.spec import serial_grammar
         checker = ClientChecker(board, serial_grammar(profile.revision, profile))
         server = start_pty_board(board, profile=profile, faults=faults, observer=checker.observe)
+        if server.watch_unread():  # a pty shows answer bytes the client left unread
+            checker.rules.unread_probe = server.unread_by_host
         stop = server.shutdown
         where = server.path
     argv = [a.replace("{port}", where) for a in command]
@@ -65,6 +67,8 @@ def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, c
         click.echo(f"{v.time:9.3f}s  {v.level:4} {v.rule:22} {v.frame}  {v.detail}")
         if v.fix:
             click.echo(f"{'':11}  fix: {v.fix}")
+    for note in checker.notes():
+        click.echo(f"note: {note}")
     if junit_path:
         _write_junit(junit_path, board, checker, failures)
     counts = f"{checker.frames} frame(s), {len(checker.violations)} violation(s)"
