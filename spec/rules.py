@@ -47,6 +47,9 @@ class Rule(str, Enum):
     ONE_REQUEST_AT_A_TIME = "one-request-at-a-time"
     VELOCITY_BEFORE_MODE = "velocity-before-mode"
     PW_WITHOUT_PF = "pw-without-pf"
+    CLIENT_EXIT = "client-exit"              # the client program exited non-zero
+    NO_FRAME = "no-frame"                    # the client program sent nothing
+    CLIENT_TIMEOUT = "client-timeout"        # the client program outran --timeout
 
     def __str__(self):          # the id, as reports print it (not "Rule.BAD_LRC")
         return self.value
