@@ -1,0 +1,56 @@
+"""What a probe learned: one profile setting (or one observed fact), with its evidence."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+HIGH, MEDIUM, LOW = "high", "medium", "low"
+
+
+class LearnError(Exception):
+    """The target cannot be learned at all (no answer to a plain read): exit 2."""
+
+
+@dataclass
+class Finding:
+    path: tuple              # where it lives in a profile: ("drive", "unframeable")
+    value: Any = None        # the learned value (None when not determined)
+    evidence: str = ""       # the request(s) sent and the bytes that came back
+    ruled_out: tuple = ()    # the alternatives the evidence excludes
+    confidence: str = HIGH
+    determined: bool = True
+    reason: str = ""         # why it was not determined
+    setting: bool = True     # False: an observation for the report (percentiles), not a setting
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        return ".".join(str(p) for p in self.path)
+
+    def undetermined(self, reason: str) -> "Finding":
+        self.determined, self.value, self.reason = False, None, reason
+        return self
+
+    def to_json(self) -> dict:
+        out = {"setting": self.key, "determined": self.determined, "confidence": self.confidence,
+               "evidence": self.evidence}
+        if self.determined:
+            out["value"] = self.value
+            out["ruled_out"] = list(self.ruled_out)
+        else:
+            out["reason"] = self.reason
+        if not self.setting:
+            out["observation"] = True
+        return out
+
+
+def not_determined(path, reason: str, evidence: str = "") -> Finding:
+    return Finding(tuple(path), evidence=evidence, determined=False, reason=reason, confidence="-")
+
+
+def hexs(data: bytes, limit: int = 24) -> str:
+    """Bytes as hex for a comment: long answers are cut (the count says how long they were)."""
+    if not data:
+        return "nothing"
+    text = data[:limit].hex(" ")
+    return text + (f" ... ({len(data)} bytes)" if len(data) > limit else "")

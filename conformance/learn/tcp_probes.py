@@ -1,0 +1,1 @@
+def learn_tcp(*a, **k): raise NotImplementedError
