@@ -23,7 +23,7 @@ def cli():
 
 def _register():
     from . import decode, spec_cmd  # noqa: F401  (each module adds its commands to `cli`)
-    for name in ("serve", "check", "faults", "fuzz", "captures", "clientcheck"):
+    for name in ("serve", "check", "faults", "fuzz", "captures", "clientcheck", "profile_cmd"):
         try:
             __import__(f"{__name__}.{name}")
         except ModuleNotFoundError as exc:

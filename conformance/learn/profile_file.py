@@ -169,7 +169,8 @@ def render_profile(board: str, findings: list, target: str, profiles: dict | Non
     unsupported = comp.unsupported
     obs = [f for f in findings if not f.setting]
 
-    head = [f"# Learned from the {board} board at {target} by `tetra-conform profile learn`",
+    what = "TCP/IP module" if board == "tcp" else f"{board} board"
+    head = [f"# Learned from the {what} at {target} by `tetra-conform profile learn`",
             f"# ({datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}{', ' + command if command else ''}).",
             "#"]
     head += _comment(f"It starts from the named profile {base!r}, the closest of "

@@ -55,11 +55,15 @@ class SerialProber:
     def frame(self, code, values=()):
         return self.grammar.encode_request(code, list(values), self.board)
 
-    def send(self, raw, code=None, window=None, quiet=0.0, drain=True):
+    def send(self, raw, code=None, window=None, quiet=0.0, drain=True, settle=0.0):
+        """Send and collect the answer; a silence is confirmed by a read (after `settle`
+        seconds, when the request may have left a partial frame the board must first drop)."""
         cmd = self.grammar.lookup(code, self.board) if code else None
         ex = self.link.exchange(raw, window or self.window, frames=1, quiet=quiet,
                                 expect_len=cmd.ok_reply_len if cmd else None, drain=drain)
         if not ex.received:
+            if settle:
+                self.pause(settle)
             self._confirm_silence(ex)
         return ex
 
@@ -246,8 +250,8 @@ class SerialProber:
                                         "length at which it gives up on a frame does not show")
 
         def gives_up(n):  # STX and n-1 letters, no ETX
-            self.pause(self.inter_byte + 0.01)  # any partial frame held from before expires
-            ex = self.send(b"\x02" + b"A" * (n - 1), None, quiet=0.01)
+            ex = self.send(b"\x02" + b"A" * (n - 1), None, quiet=0.01,
+                           settle=self.inter_byte + 0.01)  # a held partial frame expires first
             return self.label(ex) == flag
         if not gives_up(FRAME_LEN_MAX):
             return not_determined(path, f"no {flag} even for {FRAME_LEN_MAX} bytes without ETX")

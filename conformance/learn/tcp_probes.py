@@ -1,1 +1,204 @@
-def learn_tcp(*a, **k): raise NotImplementedError
+"""Probes for the TCP/IP module: its revision, the commands it leaves silent, its answers to an
+unknown command and to a request with wrong markers, the longest request it holds, its timing.
+
+Nothing here changes what the module stores: no MSV, LSV, LDL, MDL, SLAM, NAV, KILL. The
+revision shows through JOG 0;0 (a stop: silence at 2024-01-25, NAK in the manual's revision),
+sent only without --no-motion. OUT and SOUT are sent with the outputs GPIO reads, so they set
+what is already set.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+from tetra_conformance.spec.tcp_module import NAK
+
+from .findings import HIGH, MEDIUM, Finding, LearnError, not_determined
+
+READS = {"ODOM": ("1",), "AMCL": (), "STATUS": (), "MAPLIST": (), "LOCLIST": (), "DATA": (),
+         "GPIO": ()}
+REQUEST_LEN_MAX = 65536
+
+
+def _show(data: bytes, limit=60) -> str:
+    if not data:
+        return "nothing"
+    text = data[:limit].decode("latin-1")
+    return repr(text) + (f" ... ({len(data)} bytes)" if len(data) > limit else "")
+
+
+class TcpProber:
+    def __init__(self, link, grammar, base, no_motion=False):
+        self.link = link
+        self.grammar = grammar
+        self.base = base
+        self.no_motion = no_motion
+        self.timeout = base.get("tcp", "request_timeout_ms", 1000) / 1000
+        self.window = self.timeout
+
+    def send(self, text, window=None):
+        raw = text.encode() if isinstance(text, str) else text
+        try:
+            return self.link.exchange(raw, window or self.window)
+        except OSError:
+            self._reconnect()
+            return self.link.exchange(raw, window or self.window)
+
+    def _reconnect(self):
+        try:
+            self.link.reconnect()
+        except OSError as exc:
+            raise LearnError(f"the module closed the connection and refuses a new one: {exc}") from None
+
+    def kind(self, ex) -> str:
+        data = ex.received.strip()
+        if not data:
+            return "silence"
+        if data == NAK:
+            return "NAK"
+        msgs = self.grammar.split(ex.received)
+        return "answer" if msgs else "other"
+
+    def timing(self, n=10):
+        times = []
+        req = "DS,2,1,STATUS,XX"
+        for _ in range(n):
+            ex = self.send(req, self.timeout + 0.5)
+            if self.kind(ex) != "answer":
+                if not times:
+                    raise LearnError(f"no answer to {req}: {_show(ex.received)}; is this the TCP module?")
+                continue
+            times.append(ex.last_byte)
+        times.sort()
+        ms = {f"p{p}": round(times[min(len(times) - 1, int(round(p / 100 * (len(times) - 1))))] * 1e3, 2)
+              for p in (50, 90, 99)}
+        ms["max"] = round(times[-1] * 1e3, 2)
+        ms["mean"] = round(statistics.fmean(times) * 1e3, 2)
+        self.window = max(0.1, min(self.timeout, 4 * times[-1] + 0.05))
+        out = [Finding(("tcp", "response_time_ms"), ms,
+                       f"{len(times)} x {req}: answer after " + ", ".join(f"{k} {v} ms" for k, v in ms.items()),
+                       setting=False)]
+        if times[-1] > self.timeout:
+            out.append(Finding(("tcp", "request_timeout_ms"), int(times[-1] * 1.5e3) + 1,
+                               f"slowest answer {ms['max']} ms > the base's {self.timeout * 1e3:.0f} ms",
+                               confidence=MEDIUM))
+        return out
+
+    def _nak_or_silence(self, path, req, what):
+        ex = self.send(req)
+        got = self.kind(ex)
+        ev = f"{what} {req!r} -> {_show(ex.received)}"
+        if got == "NAK":
+            return Finding(path, "NAK", ev, ("silence",))
+        if got == "silence":
+            return Finding(path, "silence", ev, ("NAK",))
+        return not_determined(path, f"answered {got}, neither NAK nor silence", ev)
+
+    def unknown_command(self):
+        return self._nak_or_silence(("tcp", "unknown_command"), "DS,2,1,FOO,XX", "the unknown command")
+
+    def bad_markers(self):
+        return self._nak_or_silence(("tcp", "bad_markers"), "XS,2,1,STATUS,XX", "a wrong start marker")
+
+    def revision(self):
+        path = ("tcp", "revision")
+        if self.no_motion:
+            return not_determined(path, "only JOG (a motion command) or LDL/MDL (they delete) tell "
+                                        "the revisions apart; --no-motion given")
+        req = "DS,4,2,JOG,0.0,0.0,XX"
+        ex = self.send(req)
+        got = self.kind(ex)
+        ev = f"JOG 0;0 (a stop) {req!r} -> {_show(ex.received)}"
+        unknown = getattr(self, "unknown_answer", None)
+        if got == "silence" and unknown != "silence":
+            return Finding(path, "2024-01-25", ev + ": JOG known (it answers nothing)", ("manual",))
+        if got == "NAK":
+            return Finding(path, "manual", ev + ": JOG unknown", ("2024-01-25",))
+        return not_determined(path, f"JOG answered {got} and unknown commands {unknown}: "
+                                    f"the two look alike", ev)
+
+    def silent(self):
+        """Which commands that should answer leave the request unanswered."""
+        quiet, notes = [], []
+        gpio = self.send("DS,2,1,GPIO,XX")
+        outs = None
+        if self.kind(gpio) == "answer":
+            d = self.grammar.decode(self.grammar.split(gpio.received)[0])
+            if not d.errors:
+                outs = [int(d.fields[f"out{i}"]) for i in range(8)]
+        probes = [(code, self.grammar.encode_request(code, params).decode())
+                  for code, params in READS.items() if code in self.grammar.commands]
+        if outs is not None:
+            probes.append(("OUT", self.grammar.encode_request("OUT", outs).decode()))
+        for code, req in probes:
+            ex = self.send(req)
+            got = self.kind(ex)
+            notes.append(f"{code} -> {got}")
+            if got == "silence":
+                quiet.append(code)
+        ev = "; ".join(notes) + ("" if outs is not None else "; OUT not sent (GPIO unreadable)")
+        return [Finding(("tcp", "silent"), quiet, ev, confidence=HIGH if outs is not None else MEDIUM)]
+
+    def max_request_len(self):
+        """Bisect the length of an unterminated request at which the module drops the client."""
+        path = ("tcp", "max_request_len")
+
+        def held(n):
+            """n bytes with no end marker on a fresh connection: still open after the window?"""
+            self._reconnect()
+            self.link.closed = False
+            try:
+                self.link._write(b"DS," + b"9" * (n - 3))
+            except OSError:  # reset by the module while we wrote: it dropped us
+                return False
+            deadline = time.monotonic() + self.window
+            while time.monotonic() < deadline and not self.link.closed:
+                try:
+                    self.link._read(deadline - time.monotonic())
+                except OSError:
+                    return False
+            return not self.link.closed
+        if held(REQUEST_LEN_MAX):
+            self._reconnect()
+            return not_determined(path, f"{REQUEST_LEN_MAX} bytes without ',XX' were still held")
+        lo, hi = 16, REQUEST_LEN_MAX
+        if not held(lo):
+            self._reconnect()
+            return not_determined(path, f"even {lo} bytes without ',XX' dropped the connection")
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if held(mid):
+                lo = mid
+            else:
+                hi = mid
+        self._reconnect()
+        return Finding(path, lo, f"'DS,' + '9' x (n - 3) with no end marker on a fresh connection, "
+                                 f"bisected: {lo} bytes held, {hi} dropped the connection",
+                       (f"anything but {lo}",))
+
+    def fixed_unknowables(self):
+        return [not_determined(("tcp", "idle_timeout_s"), "it takes that long with no request "
+                               "(300 s by default) to see; not waited for"),
+                not_determined(("tcp", "max_name_len"), "names show only in MSV/LSV, which store them")]
+
+
+def learn_tcp(link, grammar, base, no_motion=False, progress=None):
+    p = TcpProber(link, grammar, base, no_motion)
+
+    def unknown():
+        f = p.unknown_command()
+        p.unknown_answer = f.value
+        return f
+    steps = [("response times", p.timing), ("unknown command", unknown),
+             ("wrong markers", p.bad_markers), ("revision", p.revision),
+             ("silent commands", p.silent), ("request length limit", p.max_request_len),
+             ("what cannot be probed", p.fixed_unknowables)]
+    findings = []
+    for i, (name, fn) in enumerate(steps):
+        if progress:
+            progress(name, i, len(steps))
+        got = fn()
+        findings.extend(got if isinstance(got, list) else [got])
+    if progress:
+        progress("done", len(steps), len(steps))
+    return findings

@@ -1,0 +1,135 @@
+"""`profile learn` and `profile diff`: learn a device's dialect by asking it; compare profiles."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+from rich.table import Table
+
+from . import cli
+from .common import CliError, OutputPath, open_profile
+
+
+@cli.group("profile")
+def profile_group():
+    """Learn a device's profile by asking it (`learn`); compare two profiles (`diff`)."""
+
+
+@profile_group.command("learn")
+@click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
+@click.option("--target", required=True,
+              help="A serial device or pyserial URL, HOST:PORT (tcp), or `reference` (our board, "
+                   "served here with --reference-profile).")
+@click.option("-o", "--output", type=OutputPath(), help="Write the profile here (default: stdout).")
+@click.option("--force", is_flag=True, help="Overwrite an existing --output file.")
+@click.option("--json", "json_path", type=OutputPath(), help="Every finding with its evidence, as JSON.")
+@click.option("--no-motion", is_flag=True,
+              help="Send nothing flagged as motion (BV 0;0, JOG 0;0): those settings stay undetermined.")
+@click.option("--reference-profile", default=None, metavar="NAME|FILE",
+              help="With --target reference: the profile our board is served with.")
+def learn(board, target, output, force, json_path, no_motion, reference_profile):
+    """Probe BOARD at --target, changing nothing it stores, and write the profile it follows:
+    the closest named profile as `base` plus only what differs, each with its evidence."""
+    from tetra_conformance.conformance.learn import LearnError, learn_serial, learn_tcp, render_profile
+    from tetra_conformance.conformance.runner import TargetError, open_target
+    from tetra_conformance.spec import default_profile, serial_grammar
+    from tetra_conformance.spec.tcp_module import tcp_grammar
+
+    if output and os.path.exists(output) and not force:
+        raise CliError(f"{output}: exists; give --force to overwrite it")
+    if reference_profile and target != "reference":
+        raise CliError("--reference-profile applies to --target reference only")
+    served = open_profile(reference_profile) if reference_profile else default_profile()
+    base = default_profile()
+    revision = served.get("tcp", "revision", "manual") if board == "tcp" else served.revision
+    console = Console(stderr=True)
+    t0 = time.monotonic()
+    try:
+        with open_target(board, target, served, revision) as (ctx, server), \
+                Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                         console=console, transient=True) as bar:
+            task = bar.add_task("", total=None)
+
+            def progress(name, i, total):
+                bar.update(task, description=f"probing: {name:22}", completed=i, total=total)
+            if board == "tcp":
+                # the newest revision's grammar: it knows every command a module may answer
+                findings = learn_tcp(ctx.link, tcp_grammar("2024-01-25"), base, no_motion, progress)
+            else:
+                findings = learn_serial(board, ctx.link, serial_grammar(base.revision, base), base,
+                                        no_motion=no_motion, progress=progress)
+    except TargetError as exc:
+        raise CliError(f"target {target}: {exc}") from None
+    except LearnError as exc:
+        raise CliError(f"target {target}: {exc}") from None
+    except OSError as exc:
+        raise CliError(f"target {target}: the link failed while probing: {exc}") from None
+    took = time.monotonic() - t0
+    text, base_name, comps, rows = render_profile(
+        board, findings, target, command=f"{took:.1f} s" + (", --no-motion" if no_motion else ""))
+    if output:
+        tmp = output + ".tmp"
+        with open(tmp, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, output)
+    else:
+        click.echo(text, nl=False)
+    if json_path:
+        with open(json_path, "w") as fh:
+            json.dump({"board": board, "target": target, "base": base_name,
+                       "costs": {n: c.cost for n, c in comps.items()},
+                       "findings": [f.to_json() for f in findings]}, fh, indent=1, default=str)
+    _summary(rows, Console(stderr=not output))
+    comp = comps[base_name]
+    out = Console(stderr=not output)
+    out.print(f"{board} at {target}: base {base_name!r}, {comp.cost} setting line(s) differ, "
+              f"{sum(1 for f in findings if f.setting and not f.determined) + len(comp.unsupported)} "
+              f"not determined; {took:.1f} s" + (f"; written to {output}" if output else ""),
+              highlight=False)
+    return 0
+
+
+def _summary(rows, console):
+    table = Table(title="learned", show_lines=False)
+    for col in ("setting", "learned value", "evidence", "confidence"):
+        table.add_column(col, overflow="fold")
+    for r in rows:
+        value = r["value"] if r["determined"] else "[yellow]not determined[/]"
+        state = f"[dim]{r['state']}[/]"
+        evidence = r["evidence"] if len(r["evidence"]) < 160 else r["evidence"][:157] + "..."
+        table.add_row(r["setting"], f"{value}\n{state}", evidence, r["confidence"])
+    console.print(table)
+
+
+@profile_group.command("diff")
+@click.argument("a")
+@click.argument("b")
+@click.option("--json", "as_json", is_flag=True, help="{a, b, changes: [{setting, kind, a, b}]}.")
+def diff(a, b, as_json):
+    """Every setting profiles A and B (NAME or FILE) disagree on. Exit 0 same, 1 different."""
+    from tetra_conformance.conformance.learn.diff import diff_profiles
+    pa, pb = open_profile(a), open_profile(b)
+    rows = diff_profiles(pa, pb)
+    if as_json:
+        click.echo(json.dumps({"a": a, "b": b, "changes": rows}, indent=1, default=str))
+        return 1 if rows else 0
+    out = Console()
+    out.print(f"profile {a} -> profile {b}: {len(rows)} difference(s)", highlight=False)
+    if rows:
+        table = Table()
+        for col in ("setting", "kind", a, b):
+            table.add_column(col, overflow="fold")
+        for r in rows:
+            table.add_row(r["setting"], r["kind"], _fmt(r["a"]), _fmt(r["b"]))
+        out.print(table)
+    return 1 if rows else 0
+
+
+def _fmt(v):
+    if v is None:
+        return "-"
+    return json.dumps(v) if not isinstance(v, str) else v

@@ -1,0 +1,239 @@
+"""`profile learn`: serve a reference board with drawn settings, learn them back over a real pty
+(a socket for TCP), and get exactly those values; what it cannot observe it says, and why."""
+from __future__ import annotations
+
+import copy
+import json
+import time
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from tetra_conformance.conformance.cli import main
+from tetra_conformance.conformance.learn import learn_serial, learn_tcp, render_profile
+from tetra_conformance.conformance.learn.profile_file import base_value, named_profiles
+from tetra_conformance.conformance.links import SerialLink, TcpLink
+from tetra_conformance.conformance.reference_impl.clock import ManualClock
+from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
+from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+from tetra_conformance.spec import ProfileError, default_profile, load_profile, serial_grammar
+from tetra_conformance.spec.profile import ANSWERS
+from tetra_conformance.spec.tcp_module import tcp_grammar
+
+DEFAULT = default_profile()
+
+# What the probes cannot observe on any board, and why (the test checks the reason is given).
+NEVER = {
+    "drive": {"drive.parameter_ranges": "learning writes nothing",
+              "drive.bv_estop_reply": "E-stop"},
+    "power": {"power.parameter_ranges": "learning writes nothing",
+              "power.lt_meaning": "same bytes"},
+}
+
+
+def _has(path) -> bool:
+    """This build's profiles have the setting (the serial-truth work adds some of them)."""
+    return _value(DEFAULT, path) is not None
+
+
+def _value(profile, path):
+    from tetra_conformance.conformance.learn.profile_file import MISSING
+    v = base_value(profile, path)
+    return None if v is MISSING else v
+
+
+def _alternatives(key, fallback):
+    try:
+        from tetra_conformance.spec.settings import setting
+    except ImportError:
+        return fallback
+    try:
+        return [a.value for a in setting(key).alternatives]
+    except KeyError:
+        return fallback
+
+
+@st.composite
+def serial_settings(draw, board):
+    sec = DEFAULT.board(board)
+    out = {
+        f"{board}.unframeable": draw(st.sampled_from(ANSWERS)),
+        f"{board}.bad_lrc": draw(st.sampled_from(ANSWERS)),
+        f"{board}.unknown_command": draw(st.sampled_from(ANSWERS)),
+        f"{board}.inter_byte_timeout_ms": draw(st.integers(10, 300)),
+        f"{board}.max_frame_len": draw(st.integers(16, 200)),
+    }
+    table = DEFAULT.table(board, "parameters")
+    out[f"{board}.parameters"] = {i: draw(st.integers(p.min, min(p.max, 65535)))
+                                  for i, p in table.items()}
+    if board == "drive":
+        out["drive.aa_idle_status"] = draw(st.integers(0x20, 0x7E))
+        out["drive.aa_idle_error"] = draw(st.sampled_from([0x30, 0x32]))
+        for key in ("drive.bv_heading", "drive.ac1_theta", "drive.pe_command", "drive.parameter_6"):
+            alts = _alternatives(key, None)
+            if alts and _has(tuple(key.split("."))):
+                out[key] = draw(st.sampled_from(alts))
+    else:
+        out["power.extensions"] = draw(st.booleans())
+        out["power.binary_words.PD"] = draw(st.sampled_from([10, 12, 14]))
+        for key in ("power.mask_encoding", "power.binary_words.PN"):
+            alts = _alternatives(key, None)
+            if alts and _has(tuple(key.split("."))):
+                out[key] = draw(st.sampled_from(alts))
+    assert sec  # the board has a section in the default profile
+    return out
+
+
+def profile_file(tmp_path, drawn: dict, name="drawn") -> str:
+    """A profile file holding the drawn settings (a TOML written by hand: no writer needed)."""
+    tree: dict = {}
+    for key, v in drawn.items():
+        parts = key.split(".")
+        node = tree
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = v
+    lines = [f'name = "{name}"']
+
+    def emit(prefix, node):
+        scalars = {k: v for k, v in node.items() if not isinstance(v, dict)}
+        tables = {k: v for k, v in node.items() if isinstance(v, dict)}
+        if prefix and scalars:
+            lines.append(f"[{prefix}]")
+        for k, v in scalars.items():
+            lines.append(f"{k} = {json.dumps(v)}")
+        for k, v in tables.items():
+            if k == "parameters":
+                lines.append(f"[{prefix}.parameters]")
+                board_table = DEFAULT.table(prefix, "parameters")
+                for pid, val in v.items():
+                    p = board_table[pid]
+                    lines.append(f'{pid} = {{ name = "{p.name}", min = {p.min}, max = {p.max}, '
+                                 f'default = {val} }}')
+            else:
+                emit(f"{prefix}.{k}" if prefix else k, v)
+    emit("", tree)
+    path = tmp_path / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def stored_state(model) -> dict:
+    """Everything the board keeps that a probe could change (parameters, masks, odometry, modes)."""
+    keys = ("params", "conveyor_params", "regulators", "out_bits", "wheel_relay", "sonar_on",
+            "leds", "conveyor", "mode", "servo", "speed", "x", "y", "theta", "errors", "unsaved")
+    return {k: copy.deepcopy(getattr(model, k)) for k in keys if hasattr(model, k)}
+
+
+class CountingLink(SerialLink):
+    """A pty link that counts what it wrote, so a simulated pause can wait for the board to
+    have read all of it first (else the clock moves before the bytes arrive)."""
+    written = 0
+
+    def _write(self, data):
+        super()._write(data)
+        self.written += len(data)
+
+
+def simulated_pause(clock, server, link):
+    def pause(seconds):
+        deadline = time.monotonic() + 2.0
+        while server.bytes_in < link.written and time.monotonic() < deadline:
+            time.sleep(0.0002)
+        clock.advance(seconds)
+    return pause
+
+
+def learn_from(board, profile, faults=()):
+    clock = ManualClock()
+    server = start_pty_board(board, profile=profile, clock=clock, faults=faults)
+    link = CountingLink(server.path)
+    try:
+        link.exchange(serial_grammar().encode_request("AA" if board == "drive" else "PI", [], board),
+                      2.0)  # the board's thread is up
+        before = stored_state(server.model)
+        findings = learn_serial(board, link, serial_grammar(DEFAULT.revision, DEFAULT), DEFAULT,
+                                pause=simulated_pause(clock, server, link))
+        after = stored_state(server.model)
+    finally:
+        link.close()
+        server.shutdown()
+        server.thread.join(2)
+    return findings, before, after
+
+
+def check_round_trip(board, drawn, findings):
+    got = {f.key: f for f in findings}
+    expected_nd = dict(NEVER[board])
+    if drawn[f"{board}.unframeable"] == "silence":
+        expected_nd[f"{board}.max_frame_len"] = "silence"
+    undetermined = {k for k, f in got.items() if f.setting and not f.determined}
+    assert undetermined == set(expected_nd), \
+        {k: got[k].reason for k in undetermined ^ set(expected_nd) if k in got}
+    for key, why in expected_nd.items():
+        assert why in got[key].reason, (key, got[key].reason)
+    for key, want in drawn.items():
+        if key in expected_nd:
+            continue
+        if key in got:
+            f = got[key]
+        elif key.startswith(f"{board}.binary_words."):
+            code = key.rsplit(".", 1)[1]
+            f = got.get(key)
+            if f is None:  # not written: it equals the grammar's count under the default
+                g = serial_grammar(DEFAULT.revision, DEFAULT)
+                assert g.word_count(g.lookup(code, board)) == want, key
+                continue
+        else:
+            raise AssertionError(f"{key} was not learned")
+        assert f.determined, (key, f.reason)
+        if key.endswith("inter_byte_timeout_ms"):
+            assert abs(f.value - want) <= 5, (key, f.value, want, f.evidence)
+        elif key.endswith(".parameters"):
+            table = want
+            if board == "drive" and drawn.get("drive.parameter_6") == "unknown":
+                table = {i: v for i, v in want.items() if i != 6}
+            assert f.value == table, (f.value, want)
+        else:
+            assert f.value == want, (key, f.value, want, f.evidence)
+
+
+@pytest.mark.parametrize("board", ["power", "drive"])
+@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_round_trip_serial(board, data, tmp_path_factory):
+    drawn = data.draw(serial_settings(board))
+    path = profile_file(tmp_path_factory.mktemp("p"), drawn)
+    prof = load_profile(path)
+    findings, before, after = learn_from(board, prof)
+    check_round_trip(board, drawn, findings)
+    assert before == after, "learning changed what the board keeps"
+
+
+def test_a_board_that_breaks_its_profile_is_learned_as_it_behaves():
+    """The seeded fault `unknown-silent` answers unknown commands with silence though the
+    profile says 0x31: the learner reports what the wire shows, not what the profile says."""
+    findings, _, _ = learn_from("power", DEFAULT, faults=("unknown-silent",))
+    got = {f.key: f for f in findings}
+    assert got["power.unknown_command"].value == "silence"
+    assert DEFAULT.get("power", "unknown_command") == "0x31"
+
+
+# --- TCP ----------------------------------------------------------------------------------------
+
+@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
+@given(revision=st.sampled_from(["manual", "2024-01-25"]), limit=st.integers(200, 9000))
+def test_round_trip_tcp(revision, limit):
+    server, (host, port), stop = start_tcp_thread(revision=revision, quiet=True)
+    server.max_request_len = limit
+    link = TcpLink(host, port)
+    try:
+        findings = learn_tcp(link, tcp_grammar("2024-01-25"), DEFAULT)
+    finally:
+        link.close()
+        stop()
+    got = {f.key: f for f in findings}
+    assert got["tcp.revision"].value == revision
+    assert got["tcp.max_request_len"].value == limit
+    assert got["tcp.silent"].value == []
+    assert {k for k, f in got.items() if not f.determined} == {"tcp.idle_timeout_s", "tcp.max_name_len"}
