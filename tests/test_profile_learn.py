@@ -42,19 +42,45 @@ def _value(profile, path):
     return None if v is MISSING else v
 
 
-def _alternatives(key, fallback):
+def _alternatives(key):
     try:
         from tetra_conformance.spec.settings import setting
-    except ImportError:
-        return fallback
-    try:
         return [a.value for a in setting(key).alternatives]
-    except KeyError:
-        return fallback
+    except (ImportError, KeyError):
+        return None
+
+
+# The §8 settings the probes learn, each with the request that shows it on the wire.
+DISPUTED = {
+    "drive.bv_heading": ("drive", "BV", (0, 0)), "drive.ac1_theta": ("drive", "AC1", ()),
+    "drive.pe_command": ("drive", b"PE256", ()), "drive.parameter_6": ("drive", "XL", (6,)),
+    "power.mask_encoding": ("power", b"PO:", ()), "power.binary_words.PN": ("power", "PN", ()),
+    "power.extensions": ("power", "PV", ()), "drive.aa_idle_error": ("drive", "AA", ()),
+}
+_follows: dict = {}
+
+
+def board_follows(key, tmp_dir) -> bool:
+    """The reference board's answer changes with the setting (else it does not implement it
+    yet, and no probe could learn it from this board)."""
+    if key not in _follows:
+        from tetra_conformance.conformance.reference_impl.serial_server import make_board
+        from tetra_conformance.spec.framing import frame_request_fast
+        board, code, values = DISPUTED[key]
+        raw = frame_request_fast(code) if isinstance(code, bytes) else \
+            serial_grammar().encode_request(code, list(values), board)
+        answers = set()
+        for i, alt in enumerate(_alternatives(key) or []):
+            prof = load_profile(profile_file(tmp_dir, {key: alt}, name=f"follows{i}"))
+            model = make_board(board, profile=prof, now=0.0)
+            model.receive(raw, 0.0)
+            answers.add(model.poll(0.0))
+        _follows[key] = len(answers) > 1
+    return _follows[key]
 
 
 @st.composite
-def serial_settings(draw, board):
+def serial_settings(draw, board, tmp_dir):
     sec = DEFAULT.board(board)
     out = {
         f"{board}.unframeable": draw(st.sampled_from(ANSWERS)),
@@ -68,18 +94,16 @@ def serial_settings(draw, board):
                                   for i, p in table.items()}
     if board == "drive":
         out["drive.aa_idle_status"] = draw(st.integers(0x20, 0x7E))
-        out["drive.aa_idle_error"] = draw(st.sampled_from([0x30, 0x32]))
+        out["drive.aa_idle_error"] = draw(st.sampled_from([0x30, 0x32, 0x20]))
         for key in ("drive.bv_heading", "drive.ac1_theta", "drive.pe_command", "drive.parameter_6"):
-            alts = _alternatives(key, None)
-            if alts and _has(tuple(key.split("."))):
-                out[key] = draw(st.sampled_from(alts))
+            if _has(tuple(key.split("."))) and board_follows(key, tmp_dir):
+                out[key] = draw(st.sampled_from(_alternatives(key)))
     else:
         out["power.extensions"] = draw(st.booleans())
         out["power.binary_words.PD"] = draw(st.sampled_from([10, 12, 14]))
         for key in ("power.mask_encoding", "power.binary_words.PN"):
-            alts = _alternatives(key, None)
-            if alts and _has(tuple(key.split("."))):
-                out[key] = draw(st.sampled_from(alts))
+            if _has(tuple(key.split("."))) and board_follows(key, tmp_dir):
+                out[key] = draw(st.sampled_from(_alternatives(key)))
     assert sec  # the board has a section in the default profile
     return out
 
@@ -202,8 +226,9 @@ def check_round_trip(board, drawn, findings):
 @settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
 @given(data=st.data())
 def test_round_trip_serial(board, data, tmp_path_factory):
-    drawn = data.draw(serial_settings(board))
-    path = profile_file(tmp_path_factory.mktemp("p"), drawn)
+    tmp = tmp_path_factory.mktemp("p")
+    drawn = data.draw(serial_settings(board, tmp))
+    path = profile_file(tmp, drawn)
     prof = load_profile(path)
     findings, before, after = learn_from(board, prof)
     check_round_trip(board, drawn, findings)
@@ -237,3 +262,15 @@ def test_round_trip_tcp(revision, limit):
     assert got["tcp.max_request_len"].value == limit
     assert got["tcp.silent"].value == []
     assert {k for k, f in got.items() if not f.determined} == {"tcp.idle_timeout_s", "tcp.max_name_len"}
+
+
+def test_every_disputed_setting_is_probed_or_said_unobservable():
+    """Each §8 setting of spec/settings.py is either learned by a probe or reported as not
+    determinable with a reason (NEVER); none is silently ignored."""
+    try:
+        from tetra_conformance.spec.settings import SETTINGS
+    except ImportError:
+        pytest.skip("this build has no spec/settings.py")
+    never = set(NEVER["drive"]) | set(NEVER["power"])
+    for s in SETTINGS:
+        assert s.key in DISPUTED or s.key in never, f"{s.key}: no probe and no reason"

@@ -284,11 +284,12 @@ class SerialProber:
                 continue
             raw = self.frame(cmd.code, values or ())
             ex = self.send(raw, cmd.code)
-            got = self.label(ex, cmd.code)
-            if got == "answer" or (bad and got == "0x32"):
-                per[cmd.code] = True
-            elif unknown is not None and got == unknown and got != "0x32":
+            # a refused setter answers a bare FLAG: judge it as one, not as the setter's 0x30
+            got = self.label(ex, None if bad else cmd.code)
+            if unknown is not None and got == unknown and got != "0x32":
                 per[cmd.code] = False
+            elif got == "answer" or (bad and got in ("0x32", "0x30")):
+                per[cmd.code] = True
             else:
                 notes.append(f"{cmd.code} answered {got} ({hexs(ex.received)})")
                 continue
