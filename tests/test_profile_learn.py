@@ -177,7 +177,7 @@ def learn_from(board, profile, faults=()):
                       2.0)  # the board's thread is up
         before = stored_state(server.model)
         findings = learn_serial(board, link, serial_grammar(DEFAULT.revision, DEFAULT), DEFAULT,
-                                pause=simulated_pause(clock, server, link))
+                                pause=simulated_pause(clock, server, link), clock=clock)
         after = stored_state(server.model)
     finally:
         link.close()
@@ -274,3 +274,81 @@ def test_every_disputed_setting_is_probed_or_said_unobservable():
     never = set(NEVER["drive"]) | set(NEVER["power"])
     for s in SETTINGS:
         assert s.key in DISPUTED or s.key in never, f"{s.key}: no probe and no reason"
+
+
+# --- the command line against `serve --profile NAME` ------------------------------------------
+
+def _served(board, profile):
+    """`tetra-conform serve BOARD --pty --profile NAME` in a process of its own; (process, pty)."""
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", board, "--pty",
+                             "--profile", profile], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    path = proc.stdout.readline().strip()
+    assert path.startswith("/dev/"), path
+    return proc, path
+
+
+def _check(board, target, profile, tmp_path, tag):
+    out = tmp_path / f"{tag}.json"
+    rc = main(["check", board, "--target", target, "--profile", profile, "--no-motion",
+               "--json", str(out)])
+    cases = json.loads(out.read_text())["cases"]
+    return rc, {c["id"] for c in cases if c["verdict"] == "fail"}, {c["id"] for c in cases}
+
+
+def _named(name):
+    try:
+        return load_profile(name)
+    except ProfileError:
+        pytest.skip(f"this build has no named profile {name!r}")
+
+
+@pytest.mark.parametrize("board,name", [("drive", "manual"), ("power", "manual"),
+                                        ("power", "vendor-host"), ("drive", "vendor-host")])
+def test_learned_profile_passes_check_and_default_fails_exactly_the_differences(board, name, tmp_path):
+    _named(name)
+    proc, target = _served(board, name)
+    try:
+        learned = tmp_path / "learned.toml"
+        assert main(["profile", "learn", board, "--target", target, "-o", str(learned)]) == 0
+        text = learned.read_text()
+        assert "base = " in text and "not determined, because" in text
+        load_profile(str(learned))  # a file load_profile reads
+        rc, fails, _ = _check(board, target, str(learned), tmp_path, "learned")
+        assert (rc, fails) == (0, set()), fails
+        rc_d, fails_default, cases_default = _check(board, target, "default", tmp_path, "default")
+    finally:
+        proc.terminate()
+        proc.wait(5)
+    # The cases where the two readings differ: those the learned profile fails on a board that
+    # follows the default, plus those only one of the two profiles runs.
+    ref, ref_target = _served(board, "default")
+    try:
+        _, fails_on_default_board, cases_learned = _check(board, ref_target, str(learned), tmp_path, "x")
+    finally:
+        ref.terminate()
+        ref.wait(5)
+    # Every failure under `default` is one of those; every case both run that tells the two
+    # readings apart fails. (Cases only `default` runs, e.g. the §4.2 set's, exist because of a
+    # differing setting; some of them, a bad LRC, pass under either reading.)
+    only_default = cases_default - cases_learned
+    assert fails_default <= fails_on_default_board | only_default, \
+        fails_default - fails_on_default_board - only_default
+    assert fails_on_default_board & cases_default <= fails_default
+    assert rc_d == (1 if fails_default else 0)
+
+
+def test_profile_diff_shows_a_learned_profile_against_the_default(tmp_path, capsys):
+    learned = tmp_path / "l.toml"
+    learned.write_text('base = "default"\n[power]\nunframeable = "0x31"\n'
+                       '[drive.parameters]\n4 = { name = "wheel", min = 50, max = 500, default = 250 }\n')
+    assert main(["profile", "diff", "default", str(learned), "--json"]) == 1
+    rows = json.loads(capsys.readouterr().out)["changes"]
+    keys = {r["setting"]: r for r in rows}
+    assert set(keys) == {"power.unframeable", "drive.parameters.4"}, keys
+    assert (keys["power.unframeable"]["a"], keys["power.unframeable"]["b"]) == ("silence", "0x31")
+    assert main(["profile", "diff", "default", "default"]) == 0
+    assert "0 difference" in capsys.readouterr().out
+    assert main(["profile", "diff", "default", str(tmp_path / "nope.toml")]) == 2

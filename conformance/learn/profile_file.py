@@ -21,6 +21,7 @@ MISSING = object()
 NO_SUCH_SETTING = "not determined: this build's profiles have no such setting"
 CONFLICT_COST = 10   # a base entry the device lacks cannot be removed by a file laid over it
 HEX_KEYS = {"aa_idle_error", "aa_idle_status"}
+TIMEOUT_TOLERANCE_MS = 5  # the inter-byte bisection's promise
 
 
 def named_profiles() -> dict:
@@ -86,7 +87,7 @@ def compare(findings, name, profile) -> Comparison:
                 c.params[f.path] = entries
             if lacking:
                 c.conflicts[f.path] = lacking
-        elif _same(have, f.value):
+        elif _same(have, f.value) or _within(f.path, have, f.value):
             c.same.append(f)
         else:
             c.differing.append(f)
@@ -97,6 +98,12 @@ def _same(a, b) -> bool:
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return sorted(map(str, a)) == sorted(map(str, b))
     return a == b and isinstance(a, bool) == isinstance(b, bool)  # True is not 1 here
+
+
+def _within(path, a, b) -> bool:
+    """Timeouts are measured: one within the probe's tolerance of the base's is the base's."""
+    return path[-1].endswith("_timeout_ms") and isinstance(a, int) and isinstance(b, int) \
+        and abs(a - b) <= TIMEOUT_TOLERANCE_MS
 
 
 def closest_base(findings, profiles: dict | None = None) -> tuple[str, dict]:
@@ -227,24 +234,24 @@ def summary_rows(findings, comp: Comparison) -> list[dict]:
         elif id(f) in unsupported:
             value, state = _short(f.value), NO_SUCH_SETTING
         elif not f.setting:
-            value, state = _short(f.value), "observed"
+            value, state = _short(f.value, f.path[-1]), "observed"
         elif f.path in comp.params or f.path in comp.conflicts:
             value = _short(f.value)
             state = f"differs from {comp.base}: " + ", ".join(
                 [f"{k}={v}" for k, v in comp.params.get(f.path, {}).items()][:6]
                 + [f"lacks {i}" for i in comp.conflicts.get(f.path, [])])
         else:
-            value = _short(f.value)
+            value = _short(f.value, f.path[-1])
             state = f"differs from {comp.base}" if id(f) in differing else f"as {comp.base}"
         rows.append({"setting": f.key, "value": value, "evidence": f.evidence, "state": state,
                      "confidence": f.confidence, "determined": f.determined})
     return rows
 
 
-def _short(v) -> str:
+def _short(v, key="") -> str:
     if isinstance(v, dict) and len(v) > 6:
         items = list(v.items())
         return "{" + ", ".join(f"{k}: {x}" for k, x in items[:6]) + f", ... {len(v)} in all}}"
     if isinstance(v, int) and not isinstance(v, bool):
-        return str(v)
+        return toml_value(key, v)
     return json.dumps(v) if not isinstance(v, str) else v

@@ -29,14 +29,16 @@ PLANNED = {
     "mask": ("power", "mask_encoding"),             # decimal | byte
     "lt": ("power", "lt_meaning"),                  # led-id | bitmask
 }
-INTER_BYTE_MAX = 1.0    # s: a board still waiting after this is reported as "at least"
+INTER_BYTE_MAX = 1.1    # s: a board still waiting after this is reported as "at least"
 FRAME_LEN_MAX = 1024    # bytes
 XL_IDS = range(100)     # XB sends two digits: no drive parameter ID above 99 can be written
 
 
 class SerialProber:
-    def __init__(self, board, link, grammar, base, pause=time.sleep, no_motion=False):
+    def __init__(self, board, link, grammar, base, pause=time.sleep, no_motion=False,
+                 clock=time.monotonic):
         self.board = board
+        self.clock = clock
         self.link = link
         self.grammar = grammar
         self.base = base
@@ -89,10 +91,13 @@ class SerialProber:
             ex.first_byte = ex.last_byte = None
 
     def frames(self, ex, code=None):
-        dec = StreamDecoder("reply")
-        if code:
-            dec.expect(self.grammar.lookup(code, self.board).ok_reply_len)
-        events = dec.feed(ex.received) + dec.flush()
+        fixed = self.grammar.lookup(code, self.board).ok_reply_len if code else None
+        events = _cut(ex.received, fixed)
+        if fixed and any(isinstance(e, FramingError) for e in events):
+            # a bare FLAG 0x30 (an error answer of 0x30) is 4 bytes, not the success length
+            plain = _cut(ex.received, None)
+            if not any(isinstance(e, FramingError) for e in plain):
+                events = plain
         out = []
         for e in events:
             if isinstance(e, FramingError):
@@ -207,34 +212,47 @@ class SerialProber:
             f.confidence = LOW
         return [f]
 
-    def _split_kept(self, gap) -> bool:
-        """A read request written in two halves `gap` seconds apart: answered?"""
+    def _split_kept(self, gap) -> tuple[bool, float]:
+        """A read request written in two halves `gap` seconds apart: (answered?, the gap as
+        measured: a sleep overshoots on a loaded machine, and the board sees the real gap)."""
         raw = self.frame(self.read_code)
         self.link.drain()
         self.link._write(raw[:2])
+        t1 = self.clock()
         self.pause(gap)
+        measured = self.clock() - t1
         ex = self.send(raw[2:], self.read_code, drain=False)
         kept = self.label(ex, self.read_code) == "answer"
         self.link.drain(0.005)
-        return kept
+        return kept, measured
 
     def inter_byte_timeout(self) -> Finding:
         path = (self.board, "inter_byte_timeout_ms")
         raw = self.frame(self.read_code)
-        if not self._split_kept(0.0):
+        if not self._split_kept(0.0)[0]:
             return not_determined(path, f"{self.read_code} split in two without a pause got no answer")
-        if self._split_kept(INTER_BYTE_MAX):
-            self.inter_byte = INTER_BYTE_MAX
-            return not_determined(path, f"still answered with {INTER_BYTE_MAX * 1e3:.0f} ms between "
-                                        f"the halves: the timeout is longer (or there is none)")
-        lo, hi, steps = 0.0, INTER_BYTE_MAX, 2
+        # Double the gap until the board gives up (each dropped try costs only its gap), then
+        # bisect; lo and hi are the gaps measured, not the ones asked for.
+        lo, ask, steps = 0.0, 0.064, 1
+        while True:
+            kept, gap = self._split_kept(ask)
+            if not kept:
+                hi = gap
+                break
+            lo, ask, steps = max(lo, gap), ask * 2, steps + 1
+            if ask > INTER_BYTE_MAX:
+                self.inter_byte = INTER_BYTE_MAX
+                return not_determined(path, f"still answered with {lo * 1e3:.0f} ms between the "
+                                            f"halves: the timeout is longer (or there is none)")
         while hi - lo > 0.002:
-            mid = (lo + hi) / 2
             steps += 1
-            if self._split_kept(mid):
-                lo = mid
-            else:
-                hi = mid
+            kept, gap = self._split_kept((lo + hi) / 2)
+            if kept:
+                lo = max(lo, gap)
+            elif gap > lo:
+                hi = min(hi, gap)
+            else:  # dropped below a gap that was kept: the link jitters more than 2 ms
+                break
         ms = int(round((lo + hi) / 2 * 1e3))
         self.inter_byte = ms / 1000
         return Finding(path, ms, f"{self.read_code} ({hexs(raw)}) sent as {hexs(raw[:2])} + pause + "
@@ -549,6 +567,12 @@ class SerialProber:
         return out
 
 
+def _cut(data, fixed):
+    dec = StreamDecoder("reply")
+    dec.expect(fixed)
+    return dec.feed(data) + dec.flush()
+
+
 def _refusable(grammar, cmd):
     """Values for a request the board understands and refuses (one field just above its range),
     so the probe shows whether the command exists without carrying it out. (values, 'field=v')."""
@@ -565,9 +589,11 @@ def _refusable(grammar, cmd):
     return None, ""
 
 
-def learn_serial(board, link, grammar, base, pause=time.sleep, no_motion=False, progress=None):
-    """Run every probe; returns the findings in the order they were made."""
-    p = SerialProber(board, link, grammar, base, pause, no_motion)
+def learn_serial(board, link, grammar, base, pause=time.sleep, no_motion=False, progress=None,
+                 clock=time.monotonic):
+    """Run every probe; returns the findings in the order they were made. `pause` and `clock`
+    are the time between two halves of a request: a test hands in a simulated clock."""
+    p = SerialProber(board, link, grammar, base, pause, no_motion, clock)
     steps = [("response times", p.timing), ("unknown command", p.unknown_command),
              ("bad LRC", p.bad_lrc), ("unframeable input", p.unframeable),
              ("inter-byte timeout", p.inter_byte_timeout), ("longest frame", p.max_frame_len)]
