@@ -246,17 +246,26 @@ def test_a_board_that_breaks_its_profile_is_learned_as_it_behaves():
 
 # --- TCP ----------------------------------------------------------------------------------------
 
+def tcp_state(robot) -> dict:
+    keys = ("gpio_out", "max_speed", "mode", "map", "goal", "x", "y", "yaw", "running")
+    return {k: copy.deepcopy(getattr(robot, k)) for k in keys} | \
+        {"maps": robot.maps(), "locations": robot.locations()}
+
+
 @settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
 @given(revision=st.sampled_from(["manual", "2024-01-25"]), limit=st.integers(200, 9000))
 def test_round_trip_tcp(revision, limit):
     server, (host, port), stop = start_tcp_thread(revision=revision, quiet=True)
     server.max_request_len = limit
     link = TcpLink(host, port)
+    before = tcp_state(server.robot)
     try:
         findings = learn_tcp(link, tcp_grammar("2024-01-25"), DEFAULT)
+        after = tcp_state(server.robot)
     finally:
         link.close()
         stop()
+    assert before == after, "learning changed what the module keeps"
     got = {f.key: f for f in findings}
     assert got["tcp.revision"].value == revision
     assert got["tcp.max_request_len"].value == limit
@@ -352,3 +361,40 @@ def test_profile_diff_shows_a_learned_profile_against_the_default(tmp_path, caps
     assert main(["profile", "diff", "default", "default"]) == 0
     assert "0 difference" in capsys.readouterr().out
     assert main(["profile", "diff", "default", str(tmp_path / "nope.toml")]) == 2
+
+
+def test_no_motion_sends_no_motion_command_and_says_what_it_left_open():
+    from tetra_conformance.spec import serial_grammar as sg
+    clock = ManualClock()
+    server = start_pty_board("drive", clock=clock)
+    link = CountingLink(server.path)
+    try:
+        findings = learn_serial("drive", link, sg(DEFAULT.revision, DEFAULT), DEFAULT,
+                                pause=simulated_pause(clock, server, link), clock=clock,
+                                no_motion=True)
+        sent = [e.sent for e in link.log]
+    finally:
+        link.close()
+        server.shutdown()
+        server.thread.join(2)
+    motion = {c.code for c in sg().commands["drive"].values() if c.motion}
+    assert not [s for s in sent if s[1:3].decode("latin-1") in motion], "a motion command went out"
+    got = {f.key: f for f in findings}
+    assert not got["drive.bv_heading"].determined
+    assert "--no-motion" in got["drive.bv_heading"].reason
+
+
+def test_unreachable_or_wrong_target_exits_2(tmp_path, capsys):
+    assert main(["profile", "learn", "drive", "--target", str(tmp_path / "no-such-port")]) == 2
+    assert "cannot open" in capsys.readouterr().err
+    server = start_pty_board("power")  # a power board where a drive board was asked for
+    try:
+        assert main(["profile", "learn", "drive", "--target", server.path]) == 2
+        assert "no answer to AA" in capsys.readouterr().err
+    finally:
+        server.shutdown()
+        server.thread.join(2)
+    out = tmp_path / "exists.toml"
+    out.write_text("keep me")
+    assert main(["profile", "learn", "drive", "--target", "reference", "-o", str(out)]) == 2
+    assert out.read_text() == "keep me"
