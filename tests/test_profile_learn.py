@@ -398,3 +398,21 @@ def test_unreachable_or_wrong_target_exits_2(tmp_path, capsys):
     out.write_text("keep me")
     assert main(["profile", "learn", "drive", "--target", "reference", "-o", str(out)]) == 2
     assert out.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("encoding", ["decimal", "byte"])
+def test_mask_probe_with_small_masks_puts_the_outputs_back(encoding, tmp_path):
+    """Both masks below 10 read the same in either encoding: the probe sets OUT to 10 and must
+    put it back (boot masks from parameters 22 and 23)."""
+    drawn = {"power.parameters": {**{i: p.default for i, p in DEFAULT.table("power", "parameters").items()},
+                                  22: 3, 23: 5}}
+    if _has(("power", "mask_encoding")):
+        drawn["power.mask_encoding"] = encoding
+    elif encoding == "byte":
+        pytest.skip("this build's profiles have no power.mask_encoding")
+    findings, before, after = learn_from("power", load_profile(profile_file(tmp_path, drawn)))
+    assert before == after
+    assert (before["out_bits"], before["regulators"]) == (5, 3)
+    got = {f.key: f for f in findings}
+    if board_follows("power.mask_encoding", tmp_path):
+        assert got["power.mask_encoding"].value == encoding
