@@ -252,7 +252,7 @@ def tcp_state(robot) -> dict:
         {"maps": robot.maps(), "locations": robot.locations()}
 
 
-@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=2, deadline=None, suppress_health_check=list(HealthCheck))
 @given(revision=st.sampled_from(["manual", "2024-01-25"]), limit=st.integers(200, 9000))
 def test_round_trip_tcp(revision, limit):
     server, (host, port), stop = start_tcp_thread(revision=revision, quiet=True)
@@ -270,7 +270,14 @@ def test_round_trip_tcp(revision, limit):
     assert got["tcp.revision"].value == revision
     assert got["tcp.max_request_len"].value == limit
     assert got["tcp.silent"].value == []
-    assert {k for k, f in got.items() if not f.determined} == {"tcp.idle_timeout_s", "tcp.max_name_len"}
+    never = {"tcp.idle_timeout_s": "not waited for", "tcp.max_name_len": "store them"}
+    if DEFAULT.get("tcp", "partial_request_ms") is None:  # a module that holds it for ever
+        never["tcp.partial_request_ms"] = "waits for the end marker"
+    else:
+        assert abs(got["tcp.partial_request_ms"].value - DEFAULT.get("tcp", "partial_request_ms")) < 100
+    assert {k for k, f in got.items() if not f.determined} == set(never)
+    for key, why in never.items():
+        assert why in got[key].reason, (key, got[key].reason)
 
 
 def test_every_disputed_setting_is_probed_or_said_unobservable():

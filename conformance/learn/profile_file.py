@@ -102,8 +102,11 @@ def _same(a, b) -> bool:
 
 def _within(path, a, b) -> bool:
     """Timeouts are measured: one within the probe's tolerance of the base's is the base's."""
-    return path[-1].endswith("_timeout_ms") and isinstance(a, int) and isinstance(b, int) \
-        and abs(a - b) <= TIMEOUT_TOLERANCE_MS
+    if not (isinstance(a, int) and isinstance(b, int)):
+        return False
+    if path[-1] == "partial_request_ms":  # timed on the client's side of a socket
+        return abs(a - b) <= max(TIMEOUT_TOLERANCE_MS, a // 10)
+    return path[-1].endswith("_timeout_ms") and abs(a - b) <= TIMEOUT_TOLERANCE_MS
 
 
 def closest_base(findings, profiles: dict | None = None) -> tuple[str, dict]:

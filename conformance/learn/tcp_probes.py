@@ -60,15 +60,20 @@ class TcpProber:
         return "answer" if msgs else "other"
 
     def timing(self, n=10):
-        times = []
-        req = "DS,2,1,STATUS,XX"
-        for _ in range(n):
+        # a module may leave some reads silent (`silent`): time the first read that answers
+        for code, params in READS.items():
+            req = self.grammar.encode_request(code, params).decode()
             ex = self.send(req, self.timeout + 0.5)
-            if self.kind(ex) != "answer":
-                if not times:
-                    raise LearnError(f"no answer to {req}: {_show(ex.received)}; is this the TCP module?")
-                continue
-            times.append(ex.last_byte)
+            if self.kind(ex) == "answer":
+                break
+        else:
+            raise LearnError(f"no answer to any read ({', '.join(READS)}), last {req}: "
+                             f"{_show(ex.received)}; is this the TCP module?")
+        times = [ex.last_byte]
+        for _ in range(n - 1):
+            ex = self.send(req, self.timeout + 0.5)
+            if self.kind(ex) == "answer":
+                times.append(ex.last_byte)
         times.sort()
         ms = {f"p{p}": round(times[min(len(times) - 1, int(round(p / 100 * (len(times) - 1))))] * 1e3, 2)
               for p in (50, 90, 99)}
@@ -176,6 +181,21 @@ class TcpProber:
                                  f"bisected: {lo} bytes held, {hi} dropped the connection",
                        (f"anything but {lo}",))
 
+    def partial_request(self):
+        """How long the module waits for the end marker of a request before answering NAK."""
+        path = ("tcp", "partial_request_ms")
+        req = "DS,2,1,STATUS"
+        limit = max(1.0, 2 * self.base.get("tcp", "partial_request_ms", 500) / 1000)
+        ex = self.send(req, limit)
+        got = self.kind(ex)
+        if got != "NAK":
+            self._reconnect()  # whatever it holds of the request goes with the connection
+            return not_determined(path, f"{req!r} with no end marker: {got} within {limit:.1f} s "
+                                        f"(the module waits for the end marker)", f"-> {_show(ex.received)}")
+        ms = int(round(ex.first_byte * 1e3))
+        return Finding(path, ms, f"{req!r} with no end marker -> NAK after {ex.first_byte * 1e3:.0f} ms",
+                       ("waiting for the end marker",), MEDIUM)
+
     def fixed_unknowables(self):
         return [not_determined(("tcp", "idle_timeout_s"), "it takes that long with no request "
                                "(300 s by default) to see; not waited for"),
@@ -192,6 +212,7 @@ def learn_tcp(link, grammar, base, no_motion=False, progress=None):
     steps = [("response times", p.timing), ("unknown command", unknown),
              ("wrong markers", p.bad_markers), ("revision", p.revision),
              ("silent commands", p.silent), ("request length limit", p.max_request_len),
+             ("unfinished request", p.partial_request),
              ("what cannot be probed", p.fixed_unknowables)]
     findings = []
     for i, (name, fn) in enumerate(steps):
