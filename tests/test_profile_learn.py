@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from tetra_conformance.conformance.cli import main
-from tetra_conformance.conformance.learn import learn_serial, learn_tcp, render_profile
-from tetra_conformance.conformance.learn.profile_file import base_value, named_profiles
+from tetra_conformance.conformance.learn import learn_serial, learn_tcp
+from tetra_conformance.conformance.learn.profile_file import MISSING, base_value
 from tetra_conformance.conformance.links import SerialLink, TcpLink
 from tetra_conformance.conformance.reference_impl.clock import ManualClock
 from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
@@ -37,7 +37,6 @@ def _has(path) -> bool:
 
 
 def _value(profile, path):
-    from tetra_conformance.conformance.learn.profile_file import MISSING
     v = base_value(profile, path)
     return None if v is MISSING else v
 
@@ -439,3 +438,16 @@ def test_mask_probe_with_small_masks_puts_the_outputs_back(encoding, tmp_path):
     got = {f.key: f for f in findings}
     if board_follows("power.mask_encoding", tmp_path):
         assert got["power.mask_encoding"].value == encoding
+
+
+def test_heading_units_that_agree_by_ratio_are_told_apart_by_cx_and_put_back(tmp_path):
+    """AC1 in degrees and BV in 0.1° give the same ratio (10) as AC1 in 0.1° and BV in 0.01°:
+    the probe sets θ with CX (its unit is not disputed), reads AC1, and puts θ back."""
+    if not (_has(("drive", "ac1_theta")) and board_follows("drive.ac1_theta", tmp_path)):
+        pytest.skip("this build's drive board has one AC1 θ form only")
+    drawn = {"drive.ac1_theta": "degrees", "drive.bv_heading": "0.1deg"}
+    findings, before, after = learn_from("drive", load_profile(profile_file(tmp_path, drawn)))
+    got = {f.key: f for f in findings}
+    assert (got["drive.ac1_theta"].value, got["drive.bv_heading"].value) == ("degrees", "0.1deg")
+    assert "CX" in got["drive.ac1_theta"].evidence and "put it back" in got["drive.ac1_theta"].evidence
+    assert before == after

@@ -7,6 +7,6 @@ only what differs, each setting with its evidence; diff.py compares two profiles
 from .findings import Finding, LearnError
 from .profile_file import closest_base, render_profile
 from .serial_probes import learn_serial
-from .tcp_probes import learn_tcp  # noqa: E402
+from .tcp_probes import learn_tcp
 
 __all__ = ["Finding", "LearnError", "closest_base", "render_profile", "learn_serial", "learn_tcp"]
