@@ -451,3 +451,24 @@ def test_heading_units_that_agree_by_ratio_are_told_apart_by_cx_and_put_back(tmp
     assert (got["drive.ac1_theta"].value, got["drive.bv_heading"].value) == ("degrees", "0.1deg")
     assert "CX" in got["drive.ac1_theta"].evidence and "put it back" in got["drive.ac1_theta"].evidence
     assert before == after
+
+
+def test_a_board_that_hangs_mid_probe_ends_the_learning_with_what_it_saw():
+    """The seeded fault `hang-after-garbage`: after the unframeable probe nothing answers. A
+    silence that the next read cannot confirm ends the run (exit 2), never a confident file."""
+    from tetra_conformance.conformance.learn import LearnError
+    with pytest.raises(LearnError, match="stopped answering after ff 00 55"):
+        learn_from("power", DEFAULT, faults=("hang-after-garbage",))
+
+
+def test_learn_json_and_reference_profile(tmp_path):
+    out, js = tmp_path / "p.toml", tmp_path / "f.json"
+    assert main(["profile", "learn", "power", "--target", "reference", "--reference-profile",
+                 "vendor-host", "-o", str(out), "--json", str(js)]) == 0
+    data = json.loads(js.read_text())
+    got = {f["setting"]: f for f in data["findings"]}
+    if _has(("power", "mask_encoding")):
+        assert data["base"] == "vendor-host"
+        assert got["power.mask_encoding"]["value"] == "byte"
+    assert got["power.lt_meaning"]["determined"] is False and got["power.lt_meaning"]["reason"]
+    assert load_profile(str(out)).name == "learned-power"

@@ -83,6 +83,10 @@ class SerialProber:
                 break
             late += got.received  # something else came first: the probe's late answer
             if not got.received:
+                if not late:  # not even the read answers: nothing after this can be trusted
+                    raise LearnError(f"the board stopped answering after {hexs(ex.sent)}: "
+                                     f"{self.read_code} ({hexs(sync)}) got no answer either; "
+                                     f"nothing was written")
                 break
             got = self.link.exchange(b"", self.timeout + 0.3, frames=1,
                                      expect_len=read.ok_reply_len, drain=False)
