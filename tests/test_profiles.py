@@ -125,3 +125,14 @@ def test_every_command_that_takes_a_profile_takes_a_name(capsys):
     assert main(["decode", "--profile", "manual", "--board", "power", "02 50 45 36 33 03 13"]) == 0
     assert main(["decode", "--profile", "nope", "02 43 47 03 07"]) == 2
     assert "no such profile file or built-in profile" in capsys.readouterr().err
+
+
+def test_the_readme_lists_every_setting_with_its_default():
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    section = readme[readme.index("### Device profiles"):readme.index("### Hypothesis strategies")]
+    for s in S.SETTINGS:
+        row = next((l for l in section.splitlines() if l.startswith(f"| `{s.key}` |")), None)
+        assert row is not None, s.key
+        shown = json.dumps(s.default) if not isinstance(s.default, int) or isinstance(s.default, bool) \
+            else (f"0x{s.default:02X}" if s.default > 9 else str(s.default))
+        assert f"`{shown}`" in row.split("|")[2], (s.key, shown, row)
