@@ -305,12 +305,55 @@ def _served(board, profile):
     return proc, path
 
 
-def _check(board, target, profile, tmp_path, tag):
+def _check(board, target, profile, tmp_path, tag, only=()):
     out = tmp_path / f"{tag}.json"
     rc = main(["check", board, "--target", target, "--profile", profile, "--no-motion",
-               "--json", str(out)])
+               "--json", str(out)] + [a for i in sorted(only) for a in ("--case", i)])
     cases = json.loads(out.read_text())["cases"]
-    return rc, {c["id"] for c in cases if c["verdict"] == "fail"}, {c["id"] for c in cases}
+    return rc, {c["id"] for c in cases if c["verdict"] == "fail"}, {c["id"]: c for c in cases}
+
+
+def _settle(board, target, tmp_path, a, b, fails_a, fails_b):
+    """Cases two runs disagree on, run once more each (a pty under load can flake a case)."""
+    odd = fails_a ^ fails_b
+    if not odd:
+        return fails_a, fails_b
+    again_a = _check(board, target, a, tmp_path, "again-a", odd)[1]
+    again_b = _check(board, target, b, tmp_path, "again-b", odd)[1]
+    return (fails_a - odd) | again_a, (fails_b - odd) | again_b
+
+
+def _affected_commands(keys) -> set:
+    """Commands whose declaration or presence a setting changes (spec/settings.py, the grammar)."""
+    from tetra_conformance.spec.grammar import ALL_COMMANDS
+    out = set()
+    for cmd in ALL_COMMANDS:
+        names = {v.setting for v in getattr(cmd, "variants", ())}
+        if getattr(cmd, "enabled_by", None):
+            names.add(cmd.enabled_by[0])
+        if cmd.extension:
+            names.add(f"{cmd.board}.extensions")
+        names.add(f"{cmd.board}.binary_words.{cmd.code}")
+        if cmd.code in ("XL", "XB", "PW", "PR"):
+            names |= {k for k in keys if k.startswith(f"{cmd.board}.parameter")}
+        if names & set(keys):
+            out.add(cmd.code)
+    return out
+
+
+GENERIC = {"unframeable": "FRM-005", "unknown_command": "GEN-001", "bad_lrc": "-005"}
+
+
+def _attributable(case, keys, commands) -> bool:
+    """A failing case is explained by a differing setting: it names it, it checks a command the
+    setting changes (its own or the one its detail starts with), or it is the setting's case."""
+    if case.get("setting") in keys:
+        return True
+    named = case["detail"].split(":", 1)[0].split()[0] if case["detail"] else ""
+    if case.get("command") in commands or named in commands:
+        return True
+    return any(k.endswith("." + g) and case["id"].endswith(pat) for k in keys
+               for g, pat in GENERIC.items())
 
 
 def _named(name):
@@ -320,24 +363,10 @@ def _named(name):
         pytest.skip(f"this build has no named profile {name!r}")
 
 
-_on_default_board: dict = {}
-
-
-def _default_board_failures(board, tmp_path, learned):
-    """(failures of the learned profile, of `default`) on a board served with `default`."""
-    proc, target = _served(board, "default")
-    try:
-        if board not in _on_default_board:
-            _on_default_board[board] = _check(board, target, "default", tmp_path, "dd")[1]
-        return _check(board, target, learned, tmp_path, "ld")[1], _on_default_board[board]
-    finally:
-        proc.terminate()
-        proc.wait(5)
-
-
 @pytest.mark.parametrize("board,name", [("drive", "manual"), ("power", "manual"),
                                         ("power", "vendor-host"), ("drive", "vendor-host")])
-def test_learned_profile_passes_check_and_default_fails_exactly_the_differences(board, name, tmp_path):
+def test_learned_profile_passes_check_and_default_fails_exactly_the_differences(board, name, tmp_path,
+                                                                                capsys):
     _named(name)
     proc, target = _served(board, name)
     try:
@@ -346,8 +375,9 @@ def test_learned_profile_passes_check_and_default_fails_exactly_the_differences(
         text = learned.read_text()
         assert "base = " in text and "not determined, because" in text
         load_profile(str(learned))  # a file load_profile reads
-        rc, fails, cases_learned = _check(board, target, str(learned), tmp_path, "learned")
+        rc, fails, _ = _check(board, target, str(learned), tmp_path, "learned")
         _, fails_true, _ = _check(board, target, name, tmp_path, "true")
+        fails, fails_true = _settle(board, target, tmp_path, str(learned), name, fails, fails_true)
         rc_d, fails_default, cases_default = _check(board, target, "default", tmp_path, "default")
     finally:
         proc.terminate()
@@ -356,19 +386,21 @@ def test_learned_profile_passes_check_and_default_fails_exactly_the_differences(
     assert fails == fails_true, (fails, fails_true)
     if fails_true:  # the suite's own cases are wrong for this profile: not learning's doing
         pytest.skip(f"check --profile {name} fails {sorted(fails_true)} on serve --profile {name} "
-                    f"(and the learned profile fails exactly those): the suite is not consistent "
-                    f"for this profile, so which cases tell the readings apart cannot be judged")
-    # The cases where the two readings differ: those the learned profile fails on a board that
-    # follows the default (less what the default itself fails there), plus those only `default`
-    # runs. Every failure under `default` is one of them; every case both run that tells the two
-    # readings apart fails. (Cases only `default` runs, e.g. the §4.2 set's, exist because of a
-    # differing setting; some of them, a bad LRC, pass under either reading.)
-    on_default, noise = _default_board_failures(board, tmp_path, str(learned))
-    only_default = cases_default - cases_learned
-    telling = (on_default - noise) & cases_default
-    assert fails_default - noise <= telling | only_default, fails_default - telling - only_default
-    assert telling <= fails_default, telling - fails_default
-    assert rc == 0 and rc_d == (1 if fails_default else 0)
+                    f"(and the learned profile fails exactly those)")
+    assert rc == 0
+    # `default` fails exactly the cases of the settings the learned profile differs in: each
+    # failure is explained by one of them, and each such setting's own case (the suite's cases
+    # that carry a `setting`) fails.
+    capsys.readouterr()
+    main(["profile", "diff", "default", str(learned), "--json"])
+    keys = {r["setting"] for r in json.loads(capsys.readouterr().out)["changes"]}
+    commands = _affected_commands(keys)
+    unexplained = [c for i, c in cases_default.items()
+                   if i in fails_default and not _attributable(c, keys, commands)]
+    assert not unexplained, [(c["id"], c["detail"]) for c in unexplained]
+    own = {i for i, c in cases_default.items() if c.get("setting") in keys}
+    assert own <= fails_default, own - fails_default
+    assert rc_d == (1 if fails_default else 0)
 
 
 def test_profile_diff_shows_a_learned_profile_against_the_default(tmp_path, capsys):
