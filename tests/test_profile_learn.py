@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from tetra_conformance.conformance.cli import main
-from tetra_conformance.conformance.learn import learn_serial, learn_tcp
+from tetra_conformance.conformance.learn import learn_serial, learn_tcp, render_profile
 from tetra_conformance.conformance.learn.profile_file import MISSING, base_value
 from tetra_conformance.conformance.links import SerialLink, TcpLink
 from tetra_conformance.conformance.reference_impl.clock import ManualClock
@@ -232,6 +232,18 @@ def test_round_trip_serial(board, data, tmp_path_factory):
     findings, before, after = learn_from(board, prof)
     check_round_trip(board, drawn, findings)
     assert before == after, "learning changed what the board keeps"
+    # and the file it writes loads back to what was learned
+    text, base, comps, _ = render_profile(board, findings, "a pty")
+    written = tmp / "learned.toml"
+    written.write_text(text)
+    loaded = load_profile(str(written))
+    for f in findings:
+        if f.setting and f.determined and f not in comps[base].unsupported:
+            have = base_value(loaded, f.path)
+            if f.path[-1].endswith("_timeout_ms"):
+                assert abs(have - f.value) <= 5, (f.key, have, f.value)
+            else:
+                assert have == f.value, (f.key, have, f.value, text)
 
 
 def test_a_board_that_breaks_its_profile_is_learned_as_it_behaves():
