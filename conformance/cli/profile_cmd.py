@@ -56,6 +56,8 @@ def learn(board, target, output, force, json_path, no_motion, reference_profile)
 
             def progress(name, i, total):
                 bar.update(task, description=f"probing: {name:22}", completed=i, total=total)
+                if not console.is_terminal and name != "done":  # a log, a CI job: one line a step
+                    console.print(f"probing {i + 1}/{total}: {name}", highlight=False)
             if board == "tcp":
                 # the newest revision's grammar: it knows every command a module may answer
                 findings = learn_tcp(ctx.link, tcp_grammar("2024-01-25"), base, no_motion, progress)
