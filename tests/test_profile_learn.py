@@ -516,3 +516,34 @@ def test_learn_json_and_reference_profile(tmp_path):
         assert got["power.mask_encoding"]["value"] == "byte"
     assert got["power.lt_meaning"]["determined"] is False and got["power.lt_meaning"]["reason"]
     assert load_profile(str(out)).name == "learned-power"
+
+
+def test_interrupted_between_setting_and_putting_back_still_puts_back(tmp_path):
+    """Ctrl-C right after the PO ':' probe set OUT to 10: the mask is put back on the way out."""
+    if not (_has(("power", "mask_encoding")) and board_follows("power.mask_encoding", tmp_path)):
+        pytest.skip("this build's power board parses one mask encoding only")
+
+    class Interrupting(CountingLink):
+        def exchange(self, data, *a, **kw):
+            if self.log and self.log[-1].sent[1:4] == b"PO:":
+                self.log.append(self.log[-1].__class__(b"", b"", 0, None, None))
+                raise KeyboardInterrupt
+            return super().exchange(data, *a, **kw)
+
+    table = {i: p.default for i, p in DEFAULT.table("power", "parameters").items()}
+    drawn = {"power.parameters": {**table, 22: 3, 23: 5}, "power.mask_encoding": "byte"}
+    clock = ManualClock()
+    server = start_pty_board("power", profile=load_profile(profile_file(tmp_path, drawn)), clock=clock)
+    link = Interrupting(server.path)
+    try:
+        before = stored_state(server.model)
+        with pytest.raises(KeyboardInterrupt):
+            learn_serial("power", link, serial_grammar(DEFAULT.revision, DEFAULT), DEFAULT,
+                         pause=simulated_pause(clock, server, link), clock=clock)
+        time.sleep(0.05)
+        after = stored_state(server.model)
+    finally:
+        link.close()
+        server.shutdown()
+        server.thread.join(2)
+    assert after["out_bits"] == before["out_bits"] == 5

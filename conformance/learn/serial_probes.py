@@ -50,7 +50,7 @@ class SerialProber:
         self.window = self.timeout  # how long a silence is listened for (narrowed by timing())
         self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
         self.answers_unknown = None
-        self.restore: list = []     # (description, raw request) to send back at the end
+        self.pending: list = []     # requests that put back what a probe set, until it did
 
     # --- exchanges --------------------------------------------------------------------------------
 
@@ -482,6 +482,11 @@ class SerialProber:
             x10, y10 = int(round(float(x) * 10)), int(round(float(y) * 10))
         except ValueError:
             return None, "; AC1 x/y unreadable"
+        try:  # if interrupted before AC1 shows the unit, put theta back as if in degrees
+            back_now = int(round(float(before_text) * 10))
+        except ValueError:
+            return None, "; AC1 theta unreadable"
+        self.pending.append(self.frame("CX", (x10, y10, back_now)))
         d2, ex = self.ask("CX", (x10, y10, 900))
         if d2 is None:
             return None, f"; CX{x10};{y10};900 refused ({hexs(ex.received)})"
@@ -496,6 +501,7 @@ class SerialProber:
         before = float(before_text)
         back = int(round(before if tenths else before * 10))
         self.ask("CX", (x10, y10, back))
+        self.pending.clear()
         return tenths, f"; CX{x10};{y10};900 then AC1 theta {text!r}; CX{x10};{y10};{back} put it back"
 
     def mask_encoding(self) -> Finding:
@@ -518,6 +524,7 @@ class SerialProber:
         # Both masks read below 10: their digits are the same in both readings. Set OUT to 10
         # (':' as a byte, a syntax error as decimal), read it, put it back.
         raw = frame_request_fast(b"PO:")
+        self.pending.append(self.frame("PO", (cur["PO"],)))
         ex = self.send(raw, "PO")
         got = self.label(ex, "PO")
         after, _ = self.ask("PI")
@@ -527,6 +534,7 @@ class SerialProber:
             if after.fields.get("out_bits") != cur["PO"]:
                 self.ask("PO", (cur["PO"],))  # a single digit: the same bytes in both readings
                 ev += f"; PO{cur['PO']} put it back"
+        self.pending.clear()
         return self._mask_verdict(path, got, ev)
 
     @staticmethod
@@ -609,11 +617,18 @@ def learn_serial(board, link, grammar, base, pause=time.sleep, no_motion=False, 
                   ("heading units", p.heading), ("PE on the drive port", p.drive_pe)]
     steps.append(("what cannot be probed", p.fixed_unknowables))
     findings = []
-    for i, (name, fn) in enumerate(steps):
-        if progress:
-            progress(name, i, len(steps))
-        got = fn()
-        findings.extend(got if isinstance(got, list) else [got])
+    try:
+        for i, (name, fn) in enumerate(steps):
+            if progress:
+                progress(name, i, len(steps))
+            got = fn()
+            findings.extend(got if isinstance(got, list) else [got])
+    finally:  # interrupted between setting and putting back (Ctrl-C, a dead link): put it back
+        for raw in p.pending:
+            try:
+                link.exchange(raw, p.timeout + 0.2)
+            except OSError:
+                pass
     if progress:
         progress("done", len(steps), len(steps))
     return findings
