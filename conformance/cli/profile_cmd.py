@@ -45,7 +45,7 @@ def learn(board, target, output, force, json_path, no_motion, reference_profile)
         raise CliError("--reference-profile applies to --target reference only")
     served = open_profile(reference_profile) if reference_profile else default_profile()
     base = default_profile()
-    revision = served.get("tcp", "revision", "manual") if board == "tcp" else served.revision
+    revision = served.revision_for(board)
     console = Console(stderr=True)
     t0 = time.monotonic()
     try:

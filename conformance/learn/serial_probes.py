@@ -45,10 +45,10 @@ class SerialProber:
         self.pause = pause
         self.no_motion = no_motion
         self.read_code = "AA" if board == "drive" else "PI"
-        sec = base.board(board)
-        self.timeout = sec.get("response_timeout_ms", 100) / 1000
+        timing = base.timing(board)
+        self.timeout = timing.response_timeout
         self.window = self.timeout  # how long a silence is listened for (narrowed by timing())
-        self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
+        self.inter_byte = timing.inter_byte
         self.answers_unknown = None
         self.pending: list = []     # requests that put back what a probe set, until it did
 

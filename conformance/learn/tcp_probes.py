@@ -33,7 +33,7 @@ class TcpProber:
         self.grammar = grammar
         self.base = base
         self.no_motion = no_motion
-        self.timeout = base.get("tcp", "request_timeout_ms", 1000) / 1000
+        self.timeout = base.timing("tcp").response_timeout
         self.window = self.timeout
 
     def send(self, text, window=None):
