@@ -12,7 +12,8 @@ import statistics
 import time
 
 from tetra_conformance.spec import FramingError, StreamDecoder
-from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
+from tetra_conformance.spec.command import AsciiReply, BinaryReply
+from tetra_conformance.spec.exchange import SerialJudge
 from tetra_conformance.spec.framing import frame_request_fast
 from tetra_conformance.spec.profile import ANSWERS
 
@@ -40,6 +41,7 @@ class SerialProber:
         self.board = board
         self.clock = clock
         self.link = link
+        self.judge = SerialJudge(grammar, board, base)
         self.grammar = grammar
         self.base = base
         self.pause = pause
@@ -125,17 +127,16 @@ class SerialProber:
         return "answer" if code is None else "other"
 
     def proper(self, d, code) -> bool:
-        """d is the success answer of `code`'s declared shape."""
+        """d is the success answer of `code`'s declared shape (spec.exchange decides), or an
+        ASCII success answer whose payload another reading of §8 prints (AC1's theta): the
+        probes read those bytes themselves."""
         if d is None or not d.lrc_ok:
             return False
+        if self.judge.is_success(code, d):
+            return True
         reply = self.grammar.lookup(code, self.board).reply
-        if isinstance(reply, BinaryReply):
-            return d.kind == "binary"
-        if isinstance(reply, BVReply):
-            return d.kind == "bv"
-        if isinstance(reply, AsciiReply):
-            return d.kind == "ascii" and d.flag == reply.ok and bool(d.payload)
-        return d.kind == "ascii" and d.flag == reply.ok and not d.payload
+        return isinstance(reply, AsciiReply) and d.kind == "ascii" and d.flag == reply.ok \
+            and bool(d.payload)
 
     def ask(self, code, values=()):
         """A read that must answer: the decoded answer, or None."""
