@@ -7,6 +7,7 @@ import time
 
 import click
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
@@ -100,10 +101,10 @@ def _summary(rows, console):
     for col in ("setting", "learned value", "evidence", "confidence"):
         table.add_column(col, overflow="fold")
     for r in rows:
-        value = r["value"] if r["determined"] else "[yellow]not determined[/]"
-        state = f"[dim]{r['state']}[/]"
+        value = escape(r["value"]) if r["determined"] else "[yellow]not determined[/]"
+        state = f"[dim]{escape(r['state'])}[/]"
         evidence = r["evidence"] if len(r["evidence"]) < 160 else r["evidence"][:157] + "..."
-        table.add_row(r["setting"], f"{value}\n{state}", evidence, r["confidence"])
+        table.add_row(escape(r["setting"]), f"{value}\n{state}", escape(evidence), r["confidence"])
     console.print(table)
 
 
@@ -120,18 +121,22 @@ def diff(a, b, as_json):
         click.echo(json.dumps({"a": a, "b": b, "changes": rows}, indent=1, default=str))
         return 1 if rows else 0
     out = Console()
-    out.print(f"profile {a} -> profile {b}: {len(rows)} difference(s)", highlight=False)
+    out.print(escape(f"profile {a} -> profile {b}: {len(rows)} difference(s)"), highlight=False)
     if rows:
         table = Table()
         for col in ("setting", "kind", a, b):
-            table.add_column(col, overflow="fold")
+            table.add_column(escape(col), overflow="fold")
         for r in rows:
-            table.add_row(r["setting"], r["kind"], _fmt(r["a"]), _fmt(r["b"]))
+            tags = r.get("sources", {})
+            table.add_row(r["setting"], r["kind"], _fmt(r["a"], r["setting"], tags.get("a")),
+                          _fmt(r["b"], r["setting"], tags.get("b")))
         out.print(table)
     return 1 if rows else 0
 
 
-def _fmt(v):
+def _fmt(v, key="", tags=""):
+    from tetra_conformance.conformance.learn.profile_file import toml_value
     if v is None:
         return "-"
-    return json.dumps(v) if not isinstance(v, str) else v
+    text = v if isinstance(v, str) else toml_value(key.rsplit(".", 1)[-1], v)
+    return escape(f"{text} {tags}" if tags else text)  # "[host]" is not a style

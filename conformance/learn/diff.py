@@ -37,8 +37,23 @@ def diff_profiles(a, b) -> list[dict]:
         if va == vb and isinstance(va, bool) == isinstance(vb, bool):
             continue
         kind = "added" if key not in fa else "removed" if key not in fb else "changed"
-        rows.append({"setting": key, "kind": kind, "a": va, "b": vb})
+        row = {"setting": key, "kind": kind, "a": va, "b": vb}
+        tags = _sources(key, va), _sources(key, vb)
+        if any(tags):
+            row["sources"] = {"a": tags[0], "b": tags[1]}
+        rows.append(row)
     return rows
+
+
+def _sources(key, value) -> str:
+    """The source tags of a §8 reading ([host], [doc] ...), where spec/settings.py has them."""
+    try:
+        from tetra_conformance.spec.settings import BY_KEY
+    except ImportError:
+        return ""
+    s = BY_KEY.get(key)
+    alt = s.alternative(value) if s is not None and value is not None else None
+    return alt.tags() if alt else ""
 
 
 def _order(key):
