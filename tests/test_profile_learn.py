@@ -257,6 +257,11 @@ def test_a_board_that_breaks_its_profile_is_learned_as_it_behaves():
 
 # --- TCP ----------------------------------------------------------------------------------------
 
+def _tcp_fault(name) -> bool:
+    from tetra_conformance.conformance.reference_impl.faults import FAULTS
+    return any(f.name == name and "tcp" in f.boards for f in FAULTS)
+
+
 def tcp_state(robot) -> dict:
     keys = ("gpio_out", "max_speed", "mode", "map", "goal", "x", "y", "yaw", "running")
     return {k: copy.deepcopy(getattr(robot, k)) for k in keys} | \
@@ -264,9 +269,11 @@ def tcp_state(robot) -> dict:
 
 
 @settings(max_examples=2, deadline=None, suppress_health_check=list(HealthCheck))
-@given(revision=st.sampled_from(["manual", "2024-01-25"]), limit=st.integers(200, 9000))
-def test_round_trip_tcp(revision, limit):
-    server, (host, port), stop = start_tcp_thread(revision=revision, quiet=True)
+@given(revision=st.sampled_from(["manual", "2024-01-25"]), limit=st.integers(200, 9000),
+       unknown=st.sampled_from(["NAK", "silence"] if _tcp_fault("unknown-silent") else ["NAK"]))
+def test_round_trip_tcp(revision, limit, unknown):
+    faults = ("unknown-silent",) if unknown == "silence" else ()
+    server, (host, port), stop = start_tcp_thread(revision=revision, quiet=True, faults=faults)
     server.max_request_len = limit
     link = TcpLink(host, port)
     before = tcp_state(server.robot)
@@ -278,10 +285,14 @@ def test_round_trip_tcp(revision, limit):
         stop()
     assert before == after, "learning changed what the module keeps"
     got = {f.key: f for f in findings}
-    assert got["tcp.revision"].value == revision
     assert got["tcp.max_request_len"].value == limit
     assert got["tcp.silent"].value == []
+    assert got["tcp.unknown_command"].value == unknown
     never = {"tcp.idle_timeout_s": "not waited for", "tcp.max_name_len": "store them"}
+    if unknown == "silence":  # JOG's silence then looks like an unknown command's
+        never["tcp.revision"] = "look alike"
+    else:
+        assert got["tcp.revision"].value == revision
     if DEFAULT.get("tcp", "partial_request_ms") is None:  # a module that holds it for ever
         never["tcp.partial_request_ms"] = "waits for the end marker"
     else:
