@@ -188,7 +188,7 @@ def learn_from(board, profile, faults=()):
 def check_round_trip(board, drawn, findings):
     got = {f.key: f for f in findings}
     expected_nd = dict(NEVER[board])
-    if drawn[f"{board}.unframeable"] == "silence":
+    if drawn[f"{board}.unframeable"] == drawn[f"{board}.unknown_command"] == "silence":
         expected_nd[f"{board}.max_frame_len"] = "silence"
     undetermined = {k for k, f in got.items() if f.setting and not f.determined}
     assert undetermined == set(expected_nd), \
@@ -558,3 +558,16 @@ def test_interrupted_between_setting_and_putting_back_still_puts_back(tmp_path):
         server.shutdown()
         server.thread.join(2)
     assert after["out_bits"] == before["out_bits"] == 5
+
+
+@pytest.mark.parametrize("unframeable,unknown", [("0x31", "silence"), ("silence", "0x31"),
+                                                 ("silence", "silence")])
+def test_longest_frame_by_giving_up_or_by_a_padded_unknown_command(unframeable, unknown, tmp_path):
+    drawn = {"drive.unframeable": unframeable, "drive.unknown_command": unknown,
+             "drive.max_frame_len": 40}
+    findings, _, _ = learn_from("drive", load_profile(profile_file(tmp_path, drawn)))
+    f = {f.key: f for f in findings}["drive.max_frame_len"]
+    if unframeable == unknown == "silence":
+        assert not f.determined and "silence" in f.reason
+    else:
+        assert f.value == 40, f.evidence

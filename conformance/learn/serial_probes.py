@@ -266,29 +266,57 @@ class SerialProber:
                        (f"any value outside {lo * 1e3:.0f}-{hi * 1e3:.0f} ms",))
 
     def max_frame_len(self) -> Finding:
+        """The longest frame, STX through ETX (the LRC after it not counted, as spec/stream.py
+        cuts): by an unterminated one the board gives up on (when it answers unframeable input),
+        else by an unknown command padded out, answered while short enough (when it answers those)."""
         path = (self.board, "max_frame_len")
         flag = getattr(self, "unframeable_answer", None)
-        if flag in (None, "silence"):
-            return not_determined(path, "the board answers unframeable input with silence, so the "
-                                        "length at which it gives up on a frame does not show")
+        if flag not in (None, "silence"):
+            return self._frame_len_by_giving_up(path, flag)
+        if self.answers_unknown not in (None, "silence"):
+            return self._frame_len_by_unknown(path, self.answers_unknown)
+        return not_determined(path, "the board answers unframeable input and unknown commands with "
+                                    "silence, so the length at which it gives up on a frame does not show")
 
-        def gives_up(n):  # STX and n-1 letters, no ETX
-            ex = self.send(b"\x02" + b"A" * (n - 1), None, quiet=0.01,
-                           settle=self.inter_byte + 0.01)  # a held partial frame expires first
-            return self.label(ex) == flag
-        if not gives_up(FRAME_LEN_MAX):
-            return not_determined(path, f"no {flag} even for {FRAME_LEN_MAX} bytes without ETX")
-        lo, hi = 2, FRAME_LEN_MAX  # lo: held, hi: given up
+    def _bisect_len(self, refused):
+        """(longest length not refused, shortest refused) in 2..FRAME_LEN_MAX, or None."""
+        if not refused(FRAME_LEN_MAX):
+            return None
+        lo, hi = 2, FRAME_LEN_MAX
         while hi - lo > 1:
             mid = (lo + hi) // 2
-            if gives_up(mid):
+            if refused(mid):
                 hi = mid
             else:
                 lo = mid
         self.pause(self.inter_byte + 0.01)
+        return lo, hi
+
+    def _frame_len_by_giving_up(self, path, flag):
+        def gives_up(n):  # STX and n-1 letters, no ETX
+            ex = self.send(b"\x02" + b"A" * (n - 1), None, quiet=0.01,
+                           settle=self.inter_byte + 0.01)  # a held partial frame expires first
+            return self.label(ex) == flag
+        got = self._bisect_len(gives_up)
+        if got is None:
+            return not_determined(path, f"no {flag} even for {FRAME_LEN_MAX} bytes without ETX")
+        lo, hi = got
         return Finding(path, hi, f"STX + 'A' x {hi - 1} (no ETX) answered {flag}; "
                                  f"{lo} bytes were held silently (bisected)",
                        (f"anything but {hi}",))
+
+    def _frame_len_by_unknown(self, path, answer):
+        def too_long(n):  # an unknown command n bytes long with its LRC
+            ex = self.send(frame_request_fast(b"Z" * (n - 3)), None, quiet=0.01,
+                           settle=self.inter_byte + 0.01)
+            return self.label(ex) != answer
+        got = self._bisect_len(too_long)
+        if got is None:
+            return not_determined(path, f"an unknown command {FRAME_LEN_MAX} bytes long still got {answer}")
+        lo, _ = got
+        return Finding(path, lo - 1, f"an unknown command 'ZZ...' of {lo} bytes (ETX at byte {lo - 2}) "
+                                     f"answered {answer}, one of {lo + 1} bytes nothing (bisected)",
+                       (f"anything but {lo - 1}",), MEDIUM)
 
     # --- commands the board has -----------------------------------------------------------------
 
