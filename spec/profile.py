@@ -20,6 +20,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from . import settings as _settings
+from .profile_types import check_types
 
 PROFILES_DIR = Path(__file__).with_name("profiles")
 DEFAULT_PROFILE = PROFILES_DIR / "default.toml"
@@ -130,6 +131,10 @@ class Profile:
     def max_frame_len(self, board: str) -> int:
         return self.get(board, "max_frame_len", 64)
 
+    def tcp_silent(self) -> frozenset:
+        """TCP commands this module does not answer (`[tcp] silent`): its declared deviations."""
+        return frozenset(self.get("tcp", "silent", ()))
+
     def _validate(self):
         for s in _settings.SETTINGS:
             value = _settings.lookup(self.data, s.key, s.default)
@@ -138,6 +143,14 @@ class Profile:
                 where = ".".join(s.path[:-1])
                 raise ProfileError(f"{self.origins.get(s.key, self.source)}: [{where}] "
                                    f"{s.path[-1]} = {value!r}: {problem}")
+        tcp = self.board("tcp")
+        if tcp.get("unknown_command", "NAK") not in ("NAK", "silence"):
+            raise ProfileError(f"{self.source}: [tcp] unknown_command = {tcp['unknown_command']!r}: "
+                               f"expected NAK or silence")
+        silent = tcp.get("silent", [])
+        if not isinstance(silent, list) or not all(isinstance(c, str) for c in silent):
+            raise ProfileError(f"{self.source}: [tcp] silent = {silent!r}: expected a list of "
+                               f"command names, e.g. [\"NAV\"]")
         for board in ("power", "drive"):
             sec = self.board(board)
             for key in ("unframeable", "bad_lrc", "unknown_command"):
@@ -180,8 +193,8 @@ def _read(path: Path) -> dict:
         raise ProfileError(f"{path}: no such profile file") from None
     except IsADirectoryError:
         raise ProfileError(f"{path}: is a folder, not a profile file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProfileError(f"{path}: not valid TOML: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # TOMLDecodeError, bad UTF-8, 5000-digit numbers
+        raise ProfileError(f"{path}: not valid TOML: {str(exc)[:200] or 'nested too deep'}") from None
     except OSError as exc:
         raise ProfileError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
@@ -247,6 +260,7 @@ def load_profile(ref: str | Path | None) -> Profile:
     over = _read(path)
     base = _base_of(over, path, ())
     over.pop("base", None)
+    check_types(base.data, over, str(path))  # each value of the type it replaces
     origins = dict(base.origins)
     origins.update({k: str(path) for k in _set_keys(over)})
     return Profile(_merge(base.data, over), str(path), name=over.get("name") or path.stem,

@@ -38,6 +38,7 @@ class Rule(str, Enum):
     UNSOLICITED_ANSWER = "unsolicited-answer"  # an answer with no request waiting for it
     UNEXPECTED_ANSWER = "unexpected-answer"  # an answer where the grammar says silence
     CONNECTION_CLOSED = "connection-closed"  # the peer closed the connection
+    TARGET_STOPPED = "target-stopped"        # after an input the target answers nobody: a crash
     STATE = "state"                          # what a setter set does not read back
     BABBLING = "babbling"                    # the target sends without being asked
     # --- a client's use of the protocol (clientcheck) -------------------------------------------
