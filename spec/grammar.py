@@ -10,9 +10,10 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 from . import drive_board, power_board
+from .compiled import generate
 from .command import ALL_REVISIONS, MANUAL, AsciiReply, BinaryReply, BVReply, FlagReply, SerialCommand
 from .fields import Field, PayloadError
 from .framing import (BV_REPLY_LEN, BV_REQUEST_LEN, ETX, FLAG_VALUES, STX, frame_ascii_reply_fast,
@@ -27,9 +28,9 @@ class GrammarError(ValueError):
     """Raised for things the grammar cannot do (unknown command, values that do not fit)."""
 
 
-@dataclass(frozen=True)
-class Decoded:
-    """One decoded frame. Treat as read-only: decodes are cached and shared."""
+class Decoded(NamedTuple):
+    """One decoded frame. Read-only (decodes are cached and shared); a tuple because the hot
+    path (spec/compiled.py) makes one per frame, three times faster than a frozen dataclass."""
     raw: bytes
     kind: str                       # request | ascii | binary | bv
     command: str | None
@@ -75,7 +76,11 @@ class SerialGrammar:
             if revision in cmd.revisions:
                 self.commands[cmd.board][cmd.code] = cmd
         self._by_code = {c.code: c for b in BOARDS for c in self.commands[b].values()}
-        self.decode = lru_cache(maxsize=65536)(self._decode)
+        # The hot path is generated from these declarations (spec/compiled.py); it hands every
+        # frame with anything wrong to _decode, which writes the errors.
+        self.generated = generate(self)
+        self.decode_uncached = self.generated.decode
+        self.decode = lru_cache(maxsize=65536)(self.decode_uncached)
 
     # --- lookups --------------------------------------------------------------------------------
 
@@ -284,6 +289,9 @@ class SerialGrammar:
     # --- encode ----------------------------------------------------------------------------------
 
     def encode_request(self, code: str, values=(), board: str | None = None) -> bytes:
+        fast = self.generated.encode_request(code, values, board)
+        if fast is not None:
+            return fast
         cmd = self.lookup(code, board)
         try:
             payload = cmd.request.build(values)
@@ -293,6 +301,9 @@ class SerialGrammar:
 
     def encode_reply(self, cmd: SerialCommand, values=None, flag: int | None = None) -> bytes:
         """The reply a board sends: `values` for the payload, or just a FLAG (errors, E-stop)."""
+        fast = self.generated.encode_reply(cmd, values, flag)
+        if fast is not None:
+            return fast
         reply = cmd.reply
         if flag is not None and flag != getattr(reply, "ok", None):
             return frame_ascii_reply_fast(flag)

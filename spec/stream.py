@@ -12,7 +12,11 @@ The decoder does not judge LRC or fields; spec.grammar.SerialGrammar.decode does
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
+from functools import lru_cache
+from itertools import accumulate, repeat
+from typing import NamedTuple
 
 from .framing import BV_REPLY_LEN, BV_REQUEST_LEN
 
@@ -21,8 +25,7 @@ ETX = 0x03
 MAX_BINARY_DATA = 0x2FFF  # NUM_H must stay below 0x30 or it would read as a FLAG
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
+class Frame(NamedTuple):  # a tuple: made three times faster than a frozen dataclass
     raw: bytes
     offset: int        # stream offset of its STX
     time: float | None = None
@@ -56,6 +59,9 @@ class StreamDecoder:
         self._base = 0          # stream offset of _buf[0]
         self._last_time = None
         self._expect_len = None  # fixed length of the next reply, when a request told us
+        # requests back to back are cut by one C-level regex match each (what the loop below
+        # would cut them to, see _request_run); the loop takes over at anything else
+        self._run = _request_run(max_frame_len) if direction != "reply" else None
 
     @property
     def pending(self) -> bytes:
@@ -89,7 +95,17 @@ class StreamDecoder:
         n = len(buf)
         base = self._base
         find = buf.find
+        run = self._run
         while pos < n:
+            if run is not None:
+                m = run[0](buf, pos)
+                if m is not None:  # a run of whole requests: cut in C, one tuple each
+                    end = m.end()
+                    raws = run[1](buf, pos, end)
+                    events += map(_new_tuple, repeat(Frame), zip(
+                        raws, accumulate(map(len, raws[:-1]), initial=base + pos), repeat(now)))
+                    pos = end
+                    continue
             if buf[pos] != STX:
                 start = find(b"\x02", pos)
                 end = n if start < 0 else start
@@ -198,6 +214,22 @@ class StreamDecoder:
             return pos + 1
         events.append(Frame(buf[pos:end], base + pos, now))
         return end
+
+
+_new_tuple = tuple.__new__  # Frame(...) without its Python-level __new__
+
+
+@lru_cache(maxsize=16)
+def _request_run(max_frame_len: int):
+    """(match of a run of whole requests at pos, findall of the requests in it), each request
+    as _cut_request cuts it: a BV request by its 9 bytes with ETX at byte 7; any other by its
+    first ETX, within max_frame_len bytes, with no STX before it, and the LRC byte after it.
+    One request matches in one way only, so findall over the run gives the run's frames."""
+    if max_frame_len < 4:
+        return None
+    one = (rb"\x02(?:[\x41\x43-\xff]|B(?!V))[^\x02\x03]{0,%d}\x03[\x00-\xff]"
+           rb"|\x02BV[\x00-\xff]{4}\x03[\x00-\xff]" % (max_frame_len - 3))
+    return re.compile(rb"(?:%s)+" % one, re.S).match, re.compile(one, re.S).findall
 
 
 def _xor(buf, start, stop):

@@ -4,10 +4,10 @@ import io
 import construct as c
 from hypothesis import assume, given, strategies as st
 
-from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec import Decoded, FramingError, StreamDecoder, serial_grammar
 from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
 from tetra_conformance.spec.fields import PayloadError
-from tetra_conformance.spec.framing import fixed_ascii_reply_frame, AsciiReplyFrame, BinaryReplyFrame, BVReplyFrame, BVRequestFrame, RequestFrame
+from tetra_conformance.spec.framing import lrc, fixed_ascii_reply_frame, AsciiReplyFrame, BinaryReplyFrame, BVReplyFrame, BVRequestFrame, RequestFrame
 from tetra_conformance.spec.strategies import replies, requests
 
 G = serial_grammar()
@@ -30,34 +30,115 @@ def test_reply_build_parse_round_trip(ex):
         assert tuple(d.values) == tuple(ex.values)
 
 
+def _construct_request(cmd, raw):
+    """What construct reads from a request frame: the values, or None (syntax or LRC)."""
+    try:
+        if cmd.binary_request:
+            parsed = BVRequestFrame.parse(raw).body.value
+            return (parsed.left, parsed.right)
+        frame = RequestFrame.parse(raw)  # Checksum verifies the LRC
+    except c.ConstructError:
+        return None
+    try:
+        return tuple(cmd.request.parse(frame.body[len(cmd.code):]).values())
+    except PayloadError:
+        return None
+
+
 @given(requests())
-def test_construct_and_fast_path_agree_on_valid_payloads(ex):
+def test_construct_and_generated_code_agree_on_valid_frames(ex):
+    """The generated decoder (spec/compiled.py) reads every valid request itself, as construct does."""
     cmd = ex.command
-    if cmd.binary_request:
-        parsed = BVRequestFrame.parse(ex.raw).body.value
-        assert (parsed.left, parsed.right) == ex.values
-        return
-    frame = RequestFrame.parse(ex.raw)  # Checksum verifies the LRC
-    payload = frame.body[len(cmd.code):]
-    assert list(cmd.request.parse(payload).values()) == cmd.request.parse_fast(payload)
+    mine = G.generated.generated(ex.raw, cmd.board)
+    assert mine is not None, "the generated decoder handed a valid frame to the interpreter"
+    assert mine.values == _construct_request(cmd, ex.raw) == ex.values
+    assert mine == G._decode(ex.raw, cmd.board)
+    if not cmd.binary_request:
+        payload = ex.raw[1 + len(cmd.code):-2]
+        assert list(cmd.request.parse(payload).values()) == cmd.request.parse_fast(payload)
 
 
-@given(requests(), st.binary(min_size=0, max_size=6), st.integers(0, 12))
-def test_construct_and_fast_path_agree_on_mangled_payloads(ex, junk, at):
+# bytes a decimal field may almost hold, so the checks of syntax and range are what decides
+_JUNK = st.one_of(st.binary(min_size=0, max_size=6),
+                  st.text(alphabet="0123456789-;+ _", max_size=6).map(str.encode))
+
+
+@given(requests(), _JUNK, st.integers(0, 12), st.booleans())
+def test_construct_and_generated_code_agree_on_mangled_frames(ex, junk, at, keep_lrc):
+    """Bytes put into a valid request, with its LRC made right again (or not): the generated
+    decoder returns a verdict exactly when construct reads the frame and the grammar finds
+    nothing wrong, and then the interpreter's; otherwise the interpreter's errors stand."""
     cmd = ex.command
-    assume(not cmd.binary_request)
-    payload = ex.raw[1 + len(cmd.code):-2]
-    at = min(at, len(payload))
-    bad = payload[:at] + junk + payload[at:]
-    try:
-        fast = cmd.request.parse_fast(bad)
-    except PayloadError:
-        fast = None
-    try:
-        slow = list(cmd.request.parse(bad).values())
-    except PayloadError:
-        slow = None
-    assert fast == slow
+    code_end = 1 + len(cmd.code)
+    body = ex.raw[code_end:-2]
+    at = min(at, len(body))
+    bad_body = ex.raw[1:code_end] + body[:at] + junk + body[at:]
+    bad = b"\x02" + bad_body + bytes((3, (lrc(bad_body) ^ 3) if keep_lrc else ex.raw[-1]))
+    slow = _construct_request(cmd, bad)
+    reference = G._decode(bad, cmd.board)
+    mine = G.generated.generated(bad, cmd.board)
+    if mine is None:
+        assert reference.errors or reference.command != cmd.code
+    else:
+        assert mine == reference and not reference.errors
+        if reference.command == cmd.code:
+            assert mine.values == slow
+    assert G.decode_uncached(bad, cmd.board) == reference  # the hot path: one verdict
+    if slow is None and reference.command == cmd.code:
+        assert mine is None and reference.errors
+    if not cmd.binary_request:  # the interpreter's own fast path agrees with construct too
+        try:
+            fast = tuple(cmd.request.parse_fast(bad_body[len(cmd.code):]))
+        except PayloadError:
+            fast = None
+        try:
+            construct = tuple(cmd.request.parse(bad_body[len(cmd.code):]).values())
+        except PayloadError:
+            construct = None
+        assert fast == construct
+
+
+@given(st.one_of(requests(), replies()), st.data())
+def test_generated_and_interpreted_verdicts_agree_on_any_changed_frame(ex, data):
+    """Any one byte changed, dropped or added, decoded for any board and answer-to: the hot
+    path's verdict is the interpreter's (the same errors, at the same bytes)."""
+    raw = ex.raw
+    i = data.draw(st.integers(0, len(raw) - 1), label="index")
+    b = data.draw(st.integers(0, 255), label="byte")
+    bad = data.draw(st.sampled_from([raw, raw[:i] + bytes([b]) + raw[i + 1:], raw[:i] + raw[i + 1:],
+                                     raw[:i] + bytes([b]) + raw[i:]]), label="frame")
+    board = data.draw(st.sampled_from([None, ex.command.board, "power", "drive"]), label="board")
+    answer_to = data.draw(st.sampled_from([None, ex.command.code, "BV", "XX"]), label="answer_to")
+    outcome = []
+    for decode in (G._decode, G.decode_uncached):
+        try:
+            outcome.append(decode(bad, board, answer_to))
+        except Exception as exc:  # noqa: BLE001  (the same exception from both, or a failure)
+            outcome.append((type(exc), str(exc)))
+    assert outcome[0] == outcome[1]
+    if isinstance(outcome[0], Decoded) and not outcome[0].errors:
+        assert G.generated.generated(bad, board, answer_to) == outcome[0]
+
+
+@given(replies())
+def test_generated_code_reads_every_valid_reply(ex):
+    mine = G.generated.generated(ex.raw, ex.command.board, ex.command.code)
+    assert mine is not None, "the generated decoder handed a valid reply to the interpreter"
+    assert mine == G._decode(ex.raw, ex.command.board, ex.command.code)
+
+
+@given(st.one_of(requests(), replies()))
+def test_generated_encoders_build_what_construct_builds(ex):
+    cmd = ex.command
+    if ex.raw[1:2].isalpha():
+        assert G.encode_request(cmd.code, list(ex.values), cmd.board) == ex.raw
+        if not cmd.binary_request:
+            assert RequestFrame.build({"body": ex.raw[1:-2]}) == ex.raw
+    elif isinstance(cmd.reply, AsciiReply):
+        payload = cmd.reply.payload.construct.build(dict(zip(cmd.reply.payload.names, ex.values)))
+        assert G.encode_reply(cmd, list(ex.values)) == G.encode_reply(cmd, dict(
+            zip(cmd.reply.payload.names, ex.values))) == bytes((2, cmd.reply.ok)) + payload + \
+            bytes((3, lrc(payload) ^ cmd.reply.ok ^ 3))
 
 
 @given(replies())
@@ -158,3 +239,33 @@ def test_bv_reply_with_etx_in_data_is_cut_at_16_bytes():
     assert [e.raw for e in dec.feed(reply)] == [reply]
     assert [e.raw for e in StreamDecoder("reply").feed(reply)] == [reply]  # by its LRC alone
     assert G.decode(reply, "drive", "BV").fields["x"] == 3
+
+
+_TOKENS = [b"+5", b" 5", b"5 ", b"5_0", b"", b"-", b"--5", b"0x5", b"5.0", "\u0663".encode(), b"\xd9\xa3",
+           b"99999999999", b"-0", b"007", b";", b"5;", b"-99999"]
+
+
+def test_generated_code_and_interpreter_agree_on_tricky_field_text():
+    """Every command, its first field's text replaced by what int() would take but the grammar
+    must not (a sign, spaces, underscores, other digits), and by edge values: one verdict."""
+    checked = 0
+    for cmd in G._by_code.values():
+        if cmd.binary_request or not cmd.request.fields:
+            continue
+        values = [f.lo if f.lo is not None else 1 for f in cmd.request.fields]
+        try:
+            good = G.encode_request(cmd.code, [int(v) for v in values], cmd.board)
+        except Exception:  # noqa: BLE001  (a field whose range is a profile table)
+            continue
+        payload = good[1 + len(cmd.code):-2]
+        first = cmd.request.fields[0]
+        cut = first.width if first.width else (payload.find(b";") if b";" in payload else len(payload))
+        for token in _TOKENS:
+            body = cmd.code.encode() + token + payload[cut:]
+            raw = b"\x02" + body + bytes((3, lrc(body) ^ 3))
+            reference = G._decode(raw, cmd.board)
+            assert G.decode_uncached(raw, cmd.board) == reference, (cmd, token)
+            mine = G.generated.generated(raw, cmd.board)
+            assert (mine is None) == bool(reference.errors), (cmd, token, reference.errors)
+            checked += 1
+    assert checked > 100
