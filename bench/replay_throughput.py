@@ -1,27 +1,37 @@
-"""Replay throughput on a large capture: a saturated 115200-baud drive link, every read a piece.
+"""Replay throughput: a saturated 115200-baud drive link, every read a piece, against the
+plain-Python framing loop over the same serial bytes (bench/traffic.py), in the same run.
 
-    python bench/replay_throughput.py [--frames 1000000] [--keep FILE]
+    python bench/replay_throughput.py [--frames 400000] [--repeat 3] [--keep FILE]
 
-The capture is made by cycling the (request, answer) pairs a reference drive board gave to a
-session of every command, laid out back to back at wire speed. Aim (issue 7): at least 8 MB/s
-of serial traffic (a day of a saturated link, about 1 GB, in under two minutes).
+Two captures:
+- distinct: every exchange differs from every other (random speeds, sensor words, odometry,
+  encoder counts); judged by the grammar's generated decoders. The honest figure.
+- cycled: the (request, answer) pairs a reference drive board gave to a session of every
+  command, repeated; replay judges each repeated pair once (its cache of clean exchanges).
+  Printed beside the honest figure, never instead of it.
+
+Aims: distinct >= 0.4x the plain loop (issue 16); 8 MB/s on the cycled capture (issue 7).
+Each figure is the best of --repeat runs (the machine is shared); the spread is printed.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 
-from tetra_conformance.captures.make_samples import every_command
-from tetra_conformance.captures.replay import replay_file
-from tetra_conformance.captures.writer import CaptureWriter
-from tetra_conformance.conformance.reference_impl.serial_server import make_board
-from tetra_conformance.spec import default_profile
-from tetra_conformance.spec.framing import BYTE_TIME
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from traffic import distinct_exchanges, plain_loop, write_capture  # noqa: E402
+
+from tetra_conformance.captures.make_samples import every_command  # noqa: E402
+from tetra_conformance.captures.replay import replay_file  # noqa: E402
+from tetra_conformance.conformance.reference_impl.serial_server import make_board  # noqa: E402
+from tetra_conformance.spec import default_profile  # noqa: E402
 
 
-def exchanges(profile):
+def reference_pairs(profile):
     model = make_board("drive", profile=profile)
     pairs, now = [], 0.0
     for req in every_command("drive", profile):
@@ -31,54 +41,59 @@ def exchanges(profile):
     return [(q, a) for q, a in pairs if a]
 
 
-def make_capture(path, frames, profile):
-    pairs = exchanges(profile)
-    t = 1_700_000_000 * 10**9
-    n = 0
-    with CaptureWriter(path, board="drive", profile=profile.name, clock_ns=lambda: t) as w:
-        while n < frames:
-            for req, ans in pairs:
-                w.add("drive", "host_to_board", req, t)
-                t += int((len(req) * BYTE_TIME + 0.0002) * 1e9)
-                t += int(len(ans) * BYTE_TIME * 1e9)
-                w.add("drive", "board_to_host", ans, t)
-                t += 100_000
-                n += 2
-        nbytes = w.bytes
-    return n, nbytes
+def best(fn, repeat):
+    runs = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        runs.append(time.perf_counter() - t0)
+    return min(runs), max(runs), out
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=1_000_000)
-    ap.add_argument("--keep", help="write the capture here and keep it")
+    ap.add_argument("--frames", type=int, default=400_000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--keep", help="write the distinct capture here and keep it")
     args = ap.parse_args()
     profile = default_profile()
-    path = args.keep or os.path.join(tempfile.mkdtemp(prefix="tetra-bench-"), "big.mcap")
-    t0 = time.perf_counter()
-    frames, nbytes = make_capture(path, args.frames, profile)
-    made = time.perf_counter() - t0
-    size = os.path.getsize(path)
-    print(f"capture: {frames} frames, {nbytes / 1e6:.1f} MB of serial traffic, file {size / 1e6:.1f} MB "
-          f"(written in {made:.1f} s)")
-    t0 = time.perf_counter()
-    rep = replay_file(path, profile)
-    took = time.perf_counter() - t0
-    assert not rep.violations and rep.stopped is None, rep.violations[:3]
-    mbs = nbytes / took / 1e6
-    print(f"replay: {took:.2f} s, {frames / took:,.0f} frames/s, {mbs:.2f} MB/s of serial traffic; "
-          f"1 GB would take {1e9 / (nbytes / took) / 60:.1f} min (aim: 8 MB/s, under 2 min) -> "
-          f"{'met' if mbs >= 8 else 'NOT met'}")
-    # The fast path judges each distinct (request, answer) pair once; a capture of ever-new
-    # exchanges gets the slow path, frame by frame: measure it too, on part of the frames.
-    t0 = time.perf_counter()
-    slow = replay_file(path, profile, fast=False)
-    took_slow = time.perf_counter() - t0
-    assert slow.by_rule == rep.by_rule
-    print(f"replay without the fast path: {took_slow:.2f} s, {frames / took_slow:,.0f} frames/s, "
-          f"{nbytes / took_slow / 1e6:.2f} MB/s (what a capture of all-different exchanges gets)")
-    if not args.keep:
-        os.remove(path)
+    tmp = tempfile.mkdtemp(prefix="tetra-bench-")
+    results = {}
+    for label in ("distinct", "cycled"):
+        if label == "distinct":
+            pairs = distinct_exchanges(args.frames // 2, profile=profile)
+            path = args.keep or os.path.join(tmp, "distinct.mcap")
+        else:
+            pairs = reference_pairs(profile)
+            path = os.path.join(tmp, "cycled.mcap")
+        frames, nbytes = write_capture(path, pairs, profile=profile, frames=args.frames)
+        cycles = -(-frames // (2 * len(pairs)))
+        wire = (pairs * cycles)[:frames // 2]
+        print(f"{label} capture: {frames:,} frames, {len(pairs):,} distinct exchanges, "
+              f"{nbytes / 1e6:.1f} MB of serial traffic, file {os.path.getsize(path) / 1e6:.1f} MB")
+        lo, hi, _ = best(lambda: plain_loop(wire), args.repeat)
+        print(f"  plain loop        {nbytes / lo / 1e6:6.2f} MB/s (spread {nbytes / hi / 1e6:.2f}-{nbytes / lo / 1e6:.2f})")
+        plain = nbytes / lo
+        lo, hi, rep = best(lambda: replay_file(path, profile), args.repeat)
+        assert not rep.violations and rep.stopped is None, rep.violations[:3]
+        print(f"  replay            {nbytes / lo / 1e6:6.2f} MB/s (spread {nbytes / hi / 1e6:.2f}-{nbytes / lo / 1e6:.2f}), "
+              f"{frames / lo:,.0f} frames/s; 1 GB would take {1e9 / (nbytes / lo) / 60:.1f} min")
+        results[label] = (nbytes / lo) / plain
+        if label == "distinct":
+            lo, hi, slow = best(lambda: replay_file(path, profile, fast=False), 1)
+            assert slow.by_rule == rep.by_rule
+            print(f"  replay, every frame the slow way {nbytes / lo / 1e6:6.2f} MB/s "
+                  f"({(nbytes / lo) / plain:.2f}x the plain loop)")
+            if not args.keep:
+                os.remove(path)
+        else:
+            os.remove(path)
+            results["cycled MB/s"] = nbytes / lo / 1e6
+    r = results["distinct"]
+    print(f"ratio distinct replay / plain loop: {r:.2f}x  <- the honest figure "
+          f"(aim >= 0.4: {'met' if r >= 0.4 else 'NOT met'})")
+    print(f"ratio cycled replay / plain loop:   {results['cycled']:.2f}x  (helped by the cache of "
+          f"clean exchanges; {results['cycled MB/s']:.1f} MB/s, aim 8 MB/s)")
 
 
 if __name__ == "__main__":

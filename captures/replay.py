@@ -16,6 +16,7 @@ from tetra_conformance.spec.grammar import GrammarError
 from tetra_conformance.spec.tcp_module import KILL_TEXT, tcp_grammar
 
 from . import layout
+from .fast_exchange import clean_exchange_judge
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 
@@ -80,6 +81,9 @@ class _Context:
         self.waiting.append(v)
 
 
+_CLEAN_MAX = 65536  # exchanges remembered as clean per link
+
+
 def _framing_rule(e: FramingError) -> str:
     return "stray-bytes" if "stray" in e.reason else "malformed"
 
@@ -103,10 +107,11 @@ class SerialReplay:
         self.clean: dict[tuple[bytes, bytes], tuple[str, int]] = {}
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
+        self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
-        clean, hits, ctx = self.clean, [], self.ctx
+        clean, hits, ctx, judge = self.clean, [], self.ctx, self._judge_clean
         req_dec, rep_dec = self.requests, self.replies
         i, n = 0, len(items)
         while i < n:
@@ -121,7 +126,12 @@ class SerialReplay:
                         break
                     e = clean.get((data, data2))
                     if e is None or t2 - t > e[1]:
-                        break
+                        code = judge(data, data2, t, t2)  # new bytes: the generated decoders
+                        if code is None:
+                            break
+                        if len(clean) >= _CLEAN_MAX:
+                            clean.clear()
+                        e = clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
                     hits.append(e[0])
                     skipped_q += len(data)
                     skipped_a += len(data2)
@@ -225,6 +235,8 @@ class SerialReplay:
                 and first == t and not self.replies._buf):
             # judged clean, the answer read in one piece: the same bytes again are clean too
             # unless later than this: the latest the answer's last piece may arrive
+            if len(self.clean) >= _CLEAN_MAX:  # distinct traffic would grow it without end
+                self.clean.clear()
             self.clean[(candidate[0], raw)] = (code, self._timeout_ns + int(len(raw) * BYTE_TIME * 1e9))
 
     def end(self, t):
@@ -383,6 +395,7 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
                          profile.board(board).get("response_timeout_ms", 100) / 1000, t0)
         if not fast:
             r.clean = _NeverClean()
+            r._judge_clean = lambda *_: None
         return r
 
     def release(name, upto):

@@ -25,7 +25,7 @@ import struct
 
 from .command import AsciiReply, BinaryReply, BVReply, FlagReply
 from .fields import Dec, Digit, Nibble, Padded2, RawByte, SignMag16, SignMag32, Text10, Word
-from .framing import BV_REPLY_LEN, BV_REQUEST_LEN, FLAG_VALUES
+from .framing import BV_REPLY_LEN, BV_REQUEST_LEN, FLAG_VALUES, lrc
 
 # --- per field type: decode `c` (the field's bytes) or `p[k]` into `v`, or `return None` ------
 # {c}: an expression for the field's bytes, {b}: for its first byte, {b2}: its second byte.
@@ -196,7 +196,7 @@ class GeneratedGrammar:
         from .grammar import Decoded
         self.grammar = grammar
         src = _Source()
-        src.ns.update(_tnew=tuple.__new__, _Decoded=Decoded,
+        src.ns.update(_tnew=tuple.__new__, _Decoded=Decoded, _lrc=lrc,
                       _generic=grammar._decode, _FLAGS=FLAG_VALUES, _unpack=struct.unpack,
                       ValidationError=_validation_error())
         boards = (None, *grammar.commands)
@@ -223,6 +223,12 @@ class GeneratedGrammar:
             src.ns["_RP"][b].update({k: src.ns[v] for k, v in replies[b].items()})
         self.decode = src.ns["decode"]
         self.generated = src.ns["generated"]  # a verdict only for a wholly valid frame, else None
+        # The bare-FLAG answers (02 F 03 LRC) each command may get with nothing wrong, found by
+        # asking the generated decoder itself: most exchanges end in one of these.
+        self.clean_flag_answers = {
+            (board, code): frozenset(raw for raw in (bytes((2, f, 3, f ^ 3)) for f in sorted(FLAG_VALUES))
+                                     if self.generated(raw, board, code) is not None)
+            for board, table in grammar.commands.items() for code in table}
         self._req_enc = {}
         self._rep_enc = {}
         for (board, code, kind), name in self._encoders.items():
@@ -340,6 +346,8 @@ class GeneratedGrammar:
                                   payload="raw[3:-2]", **plain)
         src.emit(0, [
             "def _xor(raw, start, stop):",
+            "    if stop - start > 48:",  # long binary answers: fold as one int (framing.lrc)
+            "        return _lrc(raw[start:stop])",
             "    x = 0",
             "    for b in raw[start:stop]:",
             "        x ^= b",
@@ -355,9 +363,12 @@ class GeneratedGrammar:
             "    if b1 >= 0x41:",
             "        t = _RQ.get(board)",
             "        if t is not None and raw[n - 2] == 3:",
-            "            x = 0",
-            "            for b in raw[1:n - 1]:",
-            "                x ^= b",
+            "            if n < 48:",
+            "                x = 0",
+            "                for b in raw[1:n - 1]:",
+            "                    x ^= b",
+            "            else:",
+            "                x = _lrc(raw[1:n - 1])",
             "            if x == raw[n - 1]:",
             "                f = t.get(raw[1:3])",
             "                if f.__class__ is tuple:  # a 3-character code starts so",

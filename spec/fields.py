@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, ClassVar
 
 import construct as c
@@ -190,7 +191,12 @@ class Text10(Field):
         return PaddedText(10, self.decimals)
 
     def decode_bytes(self, raw):
-        return PaddedText(10, self.decimals)._decode(raw, None, self.name)
+        return _padded_text(self.decimals)._decode(raw, None, self.name)
+
+
+@lru_cache(maxsize=None)
+def _padded_text(decimals: int) -> PaddedText:
+    return PaddedText(10, decimals)  # one adapter per precision, not one per decoded field
 
 
 class Payload:

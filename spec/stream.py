@@ -74,6 +74,29 @@ class StreamDecoder:
         assert not self._buf, "skip() inside a frame"
         self._base += n
 
+    def whole(self, data: bytes, expect: int | None = None) -> bool:
+        """Would feed(data), with nothing held and `expect` given, give one Frame, all of data?
+        A replay's fast path asks before judging a piece without feeding it. False also where
+        the answer needs more thought (a possible BV reply seen without its request)."""
+        n = len(data)
+        if n < 4 or data[0] != STX or self._buf:
+            return False
+        b1 = data[1]
+        if b1 >= 0x41:
+            return self._run is not None and self._run[2](data) is not None
+        if self.direction == "request":
+            return False
+        if b1 < 0x30:
+            return ((b1 << 8) | data[2]) <= self.max_binary_len and n == ((b1 << 8) | data[2]) + 5 \
+                and data[n - 2] == ETX
+        if b1 > 0x3F:
+            return False
+        if expect is not None and b1 == 0x30:
+            return n == expect and data[n - 2] == ETX
+        if (expect is None and b1 == 0x30 and n >= BV_REPLY_LEN) or n - 2 >= self.max_frame_len:
+            return False
+        return data.find(b"\x03", 1) == n - 2 and data.find(b"\x02", 1, n - 2) < 0
+
     def expect(self, length: int | None):
         """Reply direction: the next reply frame, if its FLAG is OK (0x30), is `length` bytes
         (BV's 16, AA's 12 ...); set by whoever saw the request. None forgets it."""
@@ -221,7 +244,8 @@ _new_tuple = tuple.__new__  # Frame(...) without its Python-level __new__
 
 @lru_cache(maxsize=16)
 def _request_run(max_frame_len: int):
-    """(match of a run of whole requests at pos, findall of the requests in it), each request
+    """(match of a run of whole requests at pos, findall of the requests in it, fullmatch of
+    one request), each request
     as _cut_request cuts it: a BV request by its 9 bytes with ETX at byte 7; any other by its
     first ETX, within max_frame_len bytes, with no STX before it, and the LRC byte after it.
     One request matches in one way only, so findall over the run gives the run's frames."""
@@ -229,7 +253,8 @@ def _request_run(max_frame_len: int):
         return None
     one = (rb"\x02(?:[\x41\x43-\xff]|B(?!V))[^\x02\x03]{0,%d}\x03[\x00-\xff]"
            rb"|\x02BV[\x00-\xff]{4}\x03[\x00-\xff]" % (max_frame_len - 3))
-    return re.compile(rb"(?:%s)+" % one, re.S).match, re.compile(one, re.S).findall
+    frame = re.compile(one, re.S)
+    return re.compile(rb"(?:%s)+" % one, re.S).match, frame.findall, frame.fullmatch
 
 
 def _xor(buf, start, stop):

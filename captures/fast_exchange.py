@@ -1,0 +1,40 @@
+"""Replay's fast path for an exchange that differs from every one before it: a request piece
+and its answer piece, each one whole frame, judged by the grammar's generated decoders
+(spec/compiled.py) without going through the stream decoders and the per-frame bookkeeping.
+
+It only ever says "clean": the request and the answer decode with no error, the answer is of
+the request's shape and came within the profile's timeout, each piece is exactly the frame the
+stream decoder would cut. Anything else (and any doubt) goes the slow way, which reports it;
+tests/test_captures.py replays the same captures both ways and compares the reports.
+"""
+from __future__ import annotations
+
+from tetra_conformance.spec.framing import BYTE_TIME
+
+
+def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
+    """-> judge(request, answer, t_ns, t2_ns): the command code if the exchange is clean, else
+    None. `requests`/`replies` are the link's StreamDecoders (they say what a piece cuts to)."""
+    generated = grammar.generated.generated
+    req_whole, rep_whole = requests.whole, replies.whole
+    ok_len = {code: cmd.ok_reply_len for code, cmd in grammar.commands[board].items()}
+    flag_answers = {code: grammar.generated.clean_flag_answers[(board, code)]
+                    for code in grammar.commands[board]}
+
+    def judge(q, a, t, t2):
+        if not req_whole(q):
+            return None
+        d = generated(q, board)
+        if d is None:
+            return None
+        code = d.command
+        if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
+                                            or generated(a, board, code) is None):
+            return None
+        ts, t2s = t / 1e9, t2 / 1e9
+        # the slow path's latency, the same float arithmetic (SerialReplay._reply)
+        if max(0.0, min(t2s, t2s - len(a) * BYTE_TIME) - ts) > timeout_s:
+            return None
+        return code
+
+    return judge
