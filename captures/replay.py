@@ -20,6 +20,7 @@ from tetra_conformance.spec.tcp_module import tcp_grammar
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
 from . import layout
+from .fast_exchange import clean_exchange_judge
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 
@@ -88,6 +89,9 @@ class _Context:
         self.waiting.append(v)
 
 
+_CLEAN_MAX = 65536  # exchanges remembered as clean per link
+
+
 def _framing_rule(e: FramingError) -> Rule:
     return Rule.STRAY_BYTES if e.rule is Rule.STRAY_BYTES else Rule.MALFORMED
 
@@ -113,10 +117,11 @@ class SerialReplay:
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
         self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
+        self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
-        clean, hits, ctx = self.clean, [], self.ctx
+        clean, hits, ctx, judge = self.clean, [], self.ctx, self._judge_clean
         req_dec, rep_dec = self.requests, self.replies
         i, n = 0, len(items)
         while i < n:
@@ -131,7 +136,12 @@ class SerialReplay:
                         break
                     e = clean.get((data, data2))
                     if e is None or t2 - t > e[1]:
-                        break
+                        code = judge(data, data2, t, t2)  # new bytes: the generated decoders
+                        if code is None:
+                            break
+                        if len(clean) >= _CLEAN_MAX:
+                            clean.clear()
+                        e = clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
                     hits.append(e[0])
                     skipped_q += len(data)
                     skipped_a += len(data2)
@@ -247,6 +257,8 @@ class SerialReplay:
                 and first == t and not self.replies._buf):
             # judged clean, the answer read in one piece: the same bytes again are clean too
             # unless later than this: the latest the answer's last piece may arrive
+            if len(self.clean) >= _CLEAN_MAX:  # distinct traffic would grow it without end
+                self.clean.clear()
             self.clean[(candidate[0], raw)] = (code, self._timeout_ns + int(len(raw) * BYTE_TIME * 1e9))
 
     def end(self, t):
@@ -419,6 +431,7 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
                          profile.timing(board).response_timeout, t0)
         if not fast:
             r.clean = _NeverClean()
+            r._judge_clean = lambda *_: None
         if timing:
             r.latencies = []
         return r
