@@ -20,6 +20,7 @@ from tetra_conformance.spec.tcp_module import tcp_grammar
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
 from . import layout
+from .fast_exchange import clean_exchange_judge
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 
@@ -47,11 +48,13 @@ class Violation:
     hex: str
     detail: str
     around: list = field(default_factory=list)   # frames before and after: {t, direction, hex}
+    command: str | None = None   # the request's command (an answer: the one it answers)
+    request: str | None = None   # an answer's request, hex
 
     def to_json(self):
         return {"rule": self.rule, "link": self.link, "t": round(self.t, 6),
                 "direction": self.direction, "frame": self.hex, "detail": self.detail,
-                "around": self.around}
+                "command": self.command, "request": self.request, "around": self.around}
 
 
 class _Context:
@@ -86,6 +89,9 @@ class _Context:
         self.waiting.append(v)
 
 
+_CLEAN_MAX = 65536  # exchanges remembered as clean per link
+
+
 def _framing_rule(e: FramingError) -> Rule:
     return Rule.STRAY_BYTES if e.rule is Rule.STRAY_BYTES else Rule.MALFORMED
 
@@ -110,10 +116,12 @@ class SerialReplay:
         self.clean: dict[tuple[bytes, bytes], tuple[str, int]] = {}
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
+        self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
+        self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
-        clean, hits, ctx = self.clean, [], self.ctx
+        clean, hits, ctx, judge = self.clean, [], self.ctx, self._judge_clean
         req_dec, rep_dec = self.requests, self.replies
         i, n = 0, len(items)
         while i < n:
@@ -128,7 +136,12 @@ class SerialReplay:
                         break
                     e = clean.get((data, data2))
                     if e is None or t2 - t > e[1]:
-                        break
+                        code = judge(data, data2, t, t2)  # new bytes: the generated decoders
+                        if code is None:
+                            break
+                        if len(clean) >= _CLEAN_MAX:
+                            clean.clear()
+                        e = clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
                     hits.append(e[0])
                     skipped_q += len(data)
                     skipped_a += len(data2)
@@ -191,12 +204,16 @@ class SerialReplay:
             self.ctx.violate(Rule.UNANSWERED, pt, "host_to_board", praw,
                              f"{code or 'request'} got no answer before the next request "
                              f"{(t - pt) * 1e3:.1f} ms later")
+            self.ctx.violations[-1].command = code
         d = self._decode(raw)
         code = None
         if not isinstance(d, Exception):
             code = d.command
             self.commands[code or "?"] += 1
+        seen = len(self.ctx.violations)
         self._judge_frame(d, t, "host_to_board", raw)
+        for v in self.ctx.violations[seen:]:
+            v.command = code
         expect = self.judge.expected_answer(e)
         # a request the profile answers with silence (a bad LRC, say) waits for nothing
         self.pending = (t, code, raw, expect) if expect.answers else None
@@ -215,10 +232,11 @@ class SerialReplay:
                              "an answer with no request waiting for it")
             self._judge_frame(self._decode(raw), t, "board_to_host", raw, Rule.WRONG_SHAPE)
             return
-        pt, code, _, expect = self.pending
+        pt, code, praw, expect = self.pending
         self.pending = None
         self.replies.expect(None)
         candidate, self._candidate = self._candidate, None
+        seen = len(self.ctx.violations)
         # A pty read sees the answer at once; on a real line the first byte came a wire time
         # earlier than the last: judge the first byte, the moment the timeout is about.
         latency = max(0.0, min(first, t - len(raw) * BYTE_TIME) - pt)
@@ -231,10 +249,16 @@ class SerialReplay:
             rule = {Rule.BAD_LRC: Rule.BAD_LRC, Rule.MALFORMED_ANSWER: Rule.MALFORMED}.get(
                 err.rule, err.rule if err.rule in _NAMED else Rule.WRONG_SHAPE)
             self.ctx.violate(rule, t, "board_to_host", raw, err.text)
+        for v in self.ctx.violations[seen:]:  # the answer with its request, for the report
+            v.command, v.request = code, praw.hex(" ")
+        if self.latencies is not None:
+            self.latencies.append((t - self.ctx.t0[0], code, latency * 1e3))
         if (candidate is not None and candidate[1] == len(self.ctx.violations)
                 and first == t and not self.replies._buf):
             # judged clean, the answer read in one piece: the same bytes again are clean too
             # unless later than this: the latest the answer's last piece may arrive
+            if len(self.clean) >= _CLEAN_MAX:  # distinct traffic would grow it without end
+                self.clean.clear()
             self.clean[(candidate[0], raw)] = (code, self._timeout_ns + int(len(raw) * BYTE_TIME * 1e9))
 
     def end(self, t):
@@ -246,6 +270,7 @@ class SerialReplay:
             pt, code, praw, _ = self.pending
             self.ctx.violate(Rule.UNANSWERED, pt, "host_to_board", praw,
                              f"{code or 'request'} got no answer before the capture ends")
+            self.ctx.violations[-1].command = code
             self.pending = None
 
 
@@ -261,6 +286,7 @@ class TcpReplay:
                         "module_to_client": TcpFramer("response")}
         self.pending: deque = deque()   # (time, code, raw) awaiting a framed answer
         self.commands = Counter()
+        self.latencies = None
 
     def feed(self, t, direction, data):
         for m in self.framers[direction].feed(data):
@@ -284,15 +310,26 @@ class TcpReplay:
             expect = self.judge.expected_answer(raw)
             if expect.what in ("framed", "nak"):
                 self.pending.append((t, d.command, raw, expect))
+            seen = len(self.ctx.violations)
             if d.errors:
                 self._error(d, t, direction, raw)
             elif d.kind not in ("request", "kill"):
                 self.ctx.violate(Rule.MALFORMED, t, direction, raw, f"a {d.kind} message from the client")
+            for v in self.ctx.violations[seen:]:
+                v.command = d.command
             return
         if not self.pending:
             self.ctx.violate(Rule.UNSOLICITED_ANSWER, t, direction, raw, "a response with no request waiting")
             return
-        pt, code, _, expect = self.pending.popleft()
+        pt, code, praw, expect = self.pending.popleft()
+        seen = len(self.ctx.violations)
+        self._response(d, t, direction, raw, pt, code, expect)
+        for v in self.ctx.violations[seen:]:  # the response with its request, for the report
+            v.command, v.request = code, praw.hex(" ")
+        if self.latencies is not None:
+            self.latencies.append((t - self.ctx.t0[0], code, (t - pt) * 1e3))
+
+    def _response(self, d, t, direction, raw, pt, code, expect):
         if t - pt > self.timeout:
             self.ctx.violate(Rule.LATE_ANSWER, t, direction, raw,
                              f"response to {code} {(t - pt) * 1e3:.1f} ms after it, the profile "
@@ -319,6 +356,7 @@ class TcpReplay:
         while self.pending:
             pt, code, raw, _ = self.pending.popleft()
             self.ctx.violate(Rule.UNANSWERED, pt, "client_to_module", raw, f"{code} got no response")
+            self.ctx.violations[-1].command = code
 
 
 @dataclass
@@ -331,6 +369,7 @@ class ReplayReport:
     messages: int = 0
     bytes: int = 0
     span_s: float = 0.0
+    latencies: list | None = None   # with timing=True: (t, link, command, ms) of every answer
 
     @property
     def by_rule(self):
@@ -352,9 +391,12 @@ REORDER_S = 4 * layout.WINDOW_S
 _BATCH = 20000  # pieces held per link before a release is tried
 
 
-def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -> ReplayReport:
-    """fast=False judges every exchange the slow way (the tests compare the two)."""
-    report = ReplayReport(str(path))
+def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
+                timing=False) -> ReplayReport:
+    """fast=False judges every exchange the slow way (the tests compare the two); timing=True
+    (implies the slow way) keeps every answer's latency in report.latencies, for plots."""
+    fast = fast and not timing
+    report = ReplayReport(str(path), latencies=[] if timing else None)
     links: dict[str, object] = {}
     held: dict[str, list] = {}
     t0 = [None]
@@ -379,7 +421,9 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
                                                          else report.meta.get("board", "drive"))
         rev = revision or report.meta.get("revision") or profile.revision_for(board_)
         if name.startswith("tcp"):
-            return TcpReplay(name, tcp_grammar(rev), profile.timing("tcp").response_timeout, t0, profile)
+            r = TcpReplay(name, tcp_grammar(rev), profile.timing("tcp").response_timeout, t0, profile)
+            r.latencies = [] if timing else None
+            return r
         board = name if name in ("power", "drive") else report.meta.get("board", "drive")
         if board not in ("power", "drive"):
             raise ValueError(f"link {name!r} is no board this grammar knows")
@@ -387,6 +431,9 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
                          profile.timing(board).response_timeout, t0)
         if not fast:
             r.clean = _NeverClean()
+            r._judge_clean = lambda *_: None
+        if timing:
+            r.latencies = []
         return r
 
     def release(name, upto):
@@ -421,6 +468,8 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True) -
         r.end(last_t / 1e9)
         report.frames.update(r.commands)
         report.violations.extend(r.ctx.violations[:max_violations])
+        if report.latencies is not None and r.latencies:
+            report.latencies.extend((t, r.ctx.link, code, ms) for t, code, ms in r.latencies)
     if t0[0] is not None:
         report.span_s = last_t / 1e9 - t0[0]
     report.violations.sort(key=lambda v: (v.t, v.link))

@@ -11,7 +11,16 @@ PASS, FAIL, NONSTRICT, SKIPPED = "pass", "fail", "non-strict", "skipped"
 
 
 class CaseFailed(AssertionError):
-    pass
+    """`rule`: the id of what broke (`late-answer`, `wrong-answer`, ...; None for a case's own
+    check). Context.judge adds the exchange, command and step (setup/test/restore) it came from."""
+
+    def __init__(self, detail="", rule=None):
+        super().__init__(detail)
+        self.rule = rule
+        self.exchange = None
+        self.command = None
+        self.step = None
+        self.expected = None
 
 
 class CaseSkipped(Exception):
@@ -27,9 +36,9 @@ def case_id(base: str, revisions_) -> str:
     return f"{base}@{given[0]}"
 
 
-def check(condition, detail: str):
+def check(condition, detail: str, rule: str | None = None):
     if not condition:
-        raise CaseFailed(detail)
+        raise CaseFailed(detail, rule)
 
 
 @dataclass
@@ -44,6 +53,7 @@ class Case:
     revisions: tuple | None = None  # None: every revision there is (spec/revisions.py), read now
     needs_reference: str = ""  # non-empty: only the reference target can do this (the reason)
     command: str | None = None
+    setting: str | None = None  # the profile setting (spec/settings.py) its verdict depends on
 
     def __post_init__(self):
         if self.revisions is None:
@@ -57,6 +67,8 @@ class Result:
     detail: str
     exchanges: list = field(default_factory=list)
     seconds: float = 0.0
+    # where a failure came from: {rule, step, command, frame (index in exchanges) or None}
+    failure: dict | None = None
     babbling: bool = False    # the target sent without being asked: the run stops asking
 
     def to_json(self):
@@ -64,4 +76,6 @@ class Result:
         return {"id": c.id, "title": c.title, "section": c.section, "level": c.level,
                 "board": c.board, "command": c.command, "motion": c.motion,
                 "revisions": list(c.revisions), "verdict": self.verdict, "detail": self.detail,
+                "failure": self.failure,
+                **({"setting": c.setting} if c.setting else {}),
                 "seconds": round(self.seconds, 4), "frames": [e.to_json() for e in self.exchanges]}

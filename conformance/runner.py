@@ -14,6 +14,7 @@ from contextlib import contextmanager
 
 from tetra_conformance.spec import serial_grammar
 from tetra_conformance.spec.procedures import PARAM_TABLES, probe_request, saved_from, snapshot_plan
+from tetra_conformance.spec.rules import Rule
 from tetra_conformance.transport import AddressError, parse_target
 from tetra_conformance.spec.tcp_module import tcp_grammar
 
@@ -106,35 +107,55 @@ def _snapshot(ctx):
     return snap
 
 
-def _restore(ctx, snap):
+def _restore(ctx, snap, warnings=None):
+    """Put back what the cases changed. A restore the device refuses or does not answer is
+    added to `warnings` (the report shows it): the device may not be as it was found."""
     notes = []
-    ctx.stop_motion()
-    if not snap:
-        return notes
-    try:
-        for s in snap["saved"]:
-            if s.reader_values:  # keyed (XB -> XL): put back only what changed, and say so
-                d = ctx.ask(s.reader, s.reader_values)[0]
-                if ctx.grammar.lookup(s.setter, ctx.board).read_back.shown(d.fields) == s.shown:
-                    continue
-                notes.append(f"parameter {s.reader_values[0]} restored")
-            ctx.link.exchange(ctx.frame(s.setter, s.values), ctx.wait)
-        tables = PARAM_TABLES.get(ctx.board)
-        if tables and snap["params"] is not None:
-            reader, writer, save = tables
-            now = list(ctx.ask(reader)[0].values)
-            changed = [i for i, (a, b) in enumerate(zip(snap["params"], now)) if a != b]
-            for i in changed:
-                ctx.link.exchange(ctx.frame(writer, (i, snap["params"][i])), ctx.wait)
-            if changed:
-                ctx.link.exchange(ctx.frame(save), ctx.wait)
-                notes.append(f"parameters {changed} restored")
-    except (CaseFailed, OSError):
-        notes.append("could not read back every value to restore")
+    warnings = [] if warnings is None else warnings
+
+    def put(code, vals=()):
+        ex = ctx.link.exchange(ctx.frame(code, vals), ctx.wait)
+        ex.command = code
+        frames, _ = ctx.replies(ex, code)
+        ok = ctx.grammar.lookup(code, ctx.board).reply.ok
+        what = f"restore {code}{';'.join(map(str, vals))}"
+        if not frames:
+            warnings.append(f"{what} got no answer: the device may not be as it was found")
+        elif frames[-1].flag != ok:
+            flag = frames[-1].flag
+            warnings.append(f"{what} was refused ({'0x%02X' % flag if flag is not None else frames[-1].kind}): "
+                            f"the device may not be as it was found")
+
+    with ctx.step("restore"):
+        ctx.stop_motion()
+        if not snap:
+            return notes
+        try:
+            for s in snap["saved"]:
+                if s.reader_values:  # keyed (XB -> XL): put back only what changed, and say so
+                    d = ctx.ask(s.reader, s.reader_values)[0]
+                    if ctx.grammar.lookup(s.setter, ctx.board).read_back.shown(d.fields) == s.shown:
+                        continue
+                    notes.append(f"parameter {s.reader_values[0]} restored")
+                put(s.setter, s.values)
+            tables = PARAM_TABLES.get(ctx.board)
+            if tables and snap["params"] is not None:
+                reader, writer, save = tables
+                now = list(ctx.ask(reader)[0].values)
+                changed = [i for i, (a, b) in enumerate(zip(snap["params"], now)) if a != b]
+                for i in changed:
+                    put(writer, (i, snap["params"][i]))
+                if changed:
+                    put(save)
+                    notes.append(f"parameters {changed} restored")
+        except (CaseFailed, OSError):
+            notes.append("could not read back every value to restore")
+            warnings.append("could not read back every value to restore")
     return notes
 
 
-def run_cases(ctx, cases, server, revision, no_motion=False, progress=None):
+def run_cases(ctx, cases, server, revision, no_motion=False, progress=None, restore_log=None):
+    """restore_log: a dict that receives the run's final restore (`warnings`, `frames`)."""
     results = []
     snap = _snapshot(ctx) if ctx.__class__ is Context else {}
     babbling = None
@@ -152,8 +173,26 @@ def run_cases(ctx, cases, server, revision, no_motion=False, progress=None):
             if progress:
                 progress(case, r)
     finally:
-        restore_notes = _restore(ctx, snap) if ctx.__class__ is Context else (ctx.stop_motion() or [])
+        mark, warnings = ctx.link.mark(), []
+        restore_notes = _restore(ctx, snap, warnings) if ctx.__class__ is Context else (ctx.stop_motion() or [])
+        if restore_log is not None:
+            restore_log["warnings"] = warnings
+            restore_log["frames"] = ctx.link.log[mark:]
     return results, restore_notes
+
+
+def device_label(ctx):
+    """What the device says it is: the power board's VR (firmware version), where the profile
+    has the extension commands; None otherwise."""
+    if getattr(ctx, "board", None) != "power" or not ctx.profile.get("power", "extensions", False):
+        return None
+    try:
+        d, _ = ctx.ask("VR")
+    except (CaseFailed, OSError, KeyError):
+        return None
+    finally:
+        del ctx.link.log[-1:]
+    return "VR " + ".".join(str(v) for v in d.values)
 
 
 def _run_one(ctx, case, server, revision, no_motion):
@@ -165,6 +204,7 @@ def _run_one(ctx, case, server, revision, no_motion):
         return Result(case, SKIPPED, case.needs_reference)
     mark = ctx.link.mark()
     t0 = time.monotonic()
+    failed = None
     try:
         detail = case.run(ctx) or "ok"
         verdict = PASS
@@ -172,14 +212,30 @@ def _run_one(ctx, case, server, revision, no_motion):
         verdict, detail = SKIPPED, str(exc)
     except CaseFailed as exc:
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), str(exc)
+        failed = exc
     except Babbling as exc:  # a MUST of §1 whatever the case: a board answers only when asked
-        r = Result(case, FAIL, str(exc), ctx.link.log[mark:], time.monotonic() - t0)
-        r.babbling = True
-        return r
+        log = ctx.link.log[mark:]
+        return Result(case, FAIL, str(exc), log, time.monotonic() - t0,
+                      _where(CaseFailed(str(exc), Rule.BABBLING), log), babbling=True)
     except Exception as exc:  # a device that answers nonsense must not end the run
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), \
             f"{type(exc).__name__}: {exc}"
+        failed = CaseFailed(detail, "internal")
     finally:
         if case.motion:
             ctx.stop_motion()
-    return Result(case, verdict, detail, ctx.link.log[mark:], time.monotonic() - t0)
+    log = ctx.link.log[mark:]
+    return Result(case, verdict, detail, log, time.monotonic() - t0,
+                  _where(failed, log) if failed is not None else None)
+
+
+def _where(exc, log):
+    """Where a failure came from: its rule, step, command and the exchange (index in log);
+    a case's own check names the last exchange before it failed."""
+    index = next((i for i, e in enumerate(log) if e is exc.exchange), None)
+    if index is None and log:
+        index = max((i for i, e in enumerate(log) if e.step != "restore"), default=len(log) - 1)
+    ex = log[index] if index is not None else None
+    return {"rule": exc.rule or "case-check", "step": exc.step or (ex.step if ex else "test"),
+            "command": exc.command or (ex.command if ex else None), "frame": index,
+            "expected": exc.expected}

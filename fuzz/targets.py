@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import time
 
+import serial
+
 from tetra_conformance.transport import Babbling, SerialStream, TcpStream, TransportError
 
 __all__ = ["Babbling", "ModelTarget", "SerialTarget", "SimClock", "TargetError", "TcpTarget"]
@@ -163,6 +165,20 @@ class SerialTarget(_RealTarget):
         self.url = url
         self.reference = reference   # the in-process server when we started it
         self.bytes_out = self.bytes_in = 0
+
+    def exchange(self, chunks, listen_s, frames_done=None):
+        try:
+            return super().exchange(chunks, listen_s, frames_done)
+        except (TargetError, Babbling):
+            raise
+        except (serial.SerialException, OSError) as exc:  # a peer that hung up, a pulled cable
+            raise TargetError(f"the link failed: {exc}") from None
+
+    def recover(self):
+        try:
+            self.stream.reopen()
+        except TransportError as exc:
+            raise TargetError(str(exc)) from None
 
 
 class TcpTarget(_RealTarget):

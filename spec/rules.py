@@ -38,6 +38,7 @@ class Rule(str, Enum):
     UNSOLICITED_ANSWER = "unsolicited-answer"  # an answer with no request waiting for it
     UNEXPECTED_ANSWER = "unexpected-answer"  # an answer where the grammar says silence
     CONNECTION_CLOSED = "connection-closed"  # the peer closed the connection
+    TARGET_STOPPED = "target-stopped"        # after an input the target answers nobody: a crash
     STATE = "state"                          # what a setter set does not read back
     BABBLING = "babbling"                    # the target sends without being asked
     # --- a client's use of the protocol (clientcheck) -------------------------------------------
@@ -46,6 +47,9 @@ class Rule(str, Enum):
     ONE_REQUEST_AT_A_TIME = "one-request-at-a-time"
     VELOCITY_BEFORE_MODE = "velocity-before-mode"
     PW_WITHOUT_PF = "pw-without-pf"
+    CLIENT_EXIT = "client-exit"              # the client program exited non-zero
+    NO_FRAME = "no-frame"                    # the client program sent nothing
+    CLIENT_TIMEOUT = "client-timeout"        # the client program outran --timeout
 
     def __str__(self):          # the id, as reports print it (not "Rule.BAD_LRC")
         return self.value

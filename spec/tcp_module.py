@@ -21,10 +21,21 @@ KILL_TEXT = " MAPPING / NAV MODE EXIT "
 NAK = b"NAK"
 START_MARKER = b"DS"
 END_MARKER = b",XX"      # a request or framed response ends here
-NAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-INT_RE = re.compile(r"^-?\d+$")
-FLOAT_RE = re.compile(r"^-?\d+(\.\d+)?$")
-FLOAT3_RE = re.compile(r"^-?\d+\.\d{3}$")
+# \Z, not $: `$` also matches before a trailing newline, and a name becomes a file name
+NAME_RE = re.compile(r"[A-Za-z0-9_\-]{1,64}\Z")
+INT_RE = re.compile(r"-?\d+\Z")
+FLOAT_RE = re.compile(r"-?\d+(\.\d+)?\Z")
+FLOAT3_RE = re.compile(r"-?\d+\.\d{3}\Z")
+# No field of §6 comes near this; past Python's int-string limit (4300 digits) int() raises.
+MAX_DIGITS = 64
+CONTROL_RE = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def whole_number(text: str):
+    """-> the int `text` spells, or None when it is not a whole number of at most MAX_DIGITS."""
+    if len(text) > MAX_DIGITS + 1 or not INT_RE.match(text):
+        return None
+    return int(text)
 
 
 @dataclass(frozen=True)
@@ -37,6 +48,10 @@ class TField:
     optional: bool = False       # may be left off the end (DOC's mode, added in 2024-01-25)
     repeat: bool = False         # zero or more (MAPLIST's names)
     note: str = ""
+    values: tuple = ()           # ((value, meaning), ...) where a revision names what values mean
+
+    def allows(self, v) -> bool:
+        return not self.values or any(v == x for x, _ in self.values)
 
     def describe(self):
         out = {"name": self.name, "type": self.type}
@@ -49,6 +64,8 @@ class TField:
             out["optional"] = True
         if self.repeat:
             out["repeat"] = True
+        if self.values:
+            out["values"] = {str(v): meaning for v, meaning in self.values}
         return out
 
 
@@ -113,7 +130,9 @@ POSE6 = (F("pos_x", "m"), F("pos_y", "m"), F("quat_x"), F("quat_y"), F("quat_z")
 STATUS5 = (I("battery", 0, 100, unit="%"), I("emg", 0, 1), I("bumper", 0, 255),
            I("charging", 0, 12, note="1 driving, 3 on the charging station, 11/12 conveyor station"),
            I("running", 0, 9, note="GoalStatus: 0 PENDING .. 9 LOST"))
-GOAL7 = tuple(TField(f"goal_{f.name}", "float", f.unit) for f in POSE7)
+# GO1 answers the goal as x, y and the quaternion: 6 values, LEN 7 (§6; the manual's response
+# chart lists goal_positionX/Y and goal_quarterX/Y/Z/W, no z)
+GOAL6 = tuple(TField(f"goal_{f.name}", "float", f.unit) for f in POSE6)
 BOTH = ALL_REVISIONS
 NEW = (REV_240125,)
 
@@ -127,20 +146,20 @@ COMMANDS = (
     TcpCommand("DATA", 1, "Pose and status", "doc", data=POSE6 + STATUS5),
     TcpCommand("GPIO", 1, "GPIO inputs and outputs", "doc, ex",
                data=tuple(I(f"in{i}", 0, 1) for i in range(8)) + tuple(I(f"out{i}", 0, 1) for i in range(8))),
-    # The manual's DOC takes a marker ID; 2024-01-25 adds the mode (1 charging, 11 conveyor).
-    TcpCommand("DOC", 2, "Docking", "doc", params=(I("marker_id", 0, 999),), answers="none",
-               revisions=(MANUAL,), motion=True),
+    # The manual's request chart already has DOC's mode (`DS,4,2,DOC,MarkerID,Mode,XX`) but not
+    # what its values mean; 2024-01-25 names them (1 charging station, 11 conveyor/work station).
+    TcpCommand("DOC", 2, "Docking", "doc", params=(I("marker_id", 0, 999), I("mode")),
+               answers="none", revisions=(MANUAL,), motion=True),
     TcpCommand("DOC", 2, "Docking", "doc, rev240125", answers="none", revisions=NEW, motion=True,
                params=(I("marker_id", 0, 999),
-                       I("mode", optional=True, note="1 charging station, 11 conveyor/work station",
-                         lo=1, hi=11))),
+                       I("mode", values=((1, "charging station"), (11, "conveyor/work station"))))),
     TcpCommand("SLAM", 2, "Start mapping", "doc", answers="none", changes_state=True),
     TcpCommand("MSV", 2, "Save map", "doc", params=(N("map"),), answers="none", changes_state=True),
     TcpCommand("KILL", 2, "End mapping / navigation", "doc, host", answers="kill-text",
                changes_state=True),
     TcpCommand("NAV", 2, "Start navigation on a map", "doc", params=(N("map"),), changes_state=True),
     TcpCommand("GO2", 2, "Go to coordinates", "doc", params=POSE6[:2] + POSE6[2:], motion=True),
-    TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL7, motion=True),
+    TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL6, motion=True),
     TcpCommand("GOCXL", 2, "Cancel the move", "doc"),
     TcpCommand("LSV", 2, "Save current pose as a location", "doc", params=(N("location"),),
                changes_state=True,
@@ -222,22 +241,41 @@ class TcpGrammar:
             out.append(msg)
             rest = rest[end + len(END_MARKER):]
 
+    @staticmethod
+    def unterminated(buf: bytes) -> bool:
+        """A request that will never end: no ',XX' in `buf`, but its LEN says where the end
+        marker belongs and that place holds something else (`DS,2,1,STATUS,YY`). The vendor
+        answers it NAK (§8); a server that frames by ',XX' must close it out, not wait."""
+        if b",XX" in buf:
+            return False
+        parts = buf.lstrip(b" \r\n\t").split(b",")
+        if len(parts) < 2 or parts[0] != b"DS" or not INT_RE.match(parts[1].decode("latin-1")):
+            return False
+        n = int(parts[1])
+        if n < 0 or len(parts) < n + 3:
+            return False
+        marker = parts[n + 2]
+        complete = len(parts) > n + 3 or len(marker) >= 2
+        return complete and marker[:2] != b"XX"
+
     # --- parsing values -----------------------------------------------------------------------
 
     def _value(self, f: TField, text: str, where: str, response: bool, errors: list):
         if f.type == "name":
             if not NAME_RE.match(text) or len(text) > self.max_name_len:
-                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} is not a plain name "
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {_short(text)} is not a plain name "
                               f"(letters, digits, _ and -, at most {self.max_name_len})"))
             return text
         if f.type == "int":
-            if not INT_RE.match(text):
-                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} is not a whole number"))
+            v = whole_number(text)
+            if v is None:
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {_short(text)} is not a whole "
+                                   f"number (of at most {MAX_DIGITS} digits)"))
                 return None
-            v = int(text)
         else:
-            if not FLOAT_RE.match(text):
-                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} is not a number"))
+            if not FLOAT_RE.match(text) or len(text) > 2 * MAX_DIGITS:
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {_short(text)} is not a number "
+                                   f"(of at most {2 * MAX_DIGITS} characters)"))
                 return None
             if response and not FLOAT3_RE.match(text):
                 errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} must be printed "
@@ -245,6 +283,9 @@ class TcpGrammar:
             v = float(text)
         if f.lo is not None and not f.lo <= v <= f.hi:
             errors.append(_err(Rule.OUT_OF_RANGE, f, f"{where} '{f.name}': {v} is outside {f.lo}..{f.hi}"))
+        if not f.allows(v):
+            errors.append(_err(Rule.OUT_OF_RANGE, f, f"{where} '{f.name}': {v} is not one of "
+                               f"{', '.join(f'{x} ({m})' for x, m in f.values)}"))
         return v
 
     def _fields(self, spec, texts, where, response, errors):
@@ -282,12 +323,18 @@ class TcpGrammar:
                                      "start marker must be 'DS' and end marker 'XX'"),))
         body = parts[1:-1]
         errors = []
-        if not INT_RE.match(body[0]):
+        length = whole_number(body[0])
+        if length is None:
             return TcpDecoded(raw, "invalid", None, None, (), {}, (Error(Rule.FIELD_SYNTAX, None, "LEN",
-                                                                   f"field 2 (LEN): {body[0]!r} is not a number"),))
-        length = int(body[0])
+                                                                   f"field 2 (LEN): {_short(body[0])} is not a number"),))
+        control = CONTROL_RE.search(text)
+        if control:  # a field is printable text: a line feed inside one splits a log or a list
+            at = len(raw.decode("latin-1")) - len(raw.decode("latin-1").lstrip()) + control.start()
+            errors.append(Error(Rule.FIELD_SYNTAX, at, "text",
+                                f"byte {at}: control character 0x{ord(control.group()):02X} inside "
+                                f"the message (fields are printable text)"))
         rest = body[1:]
-        if rest and INT_RE.match(rest[0]) and len(rest) >= 2 and rest[1] in self.commands:
+        if rest and whole_number(rest[0]) is not None and len(rest) >= 2:  # MOD, CMD: a request (CMD maybe unknown)
             kind, mod, code, vals = "request", int(rest[0]), rest[1], rest[2:]
             want = 2 + len(vals)
         else:
@@ -300,7 +347,7 @@ class TcpGrammar:
         cmd = self.commands.get(code)
         if cmd is None:
             errors.append(Error(Rule.UNKNOWN_COMMAND, None, "CMD",
-                                f"unknown command {code!r} at revision {self.revision}"))
+                                f"unknown command {_short(code)} at revision {self.revision}"))
             return TcpDecoded(raw, kind, code or None, mod, tuple(vals), {}, tuple(errors))
         if kind == "request":
             if mod != cmd.mod:
@@ -343,6 +390,11 @@ class TcpGrammar:
             f = spec[i] if i < len(spec) else spec[-1]
             out.append(format_value(f, v))
         return ",".join(["DS", str(1 + len(out)), code, *out, "XX"]).encode()
+
+
+def _short(text: str) -> str:
+    """A field for an error line: a 5000-digit number is named by its start and length."""
+    return repr(text) if len(text) <= 40 else f"{text[:20]!r}... ({len(text)} characters)"
 
 
 @lru_cache(maxsize=4)

@@ -35,8 +35,11 @@ PREAMBLE = {"BD": (("CZ", (0, 0)), ("DB", (1, 1))), "BH": (("CZ", (0, 0)), ("DB"
 
 
 def test_every_manual_request_gets_its_documented_answer(vectors, tmp_path):
+    # The manual's examples are the manual's reading: its profile (AA idle error 0x32, §8).
+    from tetra_conformance.spec import load_profile
     by_name = {v["name"]: v for v in vectors["serial"]}
-    clients = {b: PtyClient(b, state_dir=tmp_path / b) for b in ("power", "drive")}
+    clients = {b: PtyClient(b, state_dir=tmp_path / b, profile=load_profile("manual"))
+               for b in ("power", "drive")}
     try:
         for v in vectors["serial"]:
             if v["direction"] != "request" or v["expect"]["command"] == "BV":
@@ -73,11 +76,11 @@ def test_manual_sequence_move_1m_then_turn_90(drive):
         assert drive.send(code, *vals).flag == 0x30
     drive.clock.advance(10)
     pos = drive.send("AC1").fields
-    assert pos == {"x": 0.0, "y": 1000.0, "theta": 90.0}
+    assert pos == {"x": 0.0, "y": 1000.0, "theta": 900.0}  # θ in 0.1° (§8)
     assert drive.send("BD", 2, 0, 9000).flag == 0x30
     drive.clock.advance(10)
     pos = drive.send("AC1").fields
-    assert pos["theta"] == 180.0 and pos["y"] == 1000.0
+    assert pos["theta"] == 1800.0 and pos["y"] == 1000.0
     enc = drive.send("AC0").fields
     assert enc["left"] < enc["right"]  # a left turn runs the right wheel further
 
@@ -136,7 +139,7 @@ def test_cx_only_with_servo_off():
     assert s.send("CX", 10000, 20000, 450).flag == 0x32
     s.send("DB", 0, 0)
     assert s.send("CX", 10000, 20000, 450).flag == 0x30
-    assert s.send("AC1").fields == {"x": 1000.0, "y": 2000.0, "theta": 45.0}
+    assert s.send("AC1").fields == {"x": 1000.0, "y": 2000.0, "theta": 450.0}  # 0.1° (§8)
 
 
 def test_watchdog_stops_the_wheels_after_parameter_30():
@@ -194,9 +197,10 @@ def test_unknown_command_and_bad_lrc_get_0x31():
 
 def test_extension_commands_only_when_the_profile_enables_them(tmp_path):
     from tetra_conformance.spec import load_profile
-    assert Sim("power").send("VR").flag == 0x31
+    assert Sim("power", profile=load_profile("manual")).send("VR").flag == 0x31
+    assert Sim("power").send("VR").kind == "binary"  # the default answers them (§8)
     p = tmp_path / "ext.toml"
-    p.write_text("[power]\nextensions = true\n")
+    p.write_text("base = \"manual\"\n[power]\nextensions = true\n")
     assert Sim("power", profile=load_profile(p)).send("VR").kind == "binary"
 
 

@@ -110,8 +110,13 @@ class SerialStream(Stream):
         return bool(self.port.in_waiting)
 
     def reopen(self):
-        self.port.close()
-        self.port.open()
+        # a new port object, not close() and open(): pyserial's ports are io.RawIOBase, which
+        # stays closed for flush() after a close (loop:// then fails "I/O operation on closed file")
+        try:
+            self.port.close()
+            self.port = serial.serial_for_url(self.url, baudrate=BAUD, timeout=self._timeout)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise TransportError(f"cannot reopen {self.url}: {exc}") from None
 
     def close(self):
         self.port.close()
@@ -160,7 +165,16 @@ class TcpStream(Stream):
     def pending(self) -> bool:
         if self.closed:
             return False
-        return bool(select.select([self.sock], [], [], 0)[0])
+        # (a peek, not select(): select fails on descriptors past 1024)
+        old = self.sock.gettimeout()
+        self.sock.settimeout(0)   # (with a timeout set, Python waits for data even in a peek)
+        try:
+            self.sock.recv(1, socket.MSG_PEEK)
+            return True   # data, or b"" from a closed peer
+        except OSError:   # BlockingIOError: nothing waiting
+            return False
+        finally:
+            self.sock.settimeout(old)
 
     def reopen(self):
         try:
