@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from tetra_conformance.spec import FramingError, StreamDecoder
 from tetra_conformance.spec.procedures import SETUP
-from tetra_conformance.spec.rules import Rule
+from tetra_conformance.spec.rules import Rule, first_rule
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 
 from .client_rules import UseRules
@@ -42,7 +42,6 @@ RULE_HELP = {
 
 def frame_rule(d) -> Rule:
     """The rule of a frame the grammar rejects, named as replay names it for the same bytes."""
-    from tetra_conformance.spec.rules import first_rule
     if not getattr(d, "lrc_ok", True):
         return Rule.BAD_LRC
     named = (Rule.UNKNOWN_COMMAND, Rule.OUT_OF_RANGE) if getattr(d, "syntax_ok", True) else (Rule.UNKNOWN_COMMAND,)

@@ -15,14 +15,16 @@ from contextlib import contextmanager
 from tetra_conformance.spec import serial_grammar
 from tetra_conformance.spec.procedures import PARAM_TABLES, probe_request, saved_from, snapshot_plan
 from tetra_conformance.spec.rules import Rule
-from tetra_conformance.transport import AddressError, parse_target
 from tetra_conformance.spec.tcp_module import tcp_grammar
+from tetra_conformance.transport import AddressError, parse_target
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
 from .cases_serial import serial_cases
 from .cases_tcp import TcpContext, tcp_cases
 from .context import Context
 from .links import Babbling, LinkError, SerialLink, TcpLink
+from .reference_impl.serial_server import start_pty_board
+from .reference_impl.tcp_server import start_tcp_thread
 
 
 class TargetError(Exception):
@@ -46,7 +48,6 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
         try:
             if board == "tcp":
                 if is_ref:
-                    from .reference_impl.tcp_server import start_tcp_thread
                     server, (host, port), stop = start_tcp_thread(
                         revision=revision, state_dir=state, faults=faults, quiet=True)
                 else:
@@ -56,7 +57,6 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
                 ctx = TcpContext(link, tcp_grammar(revision), profile, server)
             else:
                 if is_ref:
-                    from .reference_impl.serial_server import start_pty_board
                     server = start_pty_board(board, profile=profile, faults=faults, state_dir=state,
                                              revision=revision, line_rate=line_rate)
                     url = server.path

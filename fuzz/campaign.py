@@ -13,6 +13,7 @@ from tetra_conformance.spec.rules import Rule
 from tetra_conformance.transport import Babbling
 
 from .inputs import FuzzInput
+from .oracle import Problem
 from .shrink import shrink
 
 PRIOR_INPUTS = 8
@@ -243,7 +244,6 @@ class Campaign:
 
 
 def _problem(rule, detail):
-    from .oracle import Problem
     return Problem(rule, detail)
 
 

@@ -12,6 +12,9 @@ import random
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 
+from tetra_conformance.conformance.reference_impl.serial_server import make_board
+from tetra_conformance.conformance.reference_impl.tcp_robot import TcpRobot
+from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
 from tetra_conformance.spec import default_profile, serial_grammar
 from tetra_conformance.spec.strategies import field_values
 from tetra_conformance.spec.tcp_module import tcp_grammar
@@ -20,7 +23,7 @@ from tetra_conformance.spec.tcp_stream import split_messages
 from .generate import SerialGenerator, TcpGenerator
 from .inputs import FuzzInput
 from .oracle import SerialOracle, TcpOracle
-from .targets import ModelTarget
+from .targets import ModelTarget, TcpTarget
 
 PROFILE = default_profile()
 
@@ -31,7 +34,6 @@ class _BoardMachine(RuleBasedStateMachine):
 
     def __init__(self):
         super().__init__()
-        from tetra_conformance.conformance.reference_impl.serial_server import make_board
         self.g = serial_grammar(PROFILE.revision, PROFILE)
         self.target = ModelTarget(lambda now: make_board(self.board, profile=PROFILE, now=now,
                                                          faults=self.faults))
@@ -111,7 +113,6 @@ class TcpMachine(RuleBasedStateMachine):
         super().__init__()
         import tempfile
 
-        from tetra_conformance.conformance.reference_impl.tcp_robot import TcpRobot
         self._dir = tempfile.TemporaryDirectory(prefix="tetra-machine-")
         self.g = tcp_grammar("2024-01-25")
         self.robot = TcpRobot("2024-01-25", self._dir.name, faults=self.faults)
@@ -159,9 +160,6 @@ class TcpServerMachine(TcpMachine):
 
     def __init__(self):
         super().__init__()
-        from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
-
-        from .targets import TcpTarget
         self.server, (host, port), self._stop = start_tcp_thread(
             revision="2024-01-25", state_dir=self._dir.name, quiet=True, faults=self.faults)
         self.target = TcpTarget(host, port)

@@ -17,7 +17,7 @@ import serial
 
 from tetra_conformance.spec.framing import BAUD
 
-from .address import Address
+from .address import Address, parse_target
 
 DRAIN_MAX_BYTES = 4096   # more than any late answer (IC/IV's 1005 bytes) a board can owe us
 DRAIN_MAX_S = 0.5        # a quiet line is quiet well within this
@@ -195,7 +195,6 @@ def open_stream(address: Address | str, board: str = "drive") -> Stream:
     """A stream to a serial or TCP address (a reference target is started by its caller,
     which then opens the pty or port it serves on)."""
     if isinstance(address, str):
-        from .address import parse_target
         address = parse_target(address, board)
     if address.kind == "tcp":
         return TcpStream(address.host, address.port)
