@@ -112,6 +112,21 @@ def test_no_private_name_crosses_a_package():
     assert not bad, "\n".join(bad)
 
 
+def test_the_check_fails_on_a_seeded_back_edge_cycle_and_private_name(tmp_path, monkeypatch):
+    import pytest
+    (tmp_path / "spec").mkdir()
+    (tmp_path / "captures").mkdir()
+    (tmp_path / "spec" / "x.py").write_text("from tetra_conformance.conformance import runner\n")
+    (tmp_path / "conformance").mkdir()
+    (tmp_path / "conformance" / "y.py").write_text("from tetra_conformance.captures.z import _hidden\n")
+    (tmp_path / "captures" / "z.py").write_text("from tetra_conformance.conformance import y\n")
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    for check in (test_imports_run_one_way, test_no_cycle_between_packages,
+                  test_no_private_name_crosses_a_package):
+        with pytest.raises(AssertionError):
+            check()
+
+
 def test_the_check_sees_a_back_edge_and_a_cycle():
     assert layer(f"{PKG}.spec.grammar") == (0, "spec")
     assert layer(f"{PKG}.conformance.reference_impl.board")[1] == "reference_impl"
