@@ -26,7 +26,8 @@ def clientcheck(board, tmp_path, *options):
 def test_the_vendor_host_gets_success_and_only_its_mistake_is_reported(board, mistakes, tmp_path):
     r, report = clientcheck(board, tmp_path)
     lines = r.stdout.splitlines()
-    assert not [l for l in lines if l.startswith("FAIL")], r.stdout
+    # the host's own FAIL lines (clientcheck's verdict line is "FAIL: ..." and is judged below)
+    assert not [l for l in lines if l.startswith("FAIL") and not l.startswith("FAIL:")], r.stdout
     assert "client exited 0" in r.stdout
     refused = [l for l in lines if l.startswith("expected-refusal")]
     assert len(refused) == (1 if board == "drive" else 0) and all("CX0;0;0" in l for l in refused)

@@ -17,7 +17,9 @@ from .common import CliError, OutputPath, open_profile
 
 @cli.group("profile")
 def profile_group():
-    """Learn a device's profile by asking it (`learn`); compare two profiles (`diff`)."""
+    """Learn a device's profile by asking it (`learn`); compare two profiles (`diff`).
+
+    Exit codes: see each subcommand."""
 
 
 @profile_group.command("learn")
@@ -34,7 +36,9 @@ def profile_group():
               help="With --target reference: the profile our board is served with.")
 def learn(board, target, output, force, json_path, no_motion, reference_profile):
     """Probe BOARD at --target, changing nothing it stores, and write the profile it follows:
-    the closest named profile as `base` plus only what differs, each with its evidence."""
+    the closest named profile as `base` plus only what differs, each with its evidence.
+
+    Exit 0 profile written, 2 bad arguments, an unreachable target or an unwritable file."""
     from tetra_conformance.conformance.learn import LearnError, learn_serial, learn_tcp, render_profile
     from tetra_conformance.conformance.runner import TargetError, open_target
     from tetra_conformance.spec import default_profile, serial_grammar
