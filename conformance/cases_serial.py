@@ -12,34 +12,21 @@ from contextlib import contextmanager
 
 from tetra_conformance.spec import settings as S
 from tetra_conformance.spec.command import SerialCommand
+from tetra_conformance.spec.exchange import REFUSED_ANSWER
 from tetra_conformance.spec.fields import WIRE_LIMITS, Digit, OffsetByte, Padded2
 from tetra_conformance.spec.framing import frame_request_fast
+from tetra_conformance.spec.procedures import MOTION_READY, PROBE, sample_values
 
 from .case import Case, CaseFailed, CaseSkipped, case_id, check
 from .context import Context
 
 PREFIX = {"power": "PWR", "drive": "DRV"}
+GARBAGE = bytes((0xFF, 0x00, 0x55))  # bytes before a request that start no frame
 
 
 def _values(ctx: Context, cmd: SerialCommand, pick: str):
-    """Values for every request field: 'mid', 'lo' or 'hi' of its range."""
-    vals = {}
-    for f in cmd.request.fields:
-        if f.table and f.key is None:
-            table = ctx.profile.table(cmd.board, f.table)
-            certain = [i for i, p in sorted(table.items()) if not p.uncertain] or sorted(table)
-            vals[f.name] = certain[-1] if pick == "hi" else certain[0]
-            continue
-        lo, hi = ctx.grammar.field_range(cmd, f, vals) or (0, 0)
-        if pick == "mid":
-            # a small, safe value: 0 where allowed (no motion), else the range's low end
-            vals[f.name] = 0 if lo <= 0 <= hi else int(lo)
-            if f.table:
-                p = ctx.profile.table(cmd.board, f.table).get(vals.get(f.key))
-                vals[f.name] = p.default if p else int(lo)
-        else:
-            vals[f.name] = int(lo if pick == "lo" else hi)
-    return list(vals.values())
+    """Values for every request field: 'mid', 'lo' or 'hi' of its range (spec.procedures)."""
+    return sample_values(ctx.grammar, ctx.profile, cmd, pick)
 
 
 def _out_of_range(ctx, cmd):
@@ -104,17 +91,18 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
                     raise CaseSkipped("no field with a range that can be exceeded on the wire")
                 vals, name, v = bad
                 ctx.setup(cmd.requires)
-                ex = ctx.send(ctx.frame(cmd.code, vals), cmd.code)
-                ctx.judge(ex, cmd.code, 0x32)
-                return f"{name} = {v} refused with 0x32"
+                raw = ctx.frame(cmd.code, vals)
+                ex = ctx.send(raw, cmd.code)
+                flag = ctx.expected(raw).flag
+                ctx.judge(ex, cmd.code, flag)
+                return f"{name} = {v} refused with 0x{flag:02X}"
             cases.append(mk(4, f"{cmd.code}: a value out of range is refused with 0x32", out_of_range,
                             motion=False))
 
         def bad_lrc(ctx, cmd=cmd):
             raw = bytearray(ctx.frame(cmd.code, _values(ctx, cmd, "mid")))
             raw[-1] ^= 0x5A
-            return ctx.expect_error_answer(bytes(raw), cmd.code, ctx.profile.get(board, "bad_lrc", "0x31"),
-                                           f"{cmd.code} with a bad LRC")
+            return ctx.expect_error_answer(bytes(raw), cmd.code, f"{cmd.code} with a bad LRC")
         cases.append(mk(5, f"{cmd.code}: a frame with a bad LRC is refused (§3)", bad_lrc, motion=False))
 
         if cmd.request.fields and not cmd.binary_request:
@@ -124,11 +112,11 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
                 at = len(cmd.code)
                 if isinstance(cmd.request.fields[0], OffsetByte):
                     # every byte is a mask in this encoding (§8): an extra byte is the bad syntax
-                    return ctx.expect_error_answer(frame_request_fast(body + b"x"), cmd.code, "0x31",
+                    return ctx.expect_error_answer(frame_request_fast(body + b"x"), cmd.code,
                                                    f"{cmd.code} with a byte after its one-byte mask "
                                                    f"(power.mask_encoding = byte)")
                 body = body[:at] + b"x" + body[at + 1:]
-                return ctx.expect_error_answer(frame_request_fast(body), cmd.code, "0x31",
+                return ctx.expect_error_answer(frame_request_fast(body), cmd.code,
                                                f"{cmd.code} with a letter where a digit belongs")
             cases.append(mk(6, f"{cmd.code}: a letter where a digit belongs is refused with 0x31 (§3, §7)",
                             bad_syntax, motion=False))
@@ -138,7 +126,7 @@ def generated_cases(board: str, ctx_grammar, profile) -> list[Case]:
 # --- behavioural cases -------------------------------------------------------------------------
 
 def _read_code(board):
-    return "AA" if board == "drive" else "PI"
+    return PROBE[board]
 
 
 def behavioural_cases(board: str) -> list[Case]:
@@ -152,10 +140,7 @@ def behavioural_cases(board: str) -> list[Case]:
                         setting=setting))
 
     def unknown(ctx):
-        from tetra_conformance.spec.framing import frame_request_fast
-        return ctx.expect_error_answer(frame_request_fast(b"ZZ"), None,
-                                       ctx.profile.get(board, "unknown_command", "0x31"),
-                                       "the unknown command ZZ")
+        return ctx.expect_error_answer(frame_request_fast(b"ZZ"), None, "the unknown command ZZ")
     add("GEN-001", "an unknown command gets 0x31 (§3, §7)", "§3, §7", unknown)
 
     def answered_after(ctx, prefix, what):
@@ -165,7 +150,7 @@ def behavioural_cases(board: str) -> list[Case]:
               f"{what}: no clean {R} answer ({ex.received.hex(' ') or 'nothing'})")
 
     def garbage_first(ctx):
-        answered_after(ctx, b"\xff\x00\x55", "garbage before STX")
+        answered_after(ctx, GARBAGE, "garbage before STX")
         return "answered after the garbage"
     add("FRM-001", "garbage before STX does not stop the next request being answered", "§2.1, §7",
         garbage_first)
@@ -190,13 +175,13 @@ def behavioural_cases(board: str) -> list[Case]:
     add("FRM-003", "two requests back to back get two answers", "§1, §2.1", back_to_back)
 
     def new_stx(ctx):
-        answered_after(ctx, b"\x02PE6", "a new STX inside a frame")
+        answered_after(ctx, frame_request_fast(b"PE6")[:-2], "a new STX inside a frame")
         return "the restarted frame was answered"
     add("FRM-004", "a new STX inside a frame restarts the frame (§7)", "§7", new_stx)
 
     def unframeable(ctx):
-        r = ctx.expect_error_answer(b"\x02" + b"A" * 80, None, ctx.profile.get(board, "unframeable", "silence"),
-                                    "80 bytes without ETX")
+        raw = frame_request_fast(b"A" * 80)[:-2]  # a request cut before its ETX
+        r = ctx.expect_error_answer(raw, None, f"{len(raw)} bytes without ETX")
         d, _ = ctx.ask(R)  # and the board still answers
         return r + "; still answering"
     add("FRM-005", "a frame with no ETX is answered as the profile says, and the board keeps answering",
@@ -234,13 +219,13 @@ def behavioural_cases(board: str) -> list[Case]:
         add("STA-001", "what PO and Po set, PI reads back", "§4 (PO, Po, PI)", pe_po_pi)
 
         def pe_pd(ctx):
-            d, _ = ctx.ask("PD")
-            before = d.fields["power_status"] & 0x3F
+            rb = ctx.grammar.lookup("PE", "power").read_back  # PD's power status, bits 0-5
+            d, _ = ctx.ask(rb.reader)
+            before = rb.shown(d.fields)
             try:
-                ctx.ask("PE", (0x2A,))
-                d, _ = ctx.ask("PD")
-                check(d.fields["power_status"] & 0x3F == 0x2A,
-                      f"PE42 then PD: power bits 0x{d.fields['power_status'] & 0x3F:02X}")
+                ctx.ask("PE", (42,))
+                d, _ = ctx.ask(rb.reader)
+                check(rb.shown(d.fields) == 42, f"PE42 then PD: power bits 0x{rb.shown(d.fields):02X}")
             finally:
                 ctx.ask("PE", (before,))
             return "PE reads back in PD's power status"
@@ -279,7 +264,7 @@ def behavioural_cases(board: str) -> list[Case]:
             boots_in_position, motion=True)
 
         def moves(ctx):
-            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.setup(MOTION_READY)
             e0 = ctx.ask("AC0")[0].fields
             ctx.ask("BE", (100, 100))
             ctx.link.pause(0.3)
@@ -294,7 +279,7 @@ def behavioural_cases(board: str) -> list[Case]:
             timeout = ctx.ask("XL", (30,))[0].fields["value"] / 1000
             if not 0 < timeout <= 10:
                 raise CaseSkipped(f"parameter 30 is {timeout * 1e3:.0f} ms: too long to wait for")
-            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.setup(MOTION_READY)
             ctx.ask("BE", (50, 50))
             ctx.link.pause(timeout + 0.3)
             # An AC0 is itself a command, so it would feed the watchdog: read twice, apart.
@@ -310,14 +295,14 @@ def behavioural_cases(board: str) -> list[Case]:
         def xd_servo(ctx):
             ctx.setup(("servo_on",))
             ex = ctx.send(ctx.frame("XD"), "XD")
-            ctx.judge(ex, "XD", 0x32)
+            ctx.judge(ex, "XD", REFUSED_ANSWER)
             ctx.setup(("servo_off",))
-            return "XD refused with 0x32 while the servo is on"
+            return f"XD refused with 0x{REFUSED_ANSWER:02X} while the servo is on"
         add("STA-004", "XD is refused while the servo is on", "§5 (XD)", xd_servo)
 
         def cx_servo(ctx):
             ctx.setup(("servo_on",))
-            ctx.judge(ctx.send(ctx.frame("CX", (0, 0, 900)), "CX"), "CX", 0x32)
+            ctx.judge(ctx.send(ctx.frame("CX", (0, 0, 900)), "CX"), "CX", REFUSED_ANSWER)
             ctx.setup(("servo_off",))
             ctx.ask("CX", (0, 0, 900))
             with depends(ctx, "drive.ac1_theta"):
@@ -331,7 +316,7 @@ def behavioural_cases(board: str) -> list[Case]:
 
         def estop(ctx):
             key = "drive.bv_estop_reply"
-            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.setup(MOTION_READY)
             ctx.event("estop", "on")
             try:
                 ex = ctx.send(ctx.frame("BV", (100, 100)), "BV")
@@ -408,9 +393,6 @@ def profile_cases(board: str) -> list[Case]:
         out.append(Case(f"{P}-PRF-{n:03d}", f"{title} (depends on the profile: {key})",
                         s.section, "MUST", board, fn, motion=motion, setting=key))
 
-    def unknown_answer(ctx):
-        return ctx.profile.get(board, "unknown_command", "0x31")
-
     if board == "drive":
         def aa_idle(ctx, key="drive.aa_idle_error"):
             ctx.ask("CG")  # no motor error
@@ -425,7 +407,7 @@ def profile_cases(board: str) -> list[Case]:
         def bv_heading(ctx, key="drive.bv_heading"):
             ctx.setup(("servo_off",))
             ctx.ask("CX", (0, 0, 900))
-            ctx.setup(("velocity_mode", "servo_on"))
+            ctx.setup(MOTION_READY)
             try:
                 with depends(ctx, key):
                     d, _ = ctx.ask("BV", (0, 0))
@@ -464,7 +446,7 @@ def profile_cases(board: str) -> list[Case]:
                         ctx.judge(ctx.send(raw, "PE"), "PE", 0x30)
                 else:
                     with depends(ctx, key):
-                        ctx.expect_error_answer(raw, "PE", unknown_answer(ctx), f"PE{mask} on the drive port")
+                        ctx.expect_error_answer(raw, "PE", f"PE{mask} on the drive port")
             return f"PE255 / PE127 {'answered 0x30' if answered else 'refused as unknown'}; {reading(ctx, key)}"
         add(4, "drive.pe_command", "PE255 / PE127 on the drive port (charging relay)", drive_pe)
 
@@ -483,7 +465,7 @@ def profile_cases(board: str) -> list[Case]:
                 if ctx.profile.setting(key):
                     d, _ = ctx.ask("PV")
                     return f"PV answered ({len(d.values)} words); {reading(ctx, key)}"
-                r = ctx.expect_error_answer(ctx.frame("PV"), "PV", unknown_answer(ctx), "PV")
+                r = ctx.expect_error_answer(ctx.frame("PV"), "PV", "PV")
             return f"PV {r}; {reading(ctx, key)}"
         add(1, "power.extensions", "the §4.2 set is answered (PV)", extensions)
 

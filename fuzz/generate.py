@@ -12,16 +12,9 @@ from __future__ import annotations
 import random
 
 from tetra_conformance.spec.fields import WIRE_LIMITS
-from tetra_conformance.spec.framing import lrc
+from tetra_conformance.spec.framing import frame_request_fast as _seal  # STX body ETX, a correct LRC
 
 from .inputs import FuzzInput
-
-STX, ETX = b"\x02", b"\x03"
-
-
-def _seal(body: bytes) -> bytes:
-    """STX body ETX LRC with a correct LRC (XOR of everything after STX up to ETX)."""
-    return STX + body + ETX + bytes([lrc(body + ETX)])
 
 
 class SerialGenerator:
@@ -38,9 +31,8 @@ class SerialGenerator:
                      if (allow_motion or not c.motion) and (allow_writes or not c.persistent)]
         if not self.cmds:
             raise ValueError(f"no {board} command left to fuzz with")
-        sec = profile.board(board)
-        self.inter_byte = sec.get("inter_byte_timeout_ms", 50) / 1000
-        self.max_frame_len = sec.get("max_frame_len", 64)
+        self.inter_byte = profile.timing(board).inter_byte
+        self.max_frame_len = profile.max_frame_len(board)
         known = {c.code for b in ("power", "drive") for c in grammar.commands[b].values()}
         self.unknown = [a + b for a in "ABCDEFGHIJKLMNOPQRSTUVWXYZ" for b in "ABCDEFGHIJKLMNOPQRSTUVWXYZ"
                         if a + b not in known and not any(k.startswith(a + b) for k in known)]
@@ -113,7 +105,7 @@ class SerialGenerator:
         for _ in range(rnd.randint(1, 3)):
             i = rnd.randrange(len(body))
             body[i] ^= 1 << rnd.randrange(8)
-        out = _seal(bytes(body)) if rnd.random() < 0.7 else STX + bytes(body) + raw[-2:]
+        out = _seal(bytes(body)) if rnd.random() < 0.7 else _seal(bytes(body))[:-2] + raw[-2:]
         return self._one("flip", cmd, out)
 
     def _ascii_frame(self, rnd):
@@ -269,7 +261,7 @@ class TcpGenerator:
         code = "".join(rnd.choice("ABCDEFGHIJKLMNOPQRSTUVWXYZ") for _ in range(rnd.randint(2, 6)))
         if code in self.g.commands:
             code += "Q"
-        return FuzzInput("unknown", ((f"DS,2,{rnd.choice([1, 2])},{code},XX".encode(), 0.0),), None)
+        return FuzzInput("unknown", ((self.g.frame(rnd.choice([1, 2]), code), 0.0),), None)
 
     def _empty(self, rnd):
         cmd, raw = self.request(rnd)
