@@ -96,6 +96,7 @@ class Variant:
     request: Payload | None = None
     reply: object = None   # a Reply, or a function of the declared reply (to change one part)
     notes: str = ""
+    constraints: Tuple[Tuple[str, object], ...] = ()  # added to the command's (see SerialCommand)
 
     def reply_for(self, declared):
         if self.reply is None:
@@ -103,9 +104,10 @@ class Variant:
         return self.reply(declared) if callable(self.reply) else self.reply
 
 
-def variant(setting, value, request=None, reply=None, notes=""):
+def variant(setting, value, request=None, reply=None, notes="", constraints=()):
     """Declaration helper: `request` a tuple of fields, as for `command`."""
-    return Variant(setting, value, Payload(*request) if request is not None else None, reply, notes)
+    return Variant(setting, value, Payload(*request) if request is not None else None, reply, notes,
+                   tuple(constraints))
 
 
 @dataclass(frozen=True)

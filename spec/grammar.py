@@ -89,7 +89,7 @@ class SerialGrammar:
             if self.profile.setting(v.setting) == v.value:
                 cmd = dataclasses.replace(
                     cmd, request=v.request if v.request is not None else cmd.request,
-                    reply=v.reply_for(cmd.reply),
+                    reply=v.reply_for(cmd.reply), constraints=cmd.constraints + v.constraints,
                     notes=f"{cmd.notes}; {v.setting} = {v.value}: {v.notes}".strip("; ") if v.notes
                     else cmd.notes)
         return cmd

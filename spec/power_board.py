@@ -28,7 +28,10 @@ def _mask_as_byte(field):
     """PO / PE under power.mask_encoding = "byte" (§8): the same mask, one raw byte on the wire."""
     return variant("power.mask_encoding", "byte",
                    request=(OffsetByte(field.name, lo=field.lo, hi=field.hi, note=ONE_BYTE_MASK),),
-                   notes="the mask is one raw byte, value + '0'")
+                   notes="the mask is one raw byte, value + '0'",
+                   # 210 and 211 would go out as STX and ETX: no frame carries them
+                   constraints=(("a mask whose byte is not STX or ETX (not 210, 211)",
+                                 lambda v: v[field.name] not in (210, 211)),))
 
 
 PE_MASK = Dec("mask", lo=0, hi=63, uncertain=True,

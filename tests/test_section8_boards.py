@@ -110,3 +110,16 @@ def test_pn_words_and_lt_meaning():
     assert _ask(s, "LT", 3) == bytes.fromhex("02 30 03 33") and s.model.leds["toggle_led"] == 3
     m = Sim("power", profile=MANUAL)
     assert _ask(m, "LT", 3) == bytes.fromhex("02 30 03 33") and m.model.leds["toggle_mask"] == 3
+
+
+def test_masks_that_would_be_stx_or_etx_are_never_generated_as_one_byte():
+    from tetra_conformance.fuzz.generate import SerialGenerator
+    import random
+    g = serial_grammar(VENDOR.revision, VENDOR)
+    po = g.lookup("PO", "power")
+    assert [ok({"mask": 210}) for _, ok in po.constraints] == [False]
+    assert all(ok({"mask": 210}) for _, ok in serial_grammar(DEFAULT.revision, DEFAULT).lookup("PO", "power").constraints)
+    gen = SerialGenerator(g, "power", VENDOR)
+    rnd = random.Random(1)
+    for _ in range(3000):
+        assert gen.values(rnd, po)[0] not in (210, 211)
