@@ -15,23 +15,24 @@ from dataclasses import dataclass
 from typing import Callable
 
 from tetra_conformance.spec.fields import Digit, OffsetByte
+from tetra_conformance.spec.rules import Rule
 
 
 @dataclass(frozen=True)
 class UseRule:
-    id: str
+    id: Rule
     level: str     # MUST: the board will refuse or mis-read it; SHOULD: it works, but badly
     title: str
     section: str
 
 
-SERVO_ON = UseRule("servo-off-command-while-servo-on", "MUST",
+SERVO_ON = UseRule(Rule.SERVO_ON_COMMAND, "MUST",
                    "a command that needs the servo off (CX, XD) sent while the servo is on", "§5, §8")
-MASK_BYTE = UseRule("mask-encoding", "MUST",
+MASK_BYTE = UseRule(Rule.MASK_ENCODING, "MUST",
                     "a PO / PE mask in the other encoding than the profile parses", "§8")
-UNREAD = UseRule("reply-left-unread", "MUST",
+UNREAD = UseRule(Rule.REPLY_LEFT_UNREAD, "MUST",
                  "a request sent while bytes of the previous answer are still unread", "§1, §8")
-UNKNOWN = UseRule("unknown-command", "MUST", "a command this board does not answer", "§3, §8")
+UNKNOWN = UseRule(Rule.UNKNOWN_COMMAND, "MUST", "a command this board does not answer", "§3, §8")
 RULES = (SERVO_ON, MASK_BYTE, UNREAD, UNKNOWN)
 
 

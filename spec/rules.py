@@ -46,6 +46,10 @@ class Rule(str, Enum):
     ONE_REQUEST_AT_A_TIME = "one-request-at-a-time"
     VELOCITY_BEFORE_MODE = "velocity-before-mode"
     PW_WITHOUT_PF = "pw-without-pf"
+    # rules of use with what the client probably meant (conformance/client_rules.py, §8)
+    SERVO_ON_COMMAND = "servo-off-command-while-servo-on"  # CX / XD with the servo on (refused)
+    MASK_ENCODING = "mask-encoding"          # a PO / PE mask in the encoding the profile does not parse
+    REPLY_LEFT_UNREAD = "reply-left-unread"  # a request sent with bytes of the last answer unread
 
     def __str__(self):          # the id, as reports print it (not "Rule.BAD_LRC")
         return self.value
