@@ -90,7 +90,9 @@ def _enc(f):
 
 def _fields(key, where, fa, fb, response=False):
     out = []
-    names_a = [f["name"] for f in fa]
+    names_a = {}
+    for i, f in enumerate(fa):  # name -> first position: a dict, not list.index (big files)
+        names_a.setdefault(f["name"], i)
     for i in range(max(len(fa), len(fb))):
         x = fa[i] if i < len(fa) else None
         y = fb[i] if i < len(fb) else None
@@ -114,7 +116,7 @@ def _fields(key, where, fa, fb, response=False):
             if y["name"] in names_a:
                 out.append(Change(f"{fid}:position-changed", BREAKING, key, "field position changed",
                                   f"'{y['name']}' moved to {where} field {i + 1} (was "
-                                  f"{names_a.index(y['name']) + 1})"))
+                                  f"{names_a[y['name']] + 1})"))
                 continue
             out.append(Change(f"{fid}:renamed", DOCS, key, "field renamed",
                               f"{where} field {i + 1} '{x['name']}' is now '{y['name']}'"))
@@ -124,6 +126,8 @@ def _fields(key, where, fa, fb, response=False):
         r1, r2 = _rng(x), _rng(y)
         if r1 != r2:
             out.append(_range_change(fid, key, where, y["name"], r1, r2, response))
+        if x.get("values") != y.get("values"):
+            out.append(_values_change(fid, key, where, y["name"], x.get("values"), y.get("values")))
         if bool(x.get("optional")) != bool(y.get("optional")):
             now_optional = bool(y.get("optional"))
             out.append(Change(f"{fid}:{'now-optional' if now_optional else 'now-required'}",
@@ -131,6 +135,18 @@ def _fields(key, where, fa, fb, response=False):
                               "field optionality changed",
                               f"'{y['name']}' is {'optional' if now_optional else 'required'} now"))
     return out
+
+
+def _values_change(fid, key, where, name, va, vb):
+    """A field whose values gained their meaning (the manual names DOC's mode, 2024-01-25 says
+    what 1 and 11 are): clients of the older revision could send nothing it defined, so naming
+    the values takes nothing from them. Dropping or changing named values breaks their users."""
+    if not va:
+        return Change(f"{fid}:values-defined", COMPAT_CLIENTS, key, "values defined",
+                      f"{where} field '{name}' now names its values: "
+                      + ", ".join(f"{v} {m}" for v, m in vb.items()))
+    return Change(f"{fid}:values-changed", BREAKING, key, "values changed",
+                  f"{where} field '{name}': {dict(va)} -> {dict(vb or {})}")
 
 
 def _range_change(fid, key, where, name, r1, r2, response):
@@ -197,19 +213,42 @@ def load_approvals(path) -> dict[str, str]:
         import tomli as tomllib
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            data = tomllib.loads(fh.read(MAX_APPROVAL_BYTES + 1).decode("utf-8"))
     except FileNotFoundError:
         raise ApprovalError(f"{path}: no such approval file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ApprovalError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ApprovalError(f"{path}: cannot read it: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ApprovalError(f"{path}: not valid TOML: byte {exc.start} is not UTF-8") from None
+    except (ValueError, RecursionError) as exc:  # TOMLDecodeError; a number past 4300 digits
+        raise ApprovalError(f"{path}: not valid TOML: {str(exc)[:200] or 'nested too deep'}") from None
+    entries = data.get("approve", [])
+    if not isinstance(entries, list):
+        raise ApprovalError(f"{path}: approve: expected [[approve]] tables, got {_short(entries)}")
     out = {}
-    for i, entry in enumerate(data.get("approve", []), 1):
-        if not isinstance(entry, dict) or not entry.get("change"):
-            raise ApprovalError(f"{path}: approval {i} names no change (change = \"<id>\")")
-        if not str(entry.get("why", "")).strip():
-            raise ApprovalError(f"{path}: approval {i} ({entry['change']}) says not why (why = \"...\")")
-        out[entry["change"]] = str(entry["why"]).strip()
+    for i, entry in enumerate(entries, 1):
+        where = f"{path}: approve[{i - 1}] (approval {i})"
+        if not isinstance(entry, dict):
+            raise ApprovalError(f"{where}: expected a table (change = \"<id>\", why = \"...\"), "
+                                f"got {_short(entry)}")
+        change, why = entry.get("change"), entry.get("why", "")
+        if not isinstance(change, str) or not change.strip():
+            raise ApprovalError(f"{where}.change: names no change: expected a string "
+                                f"(change = \"<id>\"), got {_short(change)}")
+        if not isinstance(why, str):
+            raise ApprovalError(f"{where}.why: expected a string (why = \"...\"), got {_short(why)}")
+        if not why.strip():
+            raise ApprovalError(f"{where} ({_short(change)}) says not why (why = \"...\")")
+        out[change] = why.strip()
     return out
+
+
+MAX_APPROVAL_BYTES = 4 * 1024 * 1024
+
+
+def _short(v):
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def apply_approvals(changes, approvals):

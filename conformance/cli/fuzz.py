@@ -55,6 +55,10 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @click.option("--max-findings", type=click.IntRange(1), default=10, show_default=True,
               help="Stop after this many distinct findings.")
 @click.option("--json", "json_path", type=OutputPath(), help="JSON summary.")
+@click.option("--html", "html_path", type=OutputPath(),
+              help="Offline HTML page: findings, findings against executions, commands × mutation kinds.")
+@click.option("--coverage", "show_coverage", is_flag=True,
+              help="Print the protocol coverage of the campaign (also in --json).")
 @click.option("--replay", "replay_path", type=click.Path(dir_okay=False),
               help="Reproduce one finding file instead of running a campaign.")
 @click.option("--allow-motion", is_flag=True, help="Real hardware: also send commands that move the robot.")
@@ -64,14 +68,17 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @fault_option
 @profile_option
 @revision_option
-def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, replay_path,
-         allow_motion, allow_writes, line_rate, faults, profile_path, revision):
+def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
+         show_coverage, replay_path, allow_motion, allow_writes, line_rate, faults, profile_path, revision):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
     from tetra_conformance.fuzz.campaign import Campaign, read_finding
     from tetra_conformance.fuzz.targets import TargetError
 
+    if board != "tcp":
+        from .common import check_serial_target
+        check_serial_target(target)
     profile = open_profile(profile_path)
     revision = revision or profile.revision_for(board)
     recorded = None
@@ -91,12 +98,25 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         raise CliError(str(exc)) from None
     opener, oracle, gen, ends = _parts(board, target, profile, revision, faults, allow_motion,
                                        allow_writes, line_rate)
+    cov = None
+    if html_path or show_coverage:  # count what was tried (the page's heatmap, the coverage)
+        from tetra_conformance.conformance.coverage import Coverage
+        from tetra_conformance.conformance.fuzz_report import AnswerTally, Tally
+        cov = Coverage(board, revision, profile)
+        cov.faults.update(faults)
+        cov.sources.append(f"fuzz {target} seed {seed}")
+        gen = Tally(gen, cov)
+        oracle = AnswerTally(oracle, gen)
     meta = {"board": board, "target": target, "faults": list(faults), "profile": profile.name,
             "revision": revision, "tool": "tetra-conform fuzz"}
     console = Console(stderr=True)
     out = Console()
     if recorded is not None:
-        return _replay(recorded, inp, opener, oracle, ends, board, out)
+        from tetra_conformance.spec import GrammarError
+        try:
+            return _replay(recorded, inp, opener, oracle, ends, board, out)
+        except GrammarError as exc:  # the file names a command this board does not have
+            raise CliError(f"{replay_path}: {exc}") from None
 
     with Progress(TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
                   transient=True) as bar:
@@ -123,8 +143,12 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         out.print(f"    input ({len(f.input)} bytes, from {f.original_length}): "
                   f"{f.input.data.hex(' ')[:96]}" + (f"\n    file: {f.path}" if f.path else ""),
                   highlight=False)
+    if show_coverage:
+        from .report import print_coverage
+        print_coverage(cov.to_json(), out)
     if json_path:
         Path(json_path).write_text(json.dumps({
+            **({"coverage": cov.to_json()} if show_coverage else {}),
             **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
             "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
             "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case} for f in s.unconfirmed],
@@ -133,6 +157,9 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
                           "input_hex": f.input.data.hex(" "), "length": len(f.input),
                           "original_length": f.original_length, "file": f.path}
                          for f in s.findings]}, indent=1))
+    if html_path:
+        from tetra_conformance.conformance.fuzz_report import write_html
+        write_html(html_path, s, meta, gen.counts, seed)
     return 1 if s.findings else 0
 
 
@@ -156,6 +183,8 @@ def _replay(recorded, inp, opener, oracle, ends, board, out):
         else:
             problems, *_ = Campaign(board=board, opener=opener, oracle=oracle,
                                     generator=None).execute(target, inp, thorough=True)
+    except TargetError as exc:
+        raise CliError(f"target: {exc}") from None
     finally:
         opener.close(target)
     same = [p for p in problems if p.rule == rule]
