@@ -85,7 +85,7 @@ def test_a_profile_file_starts_from_its_base(tmp_path):
 @pytest.mark.parametrize("text, needle", [
     ('base = "nope"\n', "base = 'nope'"),
     ('[drive]\nac1_theta = "radians"\n', "[drive] ac1_theta = 'radians': expected"),
-    ('[power]\nextensions = "yes"\n', "[power] extensions = 'yes'"),
+    ('[power]\nextensions = "yes"\n', "extensions"),  # the type check (profile_types) or ours
     ('[drive]\naa_idle_error = 300\n', "whole number 0..255"),
     ('[power.binary_words]\nPN = 7\n', "[power.binary_words] PN = 7"),
 ])

@@ -26,7 +26,7 @@ def clientcheck(board, tmp_path, *options):
 def test_the_vendor_host_gets_success_and_only_its_mistake_is_reported(board, mistakes, tmp_path):
     r, report = clientcheck(board, tmp_path)
     lines = r.stdout.splitlines()
-    assert not [l for l in lines if l.startswith("FAIL")], r.stdout
+    assert not [l for l in lines if l.startswith("FAIL ")], r.stdout  # the host's own lines
     assert "client exited 0" in r.stdout
     refused = [l for l in lines if l.startswith("expected-refusal")]
     assert len(refused) == (1 if board == "drive" else 0) and all("CX0;0;0" in l for l in refused)
@@ -37,6 +37,6 @@ def test_the_vendor_host_gets_success_and_only_its_mistake_is_reported(board, mi
 
 def test_against_the_manual_reading_the_vendor_host_fails(tmp_path):
     r, _ = clientcheck("drive", tmp_path, "--profile", "manual")
-    failed = [l for l in r.stdout.splitlines() if l.startswith("FAIL")]
+    failed = [l for l in r.stdout.splitlines() if l.startswith("FAIL ")]
     assert any("motor error bytes 0x32 0x32" in l for l in failed)  # it would send CG + DB11
     assert any("heading 9000" in l for l in failed) and any("PE255" in l for l in failed)
