@@ -15,6 +15,40 @@ from .revisions import NAMES
 MAX_NUMBER = 10**12
 MAX_DEPTH = 6
 
+# What a value may be where a wrong one hangs or crashes a board model or a campaign (a frame
+# limit of 0, an idle byte of -1): key -> (low, high, whole number). Keyed by the key's name in
+# any section; `binary_words.*` and the rows of parameter tables by their table.
+RANGES = {
+    "response_timeout_ms": (1, 60_000, False),
+    "inter_byte_timeout_ms": (1, 60_000, False),
+    "request_timeout_ms": (1, 600_000, False),
+    "idle_timeout_s": (0.001, 86_400, False),
+    "max_frame_len": (4, 65_536, True),
+    "max_request_len": (16, 1 << 20, True),
+    "max_name_len": (1, 4096, True),
+    "aa_idle_status": (0, 255, True),
+    "aa_idle_error": (0, 255, True),
+    "binary_words.*": (0, 1024, True),
+    "parameters.*.min": (-2**31, 2**31 - 1, True),
+    "parameters.*.max": (-2**31, 2**31 - 1, True),
+    "parameters.*.default": (-2**31, 2**31 - 1, True),
+    "conveyor_parameters.*.min": (-2**31, 2**31 - 1, True),
+    "conveyor_parameters.*.max": (-2**31, 2**31 - 1, True),
+    "conveyor_parameters.*.default": (-2**31, 2**31 - 1, True),
+}
+
+
+def _range_for(path):
+    parts = path.split(".")
+    for n in (3, 2, 1):
+        if len(parts) >= n:
+            tail = parts[-n:]
+            for key in (".".join(tail), ".".join(tail[:1] + ["*"] + tail[2:]) if n == 3 else None,
+                        ".".join(tail[:1] + ["*"]) if n == 2 else None):
+                if key and key in RANGES:
+                    return RANGES[key]
+    return None
+
 
 def check_types(default: dict, over: dict, source: str, where: str = "") -> None:
     from .profile import ProfileError
@@ -55,6 +89,12 @@ def check_types(default: dict, over: dict, source: str, where: str = "") -> None
             want = _kind(base)
             if want != kind:
                 fail(path, f"expected {_NAMES.get(want, want)}, got {_short(value)}")
+        bounds = _range_for(path) if kind == "number" else None
+        if bounds:
+            lo, hi, whole = bounds
+            if whole and not isinstance(value, int) or not lo <= value <= hi:
+                fail(path, f"{_short(value)} is outside {lo}..{hi}"
+                           + (" or not a whole number" if whole else ""))
         if path.rsplit(".", 1)[-1] == "revision" and kind == "str" and value not in NAMES:
             fail(path, f"unknown revision {_short(value)}; known: {', '.join(NAMES)}")
 

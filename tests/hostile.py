@@ -29,7 +29,7 @@ class Hang(BaseException):
 @dataclass
 class Result:
     argv: list
-    rc: int
+    rc: int | str   # 'hang' when the watchdog stopped it
     out: str
     err: str
     seconds: float
@@ -70,6 +70,8 @@ def run_cli(argv, seconds=SECONDS) -> Result:
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             rc = main(argv)
+    except Hang:
+        rc = "hang"  # reported by assert_handled, so Hypothesis shrinks it like any failure
     finally:
         if watchdog:
             signal.setitimer(signal.ITIMER_REAL, 0)
@@ -87,6 +89,7 @@ def error_lines(r: Result):
 def assert_handled(r: Result, megabytes=MEGABYTES):
     """Exit 0/1/2, no traceback or internal error, one line per error, memory bounded."""
     where = f"{r.argv}: rc {r.rc}, stderr {r.err[-600:]!r}"
+    assert r.rc != "hang", f"{r.argv} ran past its time limit ({r.seconds:.1f} s)"
     assert r.rc in (0, 1, 2), where
     assert "Traceback" not in r.err and "Traceback" not in r.out, where
     assert "internal error" not in r.err, where

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
 from . import cli
-from .common import CliError, OutputPath, open_profile, profile_option, revision_option
+from .common import CliError, OutputPath, grammar_errors, open_profile, profile_option, revision_option
 from .serve import fault_option
 
 
@@ -64,6 +64,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @fault_option
 @profile_option
 @revision_option
+@grammar_errors
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, replay_path,
          allow_motion, allow_writes, line_rate, faults, profile_path, revision):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
