@@ -19,6 +19,9 @@ from . import layout
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 
+CLEAN_CACHE_MAX = 1 << 16  # distinct clean exchanges remembered per link (a saturated link
+#                           repeats a few dozen; an honest capture of ever-new values, millions)
+
 RULES = {
     "bad-lrc": "a frame whose LRC does not match",
     "malformed": "bytes that do not make a frame of the grammar (syntax, incomplete frame)",
@@ -225,7 +228,8 @@ class SerialReplay:
                 and first == t and not self.replies._buf):
             # judged clean, the answer read in one piece: the same bytes again are clean too
             # unless later than this: the latest the answer's last piece may arrive
-            self.clean[(candidate[0], raw)] = (code, self._timeout_ns + int(len(raw) * BYTE_TIME * 1e9))
+            if len(self.clean) < CLEAN_CACHE_MAX:  # traffic that never repeats must not grow it
+                self.clean[(candidate[0], raw)] = (code, self._timeout_ns + int(len(raw) * BYTE_TIME * 1e9))
 
     def end(self, t):
         for e in self.requests.flush(t):
