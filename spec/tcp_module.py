@@ -15,9 +15,12 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 from .command import ALL_REVISIONS, MANUAL, REV_240125
+from .rules import Error, Rule
 
 KILL_TEXT = " MAPPING / NAV MODE EXIT "
 NAK = b"NAK"
+START_MARKER = b"DS"
+END_MARKER = b",XX"      # a request or framed response ends here
 # \Z, not $: `$` also matches before a trailing newline, and a name becomes a file name
 NAME_RE = re.compile(r"[A-Za-z0-9_\-]{1,64}\Z")
 INT_RE = re.compile(r"-?\d+\Z")
@@ -45,6 +48,10 @@ class TField:
     optional: bool = False       # may be left off the end (DOC's mode, added in 2024-01-25)
     repeat: bool = False         # zero or more (MAPLIST's names)
     note: str = ""
+    values: tuple = ()           # ((value, meaning), ...) where a revision names what values mean
+
+    def allows(self, v) -> bool:
+        return not self.values or any(v == x for x, _ in self.values)
 
     def describe(self):
         out = {"name": self.name, "type": self.type}
@@ -57,6 +64,8 @@ class TField:
             out["optional"] = True
         if self.repeat:
             out["repeat"] = True
+        if self.values:
+            out["values"] = {str(v): meaning for v, meaning in self.values}
         return out
 
 
@@ -121,7 +130,9 @@ POSE6 = (F("pos_x", "m"), F("pos_y", "m"), F("quat_x"), F("quat_y"), F("quat_z")
 STATUS5 = (I("battery", 0, 100, unit="%"), I("emg", 0, 1), I("bumper", 0, 255),
            I("charging", 0, 12, note="1 driving, 3 on the charging station, 11/12 conveyor station"),
            I("running", 0, 9, note="GoalStatus: 0 PENDING .. 9 LOST"))
-GOAL7 = tuple(TField(f"goal_{f.name}", "float", f.unit) for f in POSE7)
+# GO1 answers the goal as x, y and the quaternion: 6 values, LEN 7 (§6; the manual's response
+# chart lists goal_positionX/Y and goal_quarterX/Y/Z/W, no z)
+GOAL6 = tuple(TField(f"goal_{f.name}", "float", f.unit) for f in POSE6)
 BOTH = ALL_REVISIONS
 NEW = (REV_240125,)
 
@@ -135,20 +146,20 @@ COMMANDS = (
     TcpCommand("DATA", 1, "Pose and status", "doc", data=POSE6 + STATUS5),
     TcpCommand("GPIO", 1, "GPIO inputs and outputs", "doc, ex",
                data=tuple(I(f"in{i}", 0, 1) for i in range(8)) + tuple(I(f"out{i}", 0, 1) for i in range(8))),
-    # The manual's DOC takes a marker ID; 2024-01-25 adds the mode (1 charging, 11 conveyor).
-    TcpCommand("DOC", 2, "Docking", "doc", params=(I("marker_id", 0, 999),), answers="none",
-               revisions=(MANUAL,), motion=True),
+    # The manual's request chart already has DOC's mode (`DS,4,2,DOC,MarkerID,Mode,XX`) but not
+    # what its values mean; 2024-01-25 names them (1 charging station, 11 conveyor/work station).
+    TcpCommand("DOC", 2, "Docking", "doc", params=(I("marker_id", 0, 999), I("mode")),
+               answers="none", revisions=(MANUAL,), motion=True),
     TcpCommand("DOC", 2, "Docking", "doc, rev240125", answers="none", revisions=NEW, motion=True,
                params=(I("marker_id", 0, 999),
-                       I("mode", optional=True, note="1 charging station, 11 conveyor/work station",
-                         lo=1, hi=11))),
+                       I("mode", values=((1, "charging station"), (11, "conveyor/work station"))))),
     TcpCommand("SLAM", 2, "Start mapping", "doc", answers="none", changes_state=True),
     TcpCommand("MSV", 2, "Save map", "doc", params=(N("map"),), answers="none", changes_state=True),
     TcpCommand("KILL", 2, "End mapping / navigation", "doc, host", answers="kill-text",
                changes_state=True),
     TcpCommand("NAV", 2, "Start navigation on a map", "doc", params=(N("map"),), changes_state=True),
     TcpCommand("GO2", 2, "Go to coordinates", "doc", params=POSE6[:2] + POSE6[2:], motion=True),
-    TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL7, motion=True),
+    TcpCommand("GO1", 2, "Go to a saved location", "doc", params=(N("location"),), data=GOAL6, motion=True),
     TcpCommand("GOCXL", 2, "Cancel the move", "doc"),
     TcpCommand("LSV", 2, "Save current pose as a location", "doc", params=(N("location"),),
                changes_state=True,
@@ -167,6 +178,10 @@ COMMANDS = (
     TcpCommand("MM", 2, "Move a set distance", "rev240125", answers="none", revisions=NEW, motion=True,
                params=(F("speed", "m/s", lo=0.0, hi=2.0), F("distance", "m", note="negative = reverse"))),
 )
+
+
+def _err(rule, f, text):
+    return Error(rule, None, f.name, text)
 
 
 class TcpError(ValueError):
@@ -219,38 +234,58 @@ class TcpGrammar:
     def split(data: bytes) -> list[bytes]:
         out, rest = [], data
         while True:
-            end = rest.find(b",XX")
+            end = rest.find(END_MARKER)
             if end < 0:
                 return out
-            msg = rest[:end + 3].strip(b" \r\n\t")
+            msg = rest[:end + len(END_MARKER)].strip(b" \r\n\t")
             out.append(msg)
-            rest = rest[end + 3:]
+            rest = rest[end + len(END_MARKER):]
+
+    @staticmethod
+    def unterminated(buf: bytes) -> bool:
+        """A request that will never end: no ',XX' in `buf`, but its LEN says where the end
+        marker belongs and that place holds something else (`DS,2,1,STATUS,YY`). The vendor
+        answers it NAK (§8); a server that frames by ',XX' must close it out, not wait."""
+        if b",XX" in buf:
+            return False
+        parts = buf.lstrip(b" \r\n\t").split(b",")
+        if len(parts) < 2 or parts[0] != b"DS" or not INT_RE.match(parts[1].decode("latin-1")):
+            return False
+        n = int(parts[1])
+        if n < 0 or len(parts) < n + 3:
+            return False
+        marker = parts[n + 2]
+        complete = len(parts) > n + 3 or len(marker) >= 2
+        return complete and marker[:2] != b"XX"
 
     # --- parsing values -----------------------------------------------------------------------
 
     def _value(self, f: TField, text: str, where: str, response: bool, errors: list):
         if f.type == "name":
             if not NAME_RE.match(text) or len(text) > self.max_name_len:
-                errors.append(f"{where} '{f.name}': {_short(text)} is not a plain name "
-                              f"(letters, digits, _ and -, at most {self.max_name_len})")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {_short(text)} is not a plain name "
+                              f"(letters, digits, _ and -, at most {self.max_name_len})"))
             return text
         if f.type == "int":
             v = whole_number(text)
             if v is None:
-                errors.append(f"{where} '{f.name}': {_short(text)} is not a whole number "
-                              f"(of at most {MAX_DIGITS} digits)")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {_short(text)} is not a whole "
+                                   f"number (of at most {MAX_DIGITS} digits)"))
                 return None
         else:
             if not FLOAT_RE.match(text) or len(text) > 2 * MAX_DIGITS:
-                errors.append(f"{where} '{f.name}': {_short(text)} is not a number (of at most "
-                              f"{2 * MAX_DIGITS} characters)")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {_short(text)} is not a number "
+                                   f"(of at most {2 * MAX_DIGITS} characters)"))
                 return None
             if response and not FLOAT3_RE.match(text):
-                errors.append(f"{where} '{f.name}': {text!r} must be printed with exactly three "
-                              f"decimals (§6)")
+                errors.append(_err(Rule.FIELD_SYNTAX, f, f"{where} '{f.name}': {text!r} must be printed "
+                                   f"with exactly three decimals (§6)"))
             v = float(text)
         if f.lo is not None and not f.lo <= v <= f.hi:
-            errors.append(f"{where} '{f.name}': {v} is outside {f.lo}..{f.hi}")
+            errors.append(_err(Rule.OUT_OF_RANGE, f, f"{where} '{f.name}': {v} is outside {f.lo}..{f.hi}"))
+        if not f.allows(v):
+            errors.append(_err(Rule.OUT_OF_RANGE, f, f"{where} '{f.name}': {v} is not one of "
+                               f"{', '.join(f'{x} ({m})' for x, m in f.values)}"))
         return v
 
     def _fields(self, spec, texts, where, response, errors):
@@ -260,8 +295,9 @@ class TcpGrammar:
         required = [f for f in fixed if not f.optional]
         if len(texts) < len(required) or (not repeat and len(texts) > len(fixed)):
             n = f"{len(required)}" + (f"-{len(fixed)}" if len(required) != len(fixed) else "")
-            errors.append(f"{where}s: expected {n}{'+' if repeat else ''} value(s) "
-                          f"({', '.join(f.name for f in spec) or 'none'}), got {len(texts)}")
+            errors.append(Error(Rule.BAD_LENGTH, None, None,
+                                f"{where}s: expected {n}{'+' if repeat else ''} value(s) "
+                                f"({', '.join(f.name for f in spec) or 'none'}), got {len(texts)}"))
         for i, t in enumerate(texts):
             f = spec[i] if i < len(fixed) else (spec[-1] if repeat else None)
             if f is None:
@@ -283,39 +319,43 @@ class TcpGrammar:
         parts = text.split(",")
         if len(parts) < 3 or parts[0] != "DS" or parts[-1] != "XX":
             return TcpDecoded(raw, "invalid", None, None, (), {},
-                              ("start marker must be 'DS' and end marker 'XX'",))
+                              (Error(Rule.MALFORMED, 0, "markers",
+                                     "start marker must be 'DS' and end marker 'XX'"),))
         body = parts[1:-1]
         errors = []
         length = whole_number(body[0])
         if length is None:
-            return TcpDecoded(raw, "invalid", None, None, (), {},
-                              (f"field 2 (LEN): {_short(body[0])} is not a number",))
+            return TcpDecoded(raw, "invalid", None, None, (), {}, (Error(Rule.FIELD_SYNTAX, None, "LEN",
+                                                                   f"field 2 (LEN): {_short(body[0])} is not a number"),))
         control = CONTROL_RE.search(text)
         if control:  # a field is printable text: a line feed inside one splits a log or a list
             at = len(raw.decode("latin-1")) - len(raw.decode("latin-1").lstrip()) + control.start()
-            errors.append(f"byte {at}: control character 0x{ord(control.group()):02X} inside "
-                          f"the message (fields are printable text)")
+            errors.append(Error(Rule.FIELD_SYNTAX, at, "text",
+                                f"byte {at}: control character 0x{ord(control.group()):02X} inside "
+                                f"the message (fields are printable text)"))
         rest = body[1:]
-        if rest and whole_number(rest[0]) is not None and len(rest) >= 2 and rest[1] in self.commands:
+        if rest and whole_number(rest[0]) is not None and len(rest) >= 2:  # MOD, CMD: a request (CMD maybe unknown)
             kind, mod, code, vals = "request", int(rest[0]), rest[1], rest[2:]
             want = 2 + len(vals)
         else:
             kind, mod, code, vals = "response", None, rest[0] if rest else "", rest[1:]
             want = 1 + len(vals)
         if length != want:
-            errors.append(f"field 2 (LEN): {length}, but the message carries {want} field(s) "
-                          f"after it (§6 LEN rule)")
+            errors.append(Error(Rule.BAD_LENGTH, None, "LEN",
+                                f"field 2 (LEN): {length}, but the message carries {want} field(s) "
+                                f"after it (§6 LEN rule)"))
         cmd = self.commands.get(code)
         if cmd is None:
-            errors.append(f"unknown command {_short(code)} at revision {self.revision}")
+            errors.append(Error(Rule.UNKNOWN_COMMAND, None, "CMD",
+                                f"unknown command {_short(code)} at revision {self.revision}"))
             return TcpDecoded(raw, kind, code or None, mod, tuple(vals), {}, tuple(errors))
         if kind == "request":
             if mod != cmd.mod:
-                errors.append(f"field 3 (MOD): {code} is MOD {cmd.mod}, got {mod}")
+                errors.append(Error(Rule.MALFORMED, None, "MOD", f"field 3 (MOD): {code} is MOD {cmd.mod}, got {mod}"))
             values, fields = self._fields(cmd.params, vals, "param", False, errors)
         else:
             if cmd.answers != "framed":
-                errors.append(f"{code} does not answer with a framed message")
+                errors.append(Error(Rule.WRONG_SHAPE, None, None, f"{code} does not answer with a framed message"))
             values, fields = self._fields(cmd.data, vals, "data", True, errors) if not cmd.data_by_param \
                 else self._variant(cmd, vals, errors)
         return TcpDecoded(raw, kind, code, mod, values, fields, tuple(errors))
@@ -325,15 +365,20 @@ class TcpGrammar:
             if len(spec) == len(vals):
                 return self._fields(spec, vals, "data", True, errors)
         sizes = " or ".join(str(len(s)) for _, s in cmd.data_by_param)
-        errors.append(f"data: {cmd.code} answers {sizes} value(s), got {len(vals)}")
+        errors.append(Error(Rule.BAD_LENGTH, None, None, f"data: {cmd.code} answers {sizes} value(s), got {len(vals)}"))
         return tuple(vals), {}
 
     # --- building -----------------------------------------------------------------------------
 
     def encode_request(self, code: str, params=()) -> bytes:
         cmd = self.lookup(code)
+        return self.frame(cmd.mod, code, params)
+
+    @staticmethod
+    def frame(mod, code: str, params=()) -> bytes:
+        """DS,LEN,MOD,CMD[,PARAM...],XX for any code (a fuzzer's unknown ones too)."""
         params = [str(p) for p in params]
-        return ",".join(["DS", str(2 + len(params)), str(cmd.mod), code, *params, "XX"]).encode()
+        return ",".join(["DS", str(2 + len(params)), str(mod), code, *params, "XX"]).encode()
 
     def encode_response(self, code: str, values=(), params=()) -> bytes:
         cmd = self.lookup(code)

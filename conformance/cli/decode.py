@@ -24,7 +24,7 @@ def _grammar(revision, profile_path):
 def _tcp_grammar(revision, profile_path):
     from tetra_conformance.spec.tcp_module import tcp_grammar
     profile = open_profile(profile_path)
-    return tcp_grammar(revision or profile.get("tcp", "revision", profile.revision))
+    return tcp_grammar(revision or profile.revision_for("tcp"))
 
 
 @cli.command()
@@ -223,7 +223,9 @@ def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
 @revision_option
 @grammar_errors
 def encode(board, code, values, profile_path, revision):
-    """Build a request frame and print it as hex: encode --board drive BE 320 320."""
+    """Build a request frame and print it as hex: encode --board drive BE 320 320.
+
+    Exit 0, 2 an unknown command or values that do not fit it."""
     if board == "tcp":
         g = _tcp_grammar(revision, profile_path)
         click.echo(g.encode_request(code, list(values)).decode())
