@@ -337,3 +337,30 @@ def test_profile_file(tmp_path_factory, data, command):
     if command[0] == "fuzz":
         argv += ["--findings", d / "f"]
     check("--profile", argv)
+
+
+# --- arguments: encode's values, --revision everywhere --------------------------------------------
+
+argv_text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"),
+                    max_size=12) | st.sampled_from(["9" * 5000, "\udcff", "-1", "1e999", "nan", ""])
+
+
+@HOSTILE
+@given(st.sampled_from([("tcp", "SPEED"), ("tcp", "MSV"), ("tcp", "ZZZ"), ("drive", "BE"),
+                        ("power", "PO"), ("drive", "ZZ")]), st.lists(argv_text, max_size=4))
+def test_encode_values(board_code, values):
+    board, code = board_code
+    check("encode", ["encode", "--board", board, code, "--", *values])
+
+
+@HOSTILE
+@given(argv_text, st.sampled_from([
+    ["decode", "02 43 47 03 07"], ["decode", "--board", "tcp", "DS,2,1,STATUS,XX"],
+    ["encode", "--board", "tcp", "STATUS"], ["encode", "--board", "drive", "CG"], ["spec"],
+    ["replay", str(REPO / "captures" / "samples" / "tcp-manual-examples.mcap")],
+    ["fuzz", "drive", "--target", "model", "--cases", "2"]]))
+def test_revision_argument(tmp_path_factory, revision, command):
+    argv = [*command, "--revision", revision]
+    if command[0] == "fuzz":
+        argv += ["--findings", tmp_path_factory.mktemp("f") / "f"]
+    check("--revision", argv)

@@ -306,3 +306,21 @@ def test_fuzz_replay_of_a_finding_naming_another_boards_command_exits_2(tmp_path
     r = run_cli(["fuzz", "power", "--target", "model", "--replay", path])
     assert_handled(r)
     assert r.rc == 2 and "unknown command 'CG'" in r.err
+
+
+def test_encode_tcp_refuses_bytes_a_field_cannot_hold():
+    for value in (b"\xff".decode("utf-8", "surrogateescape"), "a\nb", "a,b"):
+        r = run_cli(["encode", "--board", "tcp", "MSV", value])
+        assert_handled(r)
+        assert r.rc == 2 and "cannot be in a TCP field" in r.err
+
+
+@pytest.mark.parametrize("argv", [["encode", "--board", "tcp", "ZZZ"],
+                                  ["decode", "--board", "tcp", "--revision", "bogus", "DS,2,1,STATUS,XX"],
+                                  ["fuzz", "tcp", "--revision", "bogus", "--cases", "1"],
+                                  ["check", "tcp", "--revision", "bogus"],
+                                  ["serve", "tcp", "--revision", "bogus"]])
+def test_what_the_tcp_grammar_refuses_is_exit_2(argv):
+    r = run_cli(argv)
+    assert_handled(r)
+    assert r.rc == 2 and len(error_lines(r)) == 1

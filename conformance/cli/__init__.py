@@ -54,6 +54,12 @@ def _register():
                 raise
 
 
+def _refusals():
+    from tetra_conformance.spec import GrammarError, ProfileError
+    from tetra_conformance.spec.tcp_module import TcpError
+    return GrammarError, ProfileError, TcpError
+
+
 def main(argv=None):
     _register()
     try:
@@ -76,6 +82,9 @@ def main(argv=None):
     except CliError as exc:
         click.echo(f"error: {exc}", err=True)
         return exc.code
+    except _refusals() as exc:  # the grammar or a profile refuses what was given (--revision bogus)
+        click.echo(f"error: {exc}", err=True)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         click.echo("interrupted", err=True)
         return 130

@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from tetra_conformance.spec import GrammarError, ProfileError, load_profile
+from tetra_conformance.spec.tcp_module import TcpError
 
 
 class CliError(Exception):
@@ -87,6 +88,6 @@ def grammar_errors(fn):
     def wrapper(*a, **kw):
         try:
             return fn(*a, **kw)
-        except (GrammarError, ProfileError) as exc:
+        except (GrammarError, ProfileError, TcpError) as exc:
             raise CliError(str(exc)) from None
     return wrapper

@@ -228,14 +228,22 @@ def encode(board, code, values, profile_path, revision):
     Exit 0, 2 an unknown command or values that do not fit it."""
     if board == "tcp":
         g = _tcp_grammar(revision, profile_path)
+        for i, v in enumerate(values):  # a TCP field is printable ASCII; a comma would split it
+            bad = next((ch for ch in v if not " " <= ch <= "~" or ch == ","), None)
+            if bad is not None:
+                raise CliError(f"value {i + 1} {_short(v)}: {bad!r} cannot be in a TCP field "
+                               f"(printable ASCII without commas)")
         click.echo(g.encode_request(code, list(values)).decode())
         return 0
     ints = []
     for i, v in enumerate(values):
         try:
+            if len(v) > 40:
+                raise ValueError
             ints.append(int(v))
         except ValueError:
-            raise CliError(f"value {i + 1} {v!r} is not a whole number") from None
+            raise CliError(f"value {i + 1} {_short(v)} is not a whole number (of at most 40 "
+                           f"digits)") from None
     g = _grammar(revision, profile_path)
     raw = g.encode_request(code, ints, board)
     d = g.decode(raw, board)
@@ -243,3 +251,8 @@ def encode(board, code, values, profile_path, revision):
         click.echo(f"warning: {e}", err=True)
     click.echo(raw.hex(" "))
     return 0
+
+
+def _short(text):
+    r = repr(text)
+    return r if len(r) <= 40 else f"{r[:30]}... ({len(text)} characters)"
