@@ -84,7 +84,7 @@ def _lz4(data):
     yield piece
     while not d.eof:
         if d.needs_input:  # the frame ends before its end mark: truncated
-            raise ChunkError("the lz4 frame is cut short")
+            raise ValueError("the lz4 frame is cut short")
         yield d.decompress(b"", max_length=STEP)
 
 

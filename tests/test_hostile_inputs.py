@@ -27,7 +27,7 @@ SAMPLES = sorted((REPO / "captures" / "samples").glob("*.mcap"))
 VECTORS = json.loads((REPO / "spec" / "vectors" / "seed-examples.json").read_text())
 PROFILE = (REPO / "spec" / "profiles" / "default.toml").read_text()
 
-EXAMPLES = int(os.environ.get("HOSTILE_EXAMPLES", "25"))
+EXAMPLES = int(os.environ.get("HOSTILE_EXAMPLES", "40"))
 HOSTILE = settings(max_examples=EXAMPLES, deadline=None, database=None if EXAMPLES > 1000 else
                    settings.default.database,
                    suppress_health_check=list(HealthCheck))
