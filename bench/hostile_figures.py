@@ -31,7 +31,7 @@ from tetra_conformance.spec.framing import BYTE_TIME, frame_ascii_reply_fast, fr
 
 
 def run_child(*args):
-    """-> (exit code, seconds, peak RSS in MB, last output line) of one CLI run."""
+    """-> (exit code, seconds, peak RSS in MB, last output line, CPU seconds) of one CLI run."""
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "tetra_conformance", *map(str, args)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -40,7 +40,8 @@ def run_child(*args):
     took = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
     lines = [ln for ln in out.decode(errors="replace").splitlines() if ln.strip()]
-    return proc.returncode, took, usage.ru_maxrss / 1024, (lines[-1] if lines else "")
+    return (proc.returncode, took, usage.ru_maxrss / 1024, (lines[-1] if lines else ""),
+            usage.ru_utime + usage.ru_stime)
 
 
 def honest_capture(path, megabytes, seed=1):
@@ -67,16 +68,19 @@ def main():
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="tetra-hostile-") as tmp:
         tmp = Path(tmp)
-        rc, took, rss, _ = run_child("replay", Path(__file__).resolve().parents[1] / "captures" /
+        rc, took, rss, _, cpu = run_child("replay", Path(__file__).resolve().parents[1] / "captures" /
                                      "samples" / "drive-manual-examples.mcap")
-        print(f"baseline: replay of a 1 KB sample: exit {rc}, {took:.2f} s, peak RSS {rss:.0f} MB "
-              f"(the interpreter and the grammar)")
+        print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: wall times suffer, "
+              f"CPU times less")
+        print(f"baseline: replay of a 1 KB sample: exit {rc}, {took:.2f} s ({cpu:.2f} s CPU), peak "
+              f"RSS {rss:.0f} MB (the interpreter and the grammar)")
         for claimed in (0, 1000):
             bomb = tmp / f"bomb{claimed}.mcap"
             bomb_capture(bomb, claimed=claimed, inflated=1 << 30)
-            rc, took, rss, last = run_child("replay", bomb)
+            rc, took, rss, last, cpu = run_child("replay", bomb)
             print(f"bomb: {bomb.stat().st_size / 1e3:.0f} KB file, a chunk claiming {claimed} bytes "
-                  f"that inflates to 1 GiB: exit {rc}, {took:.2f} s, peak RSS {rss:.0f} MB "
+                  f"that inflates to 1 GiB: exit {rc}, {took:.2f} s ({cpu:.2f} s CPU), peak RSS "
+                  f"{rss:.0f} MB "
                   f"(before the fix: over 1 GB and over 100 s)")
         rows = []
         for mb in (max(1, args.mb // 4), args.mb):
@@ -84,23 +88,24 @@ def main():
             t0 = time.perf_counter()
             traffic = honest_capture(cap, mb)
             made = time.perf_counter() - t0
-            rc, took, rss, last = run_child("replay", cap)
-            rows.append((traffic, took, rss))
+            rc, took, rss, last, cpu = run_child("replay", cap)
+            rows.append((traffic, cpu, rss))
             print(f"honest capture: {traffic / 1e6:.0f} MB of traffic (file {cap.stat().st_size / 1e6:.0f} MB, "
-                  f"written in {made:.0f} s, every request different): replay exit {rc}, {took:.1f} s "
-                  f"({traffic / took / 1e6:.2f} MB/s), peak RSS {rss:.0f} MB")
+                  f"written in {made:.0f} s, every request different): replay exit {rc}, {took:.1f} s, "
+                  f"{cpu:.1f} s CPU ({traffic / cpu / 1e6:.2f} MB/s of CPU), peak RSS {rss:.0f} MB")
             cap.unlink()
-        (small, t_small, rss_small), (big, t_big, rss_big) = rows
-        rate = big / t_big
+        (small, cpu_small, rss_small), (big, cpu_big, rss_big) = rows
+        rate = big / cpu_big
         print(f"  memory from {small / 1e6:.0f} MB to {big / 1e6:.0f} MB of traffic: {rss_small:.0f} -> "
               f"{rss_big:.0f} MB (streamed: it does not grow with the file)")
-        print(f"  1 GB extrapolated linearly at {rate / 1e6:.2f} MB/s: {1e9 / rate / 60:.1f} min, "
-              f"memory as above (measured at {big / 1e6:.0f} MB, not at 1 GB)")
+        print(f"  1 GB extrapolated linearly at {rate / 1e6:.2f} MB per CPU second: {1e9 / rate / 60:.0f} "
+              f"min of CPU, memory as above (measured at {big / 1e6:.0f} MB, not at 1 GB)")
         big_grammar = tmp / "big.json"
         n = _big_grammar(big_grammar)
-        rc, took, rss, last = run_child("spec", "diff", "manual", big_grammar)
-        print(f"spec diff text output, {n} changes: {took:.2f} s, {took / n * 1e3:.3f} ms per change "
-              f"(with the interpreter's start; the rich table took 0.57 ms per change)")
+        rc, took, rss, last, cpu = run_child("spec", "diff", "manual", big_grammar)
+        print(f"spec diff text output, {n} changes: {took:.2f} s ({cpu:.2f} s CPU), {cpu / n * 1e3:.3f} "
+              f"ms of CPU per change "
+              f"(with the interpreter's start; the rich table took 0.48 ms of CPU per change)")
     if args.hostile_report:
         reports = [json.loads(Path(p).read_text()) for p in glob.glob(f"{args.hostile_report}.*")]
         if reports:
