@@ -16,7 +16,8 @@ def test_replay_of_a_decompression_bomb_stops_at_the_claimed_size(tmp_path, clai
     r = run_cli(["replay", bomb])
     assert_handled(r, megabytes=100)
     assert r.rc == 2
-    assert f"chunk at byte {offset} claims {claimed} bytes" in r.out.replace("\n", " ")
+    assert any(f"chunk at byte {offset} claims {claimed} bytes" in line and "bomb" in line
+               for line in r.out.splitlines())  # one line, wherever the terminal ends
     assert r.seconds < 5
 
 

@@ -255,7 +255,7 @@ def _print_report(out, rep, show):
             out.print(f"  … and {len(bad) - show} more bad frames (see --json)")
     if rep.stopped is not None:
         out.print(f"  [red]read stopped at byte {rep.stopped.offset}: {rep.stopped.reason}[/]; "
-                  f"the report covers what came before", highlight=False)
+                  f"the report covers what came before", highlight=False, soft_wrap=True)  # one line
 
 
 def _write_junit(path, reports):
