@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import cli
+from .cluster_opts import cluster_options, expand_captures, replay_on_cluster_for_cli
 from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 
 
@@ -133,24 +134,28 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
 
 
 @cli.command()
-@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("--json", "json_path", type=OutputPath(), help="JSON report.")
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
 @click.option("--show", default=20, show_default=True, help="Violations printed per file.")
 @profile_option
 @revision_option
-def replay(files, json_path, junit_path, show, profile_path, revision):
-    """Replay captures against the grammar and report every violation.
-    Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
+@cluster_options
+def replay(files, json_path, junit_path, show, profile_path, revision, workers, scheduler, dashboard):
+    """Replay captures (files, folders of .mcap, globs) against the grammar and report every
+    violation. Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
     from tetra_conformance.captures.reader import CaptureError
     from tetra_conformance.captures.replay import replay_file
 
     profile = open_profile(profile_path)
     out = Console()
+    files = expand_captures(files)
+    replay_one = (lambda path: replay_file(path, profile, revision)) if not (workers or scheduler) \
+        else replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard)
     reports, worst = [], 0
     for path in files:
         try:
-            rep = replay_file(path, profile, revision)
+            rep = replay_one(path)
         except CaptureError as exc:
             click.echo(f"error: {exc}", err=True)
             worst = 2

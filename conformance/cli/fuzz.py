@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
 from . import cli
+from .cluster_opts import cluster_options
 from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 from .serve import fault_option
 
@@ -64,8 +65,10 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @fault_option
 @profile_option
 @revision_option
+@cluster_options
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, replay_path,
-         allow_motion, allow_writes, line_rate, faults, profile_path, revision):
+         allow_motion, allow_writes, line_rate, faults, profile_path, revision, workers=None,
+         scheduler=None, dashboard=False):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
@@ -90,6 +93,16 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         check_faults(faults, board)
     except FaultError as exc:
         raise CliError(str(exc)) from None
+    if (workers or scheduler) and recorded is None:  # sharded over a Dask cluster
+        from .fuzz_cluster import run_on_cluster
+        return run_on_cluster(
+            parts=_parts, board=board, target=target, profile=profile, revision=revision,
+            faults=faults, allow_motion=allow_motion, allow_writes=allow_writes, line_rate=line_rate,
+            seed=seed, cases=cases, duration=duration, findings_dir=findings_dir,
+            max_findings=max_findings, json_path=json_path, workers=workers, scheduler=scheduler,
+            dashboard=dashboard, out=Console(), console=Console(stderr=True),
+            meta={"board": board, "target": target, "faults": list(faults), "profile": profile.name,
+                  "revision": revision, "tool": "tetra-conform fuzz"})
     opener, oracle, gen, ends = _parts(board, target, profile, revision, faults, allow_motion,
                                        allow_writes, line_rate)
     meta = {"board": board, "target": target, "faults": list(faults), "profile": profile.name,

@@ -1,0 +1,74 @@
+"""The options `replay` and `fuzz` share to run on a Dask cluster, and what `replay` does with
+them (the work itself is in captures/cluster_replay.py and fuzz/cluster.py)."""
+from __future__ import annotations
+
+import glob
+import os
+from pathlib import Path
+
+import click
+
+from .common import CliError
+
+
+def cluster_options(f):
+    f = click.option("--dashboard", is_flag=True,
+                     help="With --workers/--scheduler: print the Dask dashboard's address.")(f)
+    f = click.option("--scheduler", metavar="tcp://HOST:8786",
+                     help="Run on this existing Dask scheduler (its workers must see the same "
+                          "files and have tetra-conformance installed).")(f)
+    f = click.option("--workers", type=click.IntRange(1), metavar="N",
+                     help="Run on a local Dask cluster of N worker processes (bound to 127.0.0.1).")(f)
+    return f
+
+
+def expand_captures(items) -> list[str]:
+    """FILE, DIR (its *.mcap, sorted) or GLOB (what it matches, sorted), in the order given."""
+    out = []
+    for item in items:
+        if os.path.isdir(item):
+            found = sorted(str(p) for p in Path(item).glob("*.mcap"))
+            if not found:
+                raise CliError(f"{item}: a folder with no .mcap file in it")
+            out += found
+        elif glob.has_magic(item) and not os.path.exists(item):
+            found = sorted(glob.glob(item))
+            if not found:
+                raise CliError(f"{item}: no file matches")
+            out += found
+        else:
+            out.append(item)
+    return out
+
+
+def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard):
+    """Replay every file on the cluster now (a rich bar of the bytes done), and return the
+    per-file lookup the serial loop calls: a report, or CaptureError for an unreadable file."""
+    from rich.console import Console
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from tetra_conformance.captures.cluster_replay import replay_on_cluster
+    from tetra_conformance.captures.reader import CaptureError
+    from tetra_conformance.conformance.cluster import ClusterError, cluster_client, dashboard_line
+
+    err = Console(stderr=True)
+    try:
+        with cluster_client(workers, scheduler, dashboard) as client:
+            if dashboard:
+                err.print(dashboard_line(client), highlight=False)
+            with Progress(TextColumn("replay on {task.fields[where]}"), BarColumn(), DownloadColumn(),
+                          TimeRemainingColumn(), console=err, transient=True) as bar:
+                where = scheduler or f"{workers} local worker(s)"
+                task = bar.add_task("replay", total=None, where=where)
+                results = replay_on_cluster(client, files, profile, revision,
+                                            lambda got, total, _: bar.update(task, completed=got, total=total))
+    except ClusterError as exc:
+        raise CliError(str(exc)) from None
+    by_path = dict(zip(files, results))
+
+    def one(path):
+        r = by_path[path]
+        if isinstance(r, tuple):
+            raise CaptureError(r[1])
+        return r
+    return one
