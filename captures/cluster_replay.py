@@ -12,10 +12,10 @@ from .reader import CaptureError
 from .replay import replay_file
 
 
-def replay_task(path, profile, revision):
+def replay_task(path, profile, revision, timing=False):
     """One capture on a worker -> its ReplayReport, or (path, error text) if it cannot be read."""
     try:
-        return replay_file(path, profile, revision)
+        return replay_file(path, profile, revision, timing=timing)
     except CaptureError as exc:
         return (str(path), str(exc))
 
@@ -28,13 +28,13 @@ def merge(paths, done: dict) -> list:
     return [done[i] for i in range(len(paths))]
 
 
-def replay_on_cluster(client, paths, profile, revision=None, progress=None) -> list:
+def replay_on_cluster(client, paths, profile, revision=None, timing=False, progress=None) -> list:
     """Every capture replayed as its own task; -> results in the order of `paths`.
     `progress(done_bytes, total_bytes, path)` is called as each task ends."""
     from distributed import as_completed
 
     sizes = [_size(p) for p in paths]
-    futures = {client.submit(replay_task, str(p), profile, revision, pure=False,
+    futures = {client.submit(replay_task, str(p), profile, revision, timing, pure=False,
                              key=f"replay-{i}-{os.path.basename(str(p))}"): i
                for i, p in enumerate(paths)}
     done, got = {}, 0

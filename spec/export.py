@@ -22,6 +22,8 @@ def _field(f, encoding=True):
         bits.append(f"{f['range'][0]}..{f['range'][1]}")
     if "range_from" in f:
         bits.append(f["range_from"])
+    if f.get("values"):
+        bits.append(" or ".join(f"{v} {m}" for v, m in f["values"].items()))
     if f.get("unit"):
         bits.append(f["unit"])
     if f.get("optional"):
@@ -76,7 +78,7 @@ def export_markdown(revision=None, profile=None) -> str:
            "## §3 FLAG values", "", "| FLAG | meaning |", "|---|---|"]
     out += [f"| `0x{int(f):02X}` | {_esc(m)} |" for f, m in FLAG_MEANING.items()]
     sections = (("§4 Power sensor board", lambda d: d["board"] == "power" and not d.get("extension")),
-                ("§4.2 Power board extension set (vendor host; `[power] extensions = true`)",
+                ("§4.2 Power board extension set (vendor host; answered by default, `[power] extensions = false` switches it off)",
                  lambda d: d["board"] == "power" and d.get("extension")),
                 ("§5 Drive board", lambda d: d["board"] == "drive"))
     for title, keep in sections:

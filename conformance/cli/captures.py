@@ -43,6 +43,13 @@ def _discard(writer, path):
         pass
 
 
+def _remove(path):
+    try:
+        os.remove(path)
+    except OSError:
+        pass
+
+
 class _Stop:
     """SIGINT/SIGTERM end the recording cleanly (a valid file is closed)."""
 
@@ -62,7 +69,8 @@ class _Stop:
 
 @cli.command()
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
-@click.option("--device", help="power/drive: the board's port (a device or pyserial URL).")
+@click.option("--target", "--device", "device",
+              help="power/drive: the board's port (a device or pyserial URL; --device is the old name).")
 @click.option("--pty", "use_pty", is_flag=True, default=True,
               help="power/drive: give the host a new pseudo-terminal (the default and only host side).")
 @click.option("--upstream", help="tcp: the module's HOST:PORT.")
@@ -70,27 +78,49 @@ class _Stop:
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap to write.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--decoded", is_flag=True,
-              help="power/drive: also write a decoded JSON channel (/tetra/<board>/decoded) for Foxglove.")
+              help="power/drive: also write a decoded JSON channel (/tetra/<board>/decoded) and the "
+                   "violations replay would report (/tetra/<board>/violations), for Foxglove.")
+@click.option("--live", "live", default=None, is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]",
+              help="Also serve every channel as it happens over the Foxglove WebSocket protocol "
+                   "(default 127.0.0.1:8765); implies --decoded.")
 @profile_option
 @revision_option
-def record(board, device, use_pty, upstream, listen, output, force, decoded, profile_path, revision):
+def record(board, device, use_pty, upstream, listen, output, force, decoded, live, profile_path, revision):
     """Record the traffic between host software and a board (or TCP module), forwarding it
-    unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file."""
+    unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file.
+
+    Exit 0 recorded, 2 bad arguments, an output that exists or a target that cannot be opened."""
     from tetra_conformance.captures.recorder import RecorderError, SerialRecorder, TcpRecorder
     from tetra_conformance.captures.writer import CaptureWriter
 
     profile = open_profile(profile_path)
-    revision = revision or (profile.get("tcp", "revision", profile.revision) if board == "tcp"
-                            else profile.revision)
+    revision = revision or profile.revision_for(board)
     if board == "tcp":
         if not upstream:
             raise CliError("record tcp needs --upstream HOST:PORT")
         up, lis = _host_port(upstream, "--upstream"), _host_port(listen, "--listen")
     elif not device:
-        raise CliError(f"record {board} needs --device (a serial device or pyserial URL)")
+        raise CliError(f"record {board} needs --target (a serial device or pyserial URL)")
+    else:
+        from .common import check_serial_target
+        check_serial_target(device)
+    live_at = _host_port(live, "--live") if live else None
     out = _new_output(output, force)
     writer = CaptureWriter(out, board=board, profile=profile.name, revision=revision,
                            source="tcp-proxy" if board == "tcp" else "pty-proxy")
+    if live_at:
+        from tetra_conformance.captures.live import LiveError, LiveServer, LiveWriter
+        try:
+            server = LiveServer(*live_at)
+        except LiveError as exc:
+            _discard(writer, out)
+            raise CliError(str(exc)) from None
+        if board != "tcp":
+            server.advertise(board, ("host_to_board", "board_to_host"))
+        writer = LiveWriter(writer, server)
+        click.echo(f"live view: ws://{server.host}:{server.port} (Foxglove: open a connection, "
+                   f"Foxglove WebSocket)", err=True)
+        decoded = True
     if board == "tcp":
         import asyncio
 
@@ -112,19 +142,29 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
     else:
         dec = None
         if decoded:
+            from tetra_conformance.captures.live import LiveJudge, fan_out
             from tetra_conformance.captures.recorder import _Decoder
             from tetra_conformance.spec import serial_grammar
-            dec = _Decoder(writer, board, board, serial_grammar(revision, profile))
+            g = serial_grammar(revision, profile)
+            dec = fan_out(_Decoder(writer, board, board, g),
+                          LiveJudge(writer, board, board, g, profile.timeout_s(board)))
         try:
             rec = SerialRecorder(device, writer, board, dec)
         except RecorderError as exc:
+            if dec is not None:
+                dec.close()
             _discard(writer, out)
             raise CliError(str(exc)) from None
-        rec.start()
-        click.echo(f"host port: {rec.path}")
-        sys.stdout.flush()
+        # The signal handlers first: a host that reads the port line may stop us at once.
         with _Stop(rec.stop.set):
+            rec.start()
+            click.echo(f"host port: {rec.path}")
+            sys.stdout.flush()
             rec.run()
+        if dec is not None:  # the decoded and judged frames still held go out before the file closes
+            for t in rec._threads:
+                t.join(1.0)
+            dec.close()
         rec.close()
         if rec.error:
             click.echo(f"stopped: {rec.error}", err=True)
@@ -137,21 +177,28 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, pro
 @click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("--json", "json_path", type=OutputPath(), help="JSON report.")
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
-@click.option("--show", default=20, show_default=True, help="Violations printed per file.")
+@click.option("--html", "html_path", type=OutputPath(),
+              help="Offline HTML page: violations on a timeline, response-time plots, every bad frame.")
+@click.option("--show", default=20, show_default=True, help="Bad frames printed per file.")
 @profile_option
 @revision_option
 @cluster_options
-def replay(files, json_path, junit_path, show, profile_path, revision, workers, scheduler, dashboard):
+def replay(files, json_path, junit_path, html_path, show, profile_path, revision, workers, scheduler,
+           dashboard):
     """Replay captures (files, folders of .mcap, globs) against the grammar and report every
-    violation. Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
+    violation: one row per bad frame with every rule it broke.
+
+    Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
     from tetra_conformance.captures.reader import CaptureError
     from tetra_conformance.captures.replay import replay_file
+    from tetra_conformance.conformance import replay_report
 
     profile = open_profile(profile_path)
     out = Console()
     files = expand_captures(files)
-    replay_one = (lambda path: replay_file(path, profile, revision)) if not (workers or scheduler) \
-        else replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard)
+    replay_one = (lambda path: replay_file(path, profile, revision, timing=bool(html_path))) \
+        if not (workers or scheduler) else \
+        replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, bool(html_path))
     reports, worst = [], 0
     for path in files:
         try:
@@ -167,16 +214,28 @@ def replay(files, json_path, junit_path, show, profile_path, revision, workers, 
             worst = 2
         elif rep.violations:
             worst = max(worst, 1)
-    data = [r.to_json() if hasattr(r, "to_json") else r for r in reports]
+    data = [dict(r.to_json(), rows=replay_report.rows(r)) if hasattr(r, "to_json") else r
+            for r in reports]
+    total = replay_report.summary(reports)
+    if len(files) > 1:
+        rules = ", ".join(f"{k} {v}" for k, v in total["violations_per_rule"].items()) or "none"
+        out.print(f"[bold]all {total['files']} files[/]: {total['requests']} requests, "
+                  f"{total['bad_frames']} bad frame(s), {total['violations']} violation(s) "
+                  f"(per rule: {rules})" + (f", {total['unreadable']} unreadable" if total["unreadable"] else ""),
+                  highlight=False)
     if json_path:
-        Path(json_path).write_text(json.dumps({"tool": "tetra-conform replay", "files": data},
-                                              indent=1))
+        Path(json_path).write_text(json.dumps({"tool": "tetra-conform replay", "summary": total,
+                                               "files": data}, indent=1))
     if junit_path:
         _write_junit(junit_path, reports)
+    if html_path:
+        replay_report.write_html(html_path, reports, profile)
     return worst
 
 
 def _print_report(out, rep, show):
+    from tetra_conformance.conformance.frame_view import cut
+    from tetra_conformance.conformance.replay_report import LEGEND, arrow, rows
     frames = sum(rep.frames.values())
     out.print(f"[bold]{rep.path}[/]: {rep.meta.get('board', '?')} at revision "
               f"{rep.meta.get('revision', '?')}, {frames} requests over {rep.span_s:.1f} s, "
@@ -187,17 +246,20 @@ def _print_report(out, rep, show):
     if rep.violations:
         out.print("  per rule: " + ", ".join(f"{k} {v}" for k, v in sorted(rep.by_rule.items())),
                   highlight=False)
-        table = Table(show_lines=False)
-        for col in ("t (s)", "link", "rule", "frame / detail"):
+        bad = rows(rep)
+        table = Table(show_lines=False, caption=LEGEND, caption_justify="left")
+        for col in ("t (s)", "link", "rules", "frame / detail"):
             table.add_column(col, overflow="fold")
-        for v in rep.violations[:show]:
-            around = "\n".join(f"[dim]{'>' if a['direction'] in ('host_to_board', 'client_to_module') else '<'}"
-                               f" {a['t']:.4f} {a['hex'][:60]}[/]" for a in v.around)
-            table.add_row(f"{v.t:.4f}", v.link, v.rule, f"{v.hex[:80]}\n{v.detail}" +
+        for r in bad[:show]:
+            around = "\n".join(f"[dim]{arrow(a['direction'])} {a['t']:.4f} {cut(a['hex'], 60)}[/]"
+                               for a in r["around"])
+            asked = f" (answer to {r['command']})" if r["request"] and r["command"] else ""
+            table.add_row(f"{r['t']:.4f}", r["link"], "\n".join(r["rules"]),
+                          f"{arrow(r['direction'])} {cut(r['frame'], 80)}{asked}\n" + "\n".join(r["details"]) +
                           (f"\n{around}" if around else ""))
         out.print(table)
-        if len(rep.violations) > show:
-            out.print(f"  ... and {len(rep.violations) - show} more (see --json)")
+        if len(bad) > show:
+            out.print(f"  … and {len(bad) - show} more bad frames (see --json)")
     if rep.stopped is not None:
         out.print(f"  [red]read stopped at byte {rep.stopped.offset}: {rep.stopped.reason}[/]; "
                   f"the report covers what came before", highlight=False)
@@ -236,7 +298,7 @@ def _write_junit(path, reports):
 
 @cli.group(name="import")
 def import_group():
-    """Turn other records of traffic into captures."""
+    """Turn other records of traffic into captures. Exit 0 written, 2 unreadable input."""
 
 
 @import_group.command(name="hexlog")
@@ -247,7 +309,9 @@ def import_group():
 @profile_option
 @revision_option
 def import_hexlog(file, output, board, force, profile_path, revision):
-    """Import the vendor test tool's hex log (`<<— [02] 43 47 [03] 07` sent, `—>> ...` received)."""
+    """Import the vendor test tool's hex log (`<<— [02] 43 47 [03] 07` sent, `—>> ...` received).
+
+    Exit 0 written, 2 a log with no frames, a bad line or an output that exists."""
     from tetra_conformance.captures.hexlog import HexlogError, parse_hexlog, write_hexlog_capture
     from tetra_conformance.captures.writer import CaptureWriter
 
@@ -263,8 +327,13 @@ def import_hexlog(file, output, board, force, profile_path, revision):
     if not lines:
         raise CliError(f"{file}: no line with a <<— or —>> arrow")
     out = _new_output(output, force)
-    with CaptureWriter(out, board=board, profile=profile.name,
-                       revision=revision or profile.revision, source=f"hexlog {os.path.basename(file)}") as w:
-        write_hexlog_capture(lines, w, board)
+    try:
+        with CaptureWriter(out, board=board, profile=profile.name,
+                           revision=revision or profile.revision,
+                           source=f"hexlog {os.path.basename(file)}") as w:
+            write_hexlog_capture(lines, w, board)
+    except BaseException:
+        _remove(out)  # a cut-off capture would make the rerun ask for --force
+        raise
     click.echo(f"wrote {out}: {len(lines)} frames" + (f", {skipped} other lines skipped" if skipped else ""))
     return 0

@@ -41,7 +41,7 @@ def expand_captures(items) -> list[str]:
     return out
 
 
-def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard):
+def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, timing=False):
     """Replay every file on the cluster now (a rich bar of the bytes done), and return the
     per-file lookup the serial loop calls: a report, or CaptureError for an unreadable file."""
     from rich.console import Console
@@ -60,7 +60,7 @@ def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dash
                           TimeRemainingColumn(), console=err, transient=True) as bar:
                 where = scheduler or f"{workers} local worker(s)"
                 task = bar.add_task("replay", total=None, where=where)
-                results = replay_on_cluster(client, files, profile, revision,
+                results = replay_on_cluster(client, files, profile, revision, timing,
                                             lambda got, total, _: bar.update(task, completed=got, total=total))
     except ClusterError as exc:
         raise CliError(str(exc)) from None
