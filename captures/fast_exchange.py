@@ -16,13 +16,18 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
     """-> judge(request, answer, t_ns, t2_ns): the command code if the exchange is clean, else
     None. `requests`/`replies` are the link's StreamDecoders (they say what a piece cuts to)."""
     generated = grammar.generated.generated
-    req_whole, rep_whole = requests.whole, replies.whole
+    rep_whole = replies.whole
+    # requests.whole(q) for a piece while nothing is held: its one-request regex (stream.py)
+    req_whole = requests._run[2] if requests._run is not None else (lambda q: None)
     ok_len = {code: cmd.ok_reply_len for code, cmd in grammar.commands[board].items()}
     flag_answers = {code: grammar.generated.clean_flag_answers[(board, code)]
                     for code in grammar.commands[board]}
+    # Below this many ns between request and answer no float rounding can make it late (times
+    # in seconds as floats lose a few microseconds at most, to the year 2286): skip the exact test
+    surely_in_time_ns = int(timeout_s * 1e9) - 10_000
 
     def judge(q, a, t, t2):
-        if not req_whole(q):
+        if req_whole(q) is None:
             return None
         d = generated(q, board)
         if d is None:
@@ -31,10 +36,11 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
         if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
                                             or generated(a, board, code) is None):
             return None
-        ts, t2s = t / 1e9, t2 / 1e9
-        # the slow path's latency, the same float arithmetic (SerialReplay._reply)
-        if max(0.0, min(t2s, t2s - len(a) * BYTE_TIME) - ts) > timeout_s:
-            return None
+        if t2 - t > surely_in_time_ns:
+            ts, t2s = t / 1e9, t2 / 1e9
+            # the slow path's latency, the same float arithmetic (SerialReplay._reply)
+            if max(0.0, min(t2s, t2s - len(a) * BYTE_TIME) - ts) > timeout_s:
+                return None
         return code
 
     return judge
