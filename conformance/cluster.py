@@ -28,7 +28,7 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, das
             cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
                                    host="127.0.0.1",
                                    dashboard_address="127.0.0.1:0" if dashboard else None,
-                                   silence_logs=logging.ERROR)
+                                   silence_logs=logging.CRITICAL)  # errors reach the client as exceptions
             client = Client(cluster)
     except (OSError, TimeoutError, ValueError) as exc:
         if cluster is not None:

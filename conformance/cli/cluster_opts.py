@@ -47,6 +47,12 @@ def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dash
     from rich.console import Console
     from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 
+    try:
+        from distributed import KilledWorker
+    except ImportError:
+        raise CliError("--workers/--scheduler need Dask distributed: "
+                       "pip install 'tetra-conformance[cluster]'") from None
+
     from tetra_conformance.captures.cluster_replay import replay_on_cluster
     from tetra_conformance.captures.reader import CaptureError
     from tetra_conformance.conformance.cluster import ClusterError, cluster_client, dashboard_line
@@ -64,6 +70,8 @@ def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dash
                                             lambda got, total, _: bar.update(task, completed=got, total=total))
     except ClusterError as exc:
         raise CliError(str(exc)) from None
+    except KilledWorker as exc:
+        raise CliError(f"the cluster lost a worker running a replay: {exc}") from None
     by_path = dict(zip(files, results))
 
     def one(path):

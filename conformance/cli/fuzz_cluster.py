@@ -13,8 +13,15 @@ def run_on_cluster(*, parts, board, target, profile, revision, faults, allow_mot
                    workers, scheduler, dashboard, out, console):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    try:
+        from distributed import KilledWorker
+    except ImportError:
+        raise CliError("--workers/--scheduler need Dask distributed: "
+                       "pip install 'tetra-conformance[cluster]'") from None
+
     from tetra_conformance.conformance.cluster import ClusterError, cluster_client, dashboard_line
     from tetra_conformance.fuzz.campaign import write_finding
+    from tetra_conformance.fuzz.targets import TargetError
     from tetra_conformance.fuzz.cluster import fuzz_on_cluster, plan
 
     if duration is not None:
@@ -38,6 +45,10 @@ def run_on_cluster(*, parts, board, target, profile, revision, faults, allow_mot
                     lambda done, total, found: bar.update(task, completed=done, found=found))
     except ClusterError as exc:
         raise CliError(str(exc)) from None
+    except TargetError as exc:  # a shard's board could not be opened or went away
+        raise CliError(f"target: {exc}") from None
+    except KilledWorker as exc:
+        raise CliError(f"the cluster lost a worker running a shard: {exc}") from None
     for f in s.findings + s.unconfirmed:
         if findings_dir:
             f.path = str(write_finding(Path(findings_dir), f, meta | {"seed": seed,
