@@ -30,7 +30,8 @@ class Shard:
 def plan(cases: int, targets: list[str], workers: int | None) -> list[Shard]:
     """One shard per target (devices: one per board in the rack), or `workers` shards of the
     same target (`reference`, `model`: each shard starts its own). Case ranges split evenly."""
-    shards = len(targets) if len(targets) > 1 else max(1, workers or 1)
+    ours = len(targets) == 1 and targets[0] in ("reference", "model")  # one started per shard
+    shards = max(1, workers or 1) if ours else len(targets)
     shards = min(shards, cases)
     per, extra = divmod(cases, shards)
     out, first = [], 0

@@ -65,6 +65,7 @@ def test_a_plan_covers_every_case_once(cases, workers, devices):
     assert sum(s.cases for s in shards) == cases and all(s.cases > 0 for s in shards)
     if devices > 1:  # one shard per board in the rack, never two on one board
         assert len({s.target for s in shards}) == len(shards) <= devices
+    assert len(plan(cases, ["/dev/ttyUSB0"], workers)) == 1  # one device: one shard
 
 
 @settings(max_examples=6, deadline=None)

@@ -29,10 +29,11 @@ def run_on_cluster(*, parts, board, target, profile, revision, faults, allow_mot
     targets = [t.strip() for t in target.split(",") if t.strip()]
     if len(targets) > 1 and any(t in ("reference", "model") for t in targets):
         raise CliError("--target: a list names devices, one per board (reference/model start one per worker)")
-    shards = plan(cases, targets, workers)
     make_parts = _Parts(parts, board, profile, revision, faults, allow_motion, allow_writes, line_rate)
     try:
-        with cluster_client(workers or (len(shards) if not scheduler else None), scheduler, dashboard) as client:
+        with cluster_client(workers or (len(targets) if not scheduler else None), scheduler, dashboard) as client:
+            # an existing cluster: as many shards of our own board as it has workers
+            shards = plan(cases, targets, workers or len(client.scheduler_info().get("workers", ())))
             if dashboard:
                 console.print(dashboard_line(client), highlight=False)
             with Progress(TextColumn("fuzz {task.fields[where]}"), BarColumn(), MofNCompleteColumn(),
