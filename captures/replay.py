@@ -116,8 +116,8 @@ class SerialReplay:
         self.clean: dict[tuple[bytes, bytes], tuple[str, int]] = {}
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
-        self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
         self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
+        self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""

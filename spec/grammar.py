@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import struct
-from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Iterable, NamedTuple
 
