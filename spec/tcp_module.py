@@ -249,10 +249,8 @@ class TcpGrammar:
         if b",XX" in buf:
             return False
         parts = buf.lstrip(b" \r\n\t").split(b",")
-        if len(parts) < 2 or parts[0] != b"DS" or not INT_RE.match(parts[1].decode("latin-1")):
-            return False
-        n = int(parts[1])
-        if n < 0 or len(parts) < n + 3:
+        n = whole_number(parts[1].decode("latin-1")) if len(parts) >= 2 and parts[0] == b"DS" else None
+        if n is None or n < 0 or len(parts) < n + 3:  # (a 5000-digit LEN is no place: no int())
             return False
         marker = parts[n + 2]
         complete = len(parts) > n + 3 or len(marker) >= 2

@@ -7,7 +7,7 @@ import json
 import time
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from tetra_conformance.conformance.cli import main
 from tetra_conformance.conformance.learn import learn_serial, learn_tcp, render_profile
@@ -271,6 +271,7 @@ def tcp_state(robot) -> dict:
 @settings(max_examples=2, deadline=None, suppress_health_check=list(HealthCheck))
 @given(revision=st.sampled_from(["manual", "2024-01-25"]), limit=st.integers(200, 9000),
        unknown=st.sampled_from(["NAK", "silence"] if _tcp_fault("unknown-silent") else ["NAK"]))
+@example(revision="manual", limit=4400, unknown="NAK")  # past 4300 digits of LEN (see below)
 def test_round_trip_tcp(revision, limit, unknown):
     faults = ("unknown-silent",) if unknown == "silence" else ()
     server, (host, port), stop = start_tcp_thread(revision=revision, quiet=True, faults=faults)
@@ -571,3 +572,10 @@ def test_longest_frame_by_giving_up_or_by_a_padded_unknown_command(unframeable, 
         assert not f.determined and "silence" in f.reason
     else:
         assert f.value == 40, f.evidence
+
+
+def test_a_huge_len_field_held_unterminated_does_not_crash_the_module():
+    """Found by the request-length probe: 'DS,' and 4301+ digits with no end marker made the
+    reference module's unterminated-request check raise (Python's int-string limit)."""
+    from tetra_conformance.spec.tcp_module import TcpGrammar
+    assert TcpGrammar.unterminated(b"DS," + b"9" * 5000) is False
