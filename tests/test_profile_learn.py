@@ -262,6 +262,18 @@ def _tcp_fault(name) -> bool:
     return any(f.name == name and "tcp" in f.boards for f in FAULTS)
 
 
+def leave_silent(robot, codes):
+    """The module a vendor declares `silent = [...]` for: these commands get no answer."""
+    handle = robot.handle
+
+    def quiet(message, now):
+        parts = message.split(b",")
+        if len(parts) > 3 and parts[3].decode("latin-1") in codes:
+            return None
+        return handle(message, now)
+    robot.handle = quiet
+
+
 def tcp_state(robot) -> dict:
     keys = ("gpio_out", "max_speed", "mode", "map", "goal", "x", "y", "yaw", "running")
     return {k: copy.deepcopy(getattr(robot, k)) for k in keys} | \
@@ -270,12 +282,15 @@ def tcp_state(robot) -> dict:
 
 @settings(max_examples=2, deadline=None, suppress_health_check=list(HealthCheck))
 @given(revision=st.sampled_from(["manual", "2024-01-25"]), limit=st.integers(200, 9000),
-       unknown=st.sampled_from(["NAK", "silence"] if _tcp_fault("unknown-silent") else ["NAK"]))
-@example(revision="manual", limit=4400, unknown="NAK")  # past 4300 digits of LEN (see below)
-def test_round_trip_tcp(revision, limit, unknown):
+       unknown=st.sampled_from(["NAK", "silence"] if _tcp_fault("unknown-silent") else ["NAK"]),
+       silent=st.lists(st.sampled_from(["STATUS", "AMCL", "GPIO", "MAPLIST", "DATA"]), unique=True,
+                       max_size=3))
+@example(revision="manual", limit=4400, unknown="NAK", silent=[])  # past 4300 digits of LEN
+def test_round_trip_tcp(revision, limit, unknown, silent):
     faults = ("unknown-silent",) if unknown == "silence" else ()
     server, (host, port), stop = start_tcp_thread(revision=revision, quiet=True, faults=faults)
     server.max_request_len = limit
+    leave_silent(server.robot, silent)
     link = TcpLink(host, port)
     before = tcp_state(server.robot)
     try:
@@ -287,7 +302,7 @@ def test_round_trip_tcp(revision, limit, unknown):
     assert before == after, "learning changed what the module keeps"
     got = {f.key: f for f in findings}
     assert got["tcp.max_request_len"].value == limit
-    assert got["tcp.silent"].value == []
+    assert sorted(got["tcp.silent"].value) == sorted(silent)
     assert got["tcp.unknown_command"].value == unknown
     never = {"tcp.idle_timeout_s": "not waited for", "tcp.max_name_len": "store them"}
     if unknown == "silence":  # JOG's silence then looks like an unknown command's
