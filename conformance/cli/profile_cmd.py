@@ -17,7 +17,9 @@ from .common import CliError, OutputPath, open_profile
 
 @cli.group("profile")
 def profile_group():
-    """Learn a device's profile by asking it (`learn`); compare two profiles (`diff`)."""
+    """Learn a device's profile by asking it (`learn`); compare two profiles (`diff`).
+
+    Exit codes: see each command."""
 
 
 @profile_group.command("learn")
@@ -34,7 +36,10 @@ def profile_group():
               help="With --target reference: the profile our board is served with.")
 def learn(board, target, output, force, json_path, no_motion, reference_profile):
     """Probe BOARD at --target, changing nothing it stores, and write the profile it follows:
-    the closest named profile as `base` plus only what differs, each with its evidence."""
+    the closest named profile as `base` plus only what differs, each with its evidence.
+
+    Exit 0 written, 2 bad arguments, an existing --output without --force, or a target that
+    cannot be reached or stops answering (nothing is written)."""
     from tetra_conformance.conformance.learn import LearnError, learn_serial, learn_tcp, render_profile
     from tetra_conformance.conformance.runner import TargetError, open_target
     from tetra_conformance.spec import default_profile, serial_grammar
@@ -113,7 +118,9 @@ def _summary(rows, console):
 @click.argument("b")
 @click.option("--json", "as_json", is_flag=True, help="{a, b, changes: [{setting, kind, a, b}]}.")
 def diff(a, b, as_json):
-    """Every setting profiles A and B (NAME or FILE) disagree on. Exit 0 same, 1 different."""
+    """Every setting profiles A and B (NAME or FILE) disagree on.
+
+    Exit 0 the same, 1 they differ, 2 a profile that cannot be read."""
     from tetra_conformance.conformance.learn.diff import diff_profiles
     pa, pb = open_profile(a), open_profile(b)
     rows = diff_profiles(pa, pb)
