@@ -38,7 +38,8 @@ def profile_option(f):
 
 def revision_option(f):
     return click.option("--revision", default=None,
-                        help="Protocol revision (default: the profile's, else 'manual').")(f)
+                        help="Protocol revision (default: the profile's; the default profile speaks the "
+                             "newest, `--profile manual` pins 'manual').")(f)
 
 
 def open_profile(path):
