@@ -9,7 +9,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from . import cli
-from .common import (CliError, OutputPath, check_serial_target, open_profile, profile_option,
+from .common import (CliError, HtmlDir, OutputPath, check_serial_target, open_profile, profile_option,
                      revision_option)
 from .serve import fault_option
 
@@ -20,7 +20,7 @@ from .serve import fault_option
               help="reference, a serial device or pyserial URL, or HOST:PORT (tcp).")
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
 @click.option("--json", "json_path", type=OutputPath(), help="JSON report with frames.")
-@click.option("--html", "html_path", type=OutputPath(),
+@click.option("--html", "html_path", type=HtmlDir(),
               help="Offline HTML report: a folder, or NAME.html (its pages go in NAME_files/).")
 @click.option("--label", default=None, help="Name of the device in reports (default: what VR answers, if it can).")
 @click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False),

@@ -29,6 +29,21 @@ class OutputPath(click.Path):
         return value
 
 
+class HtmlDir(click.Path):
+    """A folder to write (made if missing) or NAME.html; its parent must exist now."""
+
+    def __init__(self):
+        super().__init__(file_okay=True, dir_okay=True, writable=True)
+
+    def convert(self, value, param, ctx):
+        value = super().convert(value, param, ctx)
+        from pathlib import Path
+        parent = Path(value).absolute().parent
+        if not parent.is_dir():
+            self.fail(f"{value}: the folder {parent} does not exist", param, ctx)
+        return value
+
+
 def profile_option(f):
     return click.option("--profile", "profile_path", type=click.Path(dir_okay=False),
                         metavar="NAME|FILE",

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from . import cli
-from .common import CliError, OutputPath
+from .common import CliError, HtmlDir, OutputPath
 
 
 def _load(path):
@@ -24,20 +24,6 @@ def _load(path):
         if not isinstance(c, dict) or "id" not in c or "verdict" not in c:
             raise CliError(f"{path}: case {i} has no id or verdict")
     return data
-
-
-class HtmlDir(click.Path):
-    """A folder to write (made if missing) or NAME.html; its parent must exist now."""
-
-    def __init__(self):
-        super().__init__(file_okay=True, dir_okay=True, writable=True)
-
-    def convert(self, value, param, ctx):
-        value = super().convert(value, param, ctx)
-        parent = Path(value).absolute().parent
-        if not parent.is_dir():
-            self.fail(f"{value}: the folder {parent} does not exist", param, ctx)
-        return value
 
 
 @cli.command()
