@@ -371,7 +371,8 @@ def depends(ctx, key):
     except CaseFailed as exc:
         if key in str(exc):
             raise
-        raise CaseFailed(f"{exc} [{reading(ctx, key)}]") from None
+        exc.args = (f"{exc} [{reading(ctx, key)}]",)  # keeps its rule, exchange and step
+        raise
 
 
 def _theta_90(ctx):
