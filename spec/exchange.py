@@ -43,6 +43,11 @@ class Expect:
     fixed_len: int | None = None
     why: str = ""
     understood: bool = True     # False: rejected before its command was read (LRC, code, syntax)
+    # tcp: the number of data values the answer must carry (ODOM's variant follows its
+    # parameter), and request fields a response field of the same name must give back (LSV's
+    # location: a name the server cut comes back wrong)
+    values: int | None = None
+    echo: tuple = ()            # ((field name, value), ...)
 
     @property
     def key(self):
@@ -296,29 +301,63 @@ class TcpJudge:
 
     def __init__(self, grammar, profile: Profile | None = None):
         self.g = grammar
-        t = (profile or default_profile()).timing("tcp")
+        profile = profile or default_profile()
+        t = profile.timing("tcp")
         self.timeout, self.piece_gap = t.response_timeout, t.inter_byte
+        # a module's declared deviations: commands it leaves unanswered, its unknown-command answer
+        self.silent = profile.tcp_silent()
+        self.unknown_silent = profile.get("tcp", "unknown_command", "NAK") == "silence"
 
     def expected_answer(self, msg: bytes, state=None) -> Expect:
         """msg: one request as spec.tcp_stream cuts it."""
         d = self.g.decode(msg)
         if d.kind == "kill":
             return Expect("kill")
+        if d.command and d.command not in self.g.commands and d.kind != "invalid":
+            return self.expect_unknown(d.command)
         if d.kind != "request" or d.errors:
-            return Expect("nak", why="; ".join(d.errors) or f"not a request ({d.kind})")
+            return Expect("nak", why="; ".join(str(e) for e in d.errors) or f"not a request ({d.kind})")
         cmd = self.g.lookup(d.command)
-        if cmd.answers == "none":
-            return Expect("silence", cmd.code, why=f"{cmd.code} answers nothing (§6)")
+        if cmd.answers == "none" or cmd.code in self.silent:
+            return self._silence(cmd)
         if cmd.answers == "kill-text":
             return Expect("kill", cmd.code)
         # a command (MOD 2) may be refused with NAK for a state we do not track (no such map)
-        return Expect("framed", cmd.code, also=("NAK",) if cmd.mod == 2 and state is None else ())
+        return Expect("framed", cmd.code, also=("NAK",) if cmd.mod == 2 and state is None else (),
+                      **self._shape(cmd, d.values, d.fields))
 
-    def expect_code(self, code: str) -> Expect:
-        """What a case that knows the state expects of a valid `code` request."""
+    def expect_unknown(self, code) -> Expect:
+        if self.unknown_silent:
+            return Expect("silence", code, why=f"unknown command {code!r} (profile: unknown_command)")
+        return Expect("nak", code, why=f"unknown command {code!r} at revision {self.g.revision}")
+
+    def _silence(self, cmd):
+        why = f"{cmd.code} answers nothing (§6)" if cmd.answers == "none" else \
+            f"{cmd.code} is declared silent by the profile ([tcp] silent)"
+        return Expect("silence", cmd.code, why=why)
+
+    def _shape(self, cmd, params, fields) -> dict:
+        out = {}
+        if cmd.data_by_param and params:
+            out["values"] = len(cmd.data_for(list(params)))
+        names = {f.name for f in cmd.data_for(list(params or ()))}
+        echo = tuple((k, v) for k, v in (fields or {}).items() if k in names and isinstance(v, str))
+        if echo:
+            out["echo"] = echo
+        return out
+
+    def expect_code(self, code: str, params=None) -> Expect:
+        """What a case that knows the state expects of a valid `code` request (with `params`:
+        also the variant and the echoed names they ask for)."""
         cmd = self.g.lookup(code)
+        if cmd.code in self.silent and cmd.answers == "framed":
+            return self._silence(cmd)
         what = {"none": "silence", "kill-text": "kill"}.get(cmd.answers, "framed")
-        return Expect(what, code, why="as declared (§6)")
+        shape = {}
+        if params is not None and what == "framed":
+            d = self.g.decode(self.g.encode_request(code, params))
+            shape = self._shape(cmd, d.values, d.fields)
+        return Expect(what, code, why="as declared (§6)", **shape)
 
     def judge_message(self, e: Expect, msg: bytes) -> Verdict:
         """One message (as the framer cut it, stripped) against what was expected."""
@@ -341,6 +380,15 @@ class TcpJudge:
         if d.kind != "response" or d.command != e.code:
             return Verdict((Error(Rule.WRONG_ANSWER, 0, None,
                                   f"expected {e.describe()}, got {msg[:80]!r}"),), d, e)
+        if e.values is not None and len(d.values) != e.values:
+            return Verdict((Error(Rule.WRONG_ANSWER, None, None,
+                                  f"{e.code} answered {len(d.values)} value(s), the variant its "
+                                  f"parameter asks for has {e.values} (§6)"),), d, e)
+        for name, value in e.echo:
+            if d.fields.get(name) != value:
+                return Verdict((Error(Rule.WRONG_ANSWER, None, name,
+                                      f"{e.code} gave back {name} {d.fields.get(name)!r} for "
+                                      f"{value!r}: the name came back cut or changed"),), d, e)
         return Verdict((), d, e)
 
     def judge(self, request, answer: bytes, timing: Timing | None = None) -> Verdict:
@@ -349,7 +397,8 @@ class TcpJudge:
         if e.what == "silence":
             if answer:
                 return Verdict((Error(Rule.UNEXPECTED_ANSWER, 0, None,
-                                      f"{e.code} answers nothing (§6), got {answer[:80]!r}"),), None, e)
+                                      f"{e.why or f'{e.code} answers nothing (§6)'}, got "
+                                      f"{answer[:80]!r}"),), None, e)
             return Verdict((), None, e)
         if not answer:
             return Verdict((Error(Rule.NO_ANSWER, None, None,

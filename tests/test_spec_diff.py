@@ -30,7 +30,7 @@ def test_manual_to_2024_01_25_is_exactly_the_additions_of_section_6():
     assert r.returncode == 0, r.stderr
     changes = json.loads(r.stdout)["changes"]
     assert {c["id"] for c in changes} == {"tcp.LDL:added", "tcp.MDL:added", "tcp.JOG:added", "tcp.MM:added",
-                                          "tcp.DOC.request.mode:optional-field-added"}
+                                          "tcp.DOC.request.mode:values-defined"}
     assert {c["class"] for c in changes} == {COMPAT_CLIENTS}
     back = cli("spec", "diff", "2024-01-25", "manual", "--format", "github")
     assert back.returncode == 1 and back.stdout.count("::error") == 5
@@ -190,7 +190,8 @@ def test_cases_say_their_revision_and_check_runs_the_cases_of_its_revision():
     p = default_profile()
     manual = {c.id for c in cases_for("tcp", p, "manual")}
     new = {c.id for c in cases_for("tcp", p, "2024-01-25")}
-    assert "TCP-LDL-001@2024-01-25" in new and not any("LDL" in i for i in manual)
+    assert "TCP-LDL-001@2024-01-25" in new and not any(i.startswith("TCP-LDL-0") for i in manual)
+    assert "TCP-LDL-UNK@manual" in manual   # a command the revision lacks: an unknown command
     assert "TCP-DOC-001@manual" in manual and "TCP-DOC-001@2024-01-25" in new
     assert {i for i in manual if "@" not in i} == {i for i in new if "@" not in i}
     assert set(NAMES) == {"manual", "2024-01-25"}
