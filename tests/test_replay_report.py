@@ -2,12 +2,14 @@
 JSON, a summary across files, a legend, `…` on cut frames, and the HTML page (its timeline read
 back from the DOM headless Chromium renders)."""
 import json
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from tetra_conformance.conformance.cli import main
 from tetra_conformance.conformance.frame_view import cut, frame_text
 
 from browser import Dom, dump_dom
@@ -19,16 +21,20 @@ CLEAN = SAMPLES / "drive-every-command.mcap"
 
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
+    """One replay of the faulty and a clean sample, as a user runs it (each test may run in a
+    worker of its own)."""
     d = tmp_path_factory.mktemp("replay")
-    return d, d / "r.html", d / "r.json"
+    page, js = d / "r.html", d / "r.json"
+    r = subprocess.run([sys.executable, "-m", "tetra_conformance", "replay", str(FAULTY), str(CLEAN),
+                        "--show", "100", "--html", str(page), "--json", str(js)],
+                       capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "120"})
+    printed = [float(t) for t in re.findall(r"^│ (\d+\.\d{4}) │", r.stdout, re.M)]
+    return r, page, json.loads(js.read_text()), printed
 
 
-def test_one_row_per_bad_answer_with_its_request_and_a_summary(replayed, capsys):
-    d, page, js = replayed
-    rc = main(["replay", str(FAULTY), str(CLEAN), "--show", "100", "--html", str(page), "--json", str(js)])
-    assert rc == 1
-    out = capsys.readouterr().out
-    data = json.loads(js.read_text())
+def test_one_row_per_bad_answer_with_its_request_and_a_summary(replayed):
+    r, _, data, printed = replayed
+    assert r.returncode == 1, r.stderr
     rows = data["files"][0]["rows"]
     assert len(rows) == 20 and all(r["rules"] == ["late-answer", "bad-lrc"] for r in rows)
     assert rows[0]["command"] == "AA" and rows[0]["request"] == "02 41 41 03 03"
@@ -36,16 +42,14 @@ def test_one_row_per_bad_answer_with_its_request_and_a_summary(replayed, capsys)
     assert (v["command"], v["request"]) == ("AA", "02 41 41 03 03")
     assert data["summary"]["files"] == 2 and data["summary"]["violations"] == 40
     assert data["summary"]["bad_frames"] == 20
+    out = r.stdout
     assert "all 2 files: 78 requests, 20 bad frame(s), 40 violation(s)" in out
     assert "> host to device (request)   < device to host (answer)" in out
-    printed = [float(t) for t in re.findall(r"^│ (\d+\.\d{4}) │", out, re.M)]
     assert len(printed) == 20  # one row each, not one per rule
-    (d / "printed.json").write_text(json.dumps(printed))
 
 
 def test_the_page_shows_the_violations_on_the_timeline_at_the_printed_times(replayed):
-    d, page, _ = replayed
-    printed = json.loads((d / "printed.json").read_text())
+    _, page, _, printed = replayed
     dom = Dom(dump_dom(page))
     section = [a for _, a, _ in dom.find("section")]
     assert len(section) == 2
