@@ -69,10 +69,11 @@ class _Stop:
 @cli.command()
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
 @click.option("--target", "--device", "device",
-              help="power/drive: the board's port (a device or pyserial URL; --device is the old name).")
+              help="The device: power/drive its port (a device or pyserial URL; --device is the old "
+                   "name), tcp the module's HOST:PORT.")
 @click.option("--pty", "use_pty", is_flag=True, default=True,
               help="power/drive: give the host a new pseudo-terminal (the default and only host side).")
-@click.option("--upstream", help="tcp: the module's HOST:PORT.")
+@click.option("--upstream", help="tcp: the module's HOST:PORT (the same as --target).")
 @click.option("--listen", default="127.0.0.1:0", show_default=True, help="tcp: where clients connect.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap to write.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
@@ -95,8 +96,9 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
     profile = open_profile(profile_path)
     revision = revision or profile.revision_for(board)
     if board == "tcp":
+        upstream = upstream or device  # --target names the device here too: the module
         if not upstream:
-            raise CliError("record tcp needs --upstream HOST:PORT")
+            raise CliError("record tcp needs --target HOST:PORT (the module; --upstream is the same)")
         up, lis = _host_port(upstream, "--upstream"), _host_port(listen, "--listen")
     elif not device:
         raise CliError(f"record {board} needs --target (a serial device or pyserial URL)")
