@@ -7,6 +7,7 @@ The wheel is built from this tree, installed into a fresh virtual environment ne
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -28,7 +29,11 @@ def fresh_env(tmp_path_factory):
     environment's site-packages through a .pth line (no second download of them)."""
     tmp = tmp_path_factory.mktemp("clash")
     wheels = tmp / "wheels"
-    built = _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels), str(REPO)])
+    # built from a copy: setuptools leaves a build/ folder behind in the tree it builds
+    src = tmp / "src"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "*.egg-info", "__pycache__", ".hypothesis", "reports", "fuzz-findings"))
+    built = _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels), str(src)])
     assert built.returncode == 0, built.stderr[-2000:]
     got = _run([sys.executable, "-m", "pip", "download", "-q", "--no-deps", "-d", str(wheels), *CLASHING])
     if got.returncode != 0:
