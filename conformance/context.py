@@ -5,6 +5,7 @@ from __future__ import annotations
 from tetra_conformance.spec import FramingError, StreamDecoder
 from tetra_conformance.spec.exchange import Expect, SerialJudge, Timing
 from tetra_conformance.spec.procedures import safe_stop, setup_steps
+from tetra_conformance.spec.rules import Rule
 
 from .case import CaseFailed, CaseSkipped, check
 
@@ -32,8 +33,10 @@ class Context:
         cmd = self.grammar.match_code(raw[1:4], self.board) if code is None and len(raw) > 3 else \
             (self.grammar.lookup(code, self.board) if code else None)
         expect = cmd.ok_reply_len if cmd is not None else None
-        return self.link.exchange(raw, wait or self.wait, frames=frames, expect_len=expect,
-                                  drain=drain)
+        ex = self.link.exchange(raw, wait or self.wait, frames=frames, expect_len=expect,
+                                drain=drain)
+        ex.command = cmd.code if cmd is not None else None
+        return ex
 
     def replies(self, ex, code=None):
         """(frames decoded, stray framing errors) of what came back."""
@@ -55,9 +58,9 @@ class Context:
 
     def judge(self, ex, code, expect_flag="ok"):
         """Ask spec.exchange whether `ex` got the answer: "ok" (the command's success shape),
-        an int FLAG, or None (any clean answer). The first thing wrong fails the case."""
+        an int FLAG, or None (any clean answer). The first thing wrong fails the case, with its
+        rule, and the exchange, command and step (setup/test/restore) it came from."""
         what = code or "the request"
-        check(ex.received, f"no answer to {what} within {self.wait * 1e3:.0f} ms")
         j = self.judge_
         if expect_flag == "ok":
             e = j.expect_flag(code, None)
@@ -65,9 +68,32 @@ class Context:
             e = Expect("any", code)
         else:
             e = j.expect_flag(code, expect_flag)
-        v = j.judge(e, ex.received, Timing(ex.first_byte, ex.max_gap))
-        check(v.ok, f"{what}: " + "; ".join(v.errors))
+        try:
+            check(ex.received, f"no answer to {what} within {self.wait * 1e3:.0f} ms", Rule.NO_ANSWER)
+            v = j.judge(e, ex.received, Timing(ex.first_byte, ex.max_gap))
+            check(v.ok, f"{what}: " + "; ".join(v.errors),
+                  getattr(v.errors[0], "rule", None) if v.errors else None)
+        except CaseFailed as exc:
+            if exc.exchange is None:
+                exc.exchange, exc.command, exc.step = ex, code, self.link.step
+                exc.expected = self._expected_text(e)
+            raise
         return v.decoded
+
+    def _expected_text(self, e):
+        """What the judge wanted, for the report: the bytes where the answer is fixed."""
+        text = e.describe()
+        if e.what == "flag" and e.code in self.grammar.commands[self.board]:
+            raw = self.grammar.encode_reply(self.grammar.lookup(e.code, self.board), flag=e.flag)
+            text = f"{raw.hex(' ')}: {text}"
+        elif e.what == "ok" and e.code in self.grammar.commands[self.board]:
+            cmd = self.grammar.lookup(e.code, self.board)
+            if not cmd.request.fields or cmd.reply.__class__.__name__ == "FlagReply":
+                try:
+                    text = f"{self.grammar.encode_reply(cmd).hex(' ')}: {text}"
+                except Exception:  # an answer with a payload has no one byte string
+                    pass
+        return f"{text}, first byte within {self.timeout * 1e3:.0f} ms"
 
     def expect_error_answer(self, raw, code, what: str):
         """For malformed input: spec says what the board answers (the profile's FLAG, the
@@ -89,8 +115,22 @@ class Context:
         return self.judge_.expected_answer(events[0]) if events else None
 
     def setup(self, requires):
-        for code, vals in setup_steps(requires):
-            self.ask(code, vals)
+        with self.step("setup"):
+            for code, vals in setup_steps(requires):
+                self.ask(code, vals)
+
+    def step(self, name):
+        """`with ctx.step("restore"):` tags the exchanges inside (setup/test/restore)."""
+        from contextlib import contextmanager
+
+        @contextmanager
+        def tagged():
+            old, self.link.step = self.link.step, name
+            try:
+                yield
+            finally:
+                self.link.step = old
+        return tagged()
 
     def event(self, name, *args):
         if self.reference is None:
@@ -99,11 +139,12 @@ class Context:
         self.link.drain(0.03)
 
     def stop_motion(self):
-        for code, vals in safe_stop(self.board):
-            try:
-                self.link.exchange(self.frame(code, vals), self.wait)
-            except OSError:
-                pass
+        with self.step("restore"):
+            for code, vals in safe_stop(self.board):
+                try:
+                    self.link.exchange(self.frame(code, vals), self.wait).command = code
+                except OSError:
+                    pass
 
 
 __all__ = ["Context", "CaseFailed", "CaseSkipped", "check"]

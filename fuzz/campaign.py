@@ -11,8 +11,10 @@ from pathlib import Path
 
 from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_stream import split_messages
+from tetra_conformance.transport import Babbling
 
 from .inputs import FuzzInput
+from .oracle import Problem
 from .shrink import shrink
 
 PRIOR_INPUTS = 8
@@ -216,7 +218,7 @@ class Campaign:
         target = self.opener.open()
         t0 = last_progress = time.monotonic()
         prev, prev_failed = None, False
-        died = False
+        died = babbling = False
         try:
             i = 0
             while True:
@@ -227,16 +229,22 @@ class Campaign:
                     break
                 inp = self.gen.case(rnd)
                 s.kinds[inp.kind] = s.kinds.get(inp.kind, 0) + 1
-                problems, full, exps, pieces, target = self.case(target, inp)
-                s.paused += sum(p for _, p in full.chunks)
-                if target.leftover and prev is not None and not prev_failed:
-                    self._found(s, seen, recent[:-1], prev[0], prev[1],
-                                _problem(Rule.EXTRA_ANSWER, f"{len(target.leftover)} byte(s) came after "
-                                         f"the answer had ended: {target.leftover[:24].hex(' ')}"),
-                                [], [(0.0, target.leftover)], target)
-                for p in problems[:1]:  # the first problem of a case is its finding
-                    self._count_cause(s, p)
-                    self._found(s, seen, recent, i, inp, p, exps, pieces, target)
+                try:
+                    problems, full, exps, pieces, target = self.case(target, inp)
+                    s.paused += sum(p for _, p in full.chunks)
+                    if target.leftover and prev is not None and not prev_failed:
+                        self._found(s, seen, recent[:-1], prev[0], prev[1],
+                                    _problem(Rule.EXTRA_ANSWER, f"{len(target.leftover)} byte(s) came after "
+                                             f"the answer had ended: {target.leftover[:24].hex(' ')}"),
+                                    [], [(0.0, target.leftover)], target)
+                    for p in problems[:1]:  # the first problem of a case is its finding
+                        self._count_cause(s, p)
+                        self._found(s, seen, recent, i, inp, p, exps, pieces, target)
+                except Babbling as exc:  # one finding, and stop: every input would wait it out
+                    self._found(s, seen, [], i, inp, _problem(Rule.BABBLING, str(exc)), [],
+                                [(0.0, exc.sample)], target, shrinkable=False)
+                    babbling = True
+                    break
                 prev, prev_failed = (i, inp), bool(problems)
                 recent.append(inp)
                 del recent[:-PRIOR_INPUTS]
@@ -263,15 +271,15 @@ class Campaign:
                 if self.stop_on_saturation and sat and s.cases >= SATURATION_MIN_CASES and sat[0] >= SATURATED:
                     s.stopped = f"saturated: {sat[0]:.0%} of cases fail the same way (--stop-on-saturation)"
                     break
-            if not died:
-                for check in self.end_checks:
-                    for p in check(target, self.oracle):
-                        self._found(s, seen, [], s.cases, FuzzInput("end-check", (), check.__name__),
-                                    p, [], [], target, shrinkable=False)
+            for check in () if (babbling or died) else self.end_checks:
+                for p in check(target, self.oracle):
+                    self._found(s, seen, [], s.cases, FuzzInput("end-check", (), check.__name__),
+                                p, [], [], target, shrinkable=False)
         finally:
             s.seconds = time.monotonic() - t0
             s.bytes_out, s.bytes_in = target.bytes_out, target.bytes_in
-            s.withheld = dict(getattr(self.gen, "withheld", {}) or {})
+            gen = getattr(self.gen, "gen", self.gen)   # (a Tally wraps the generator)
+            s.withheld = dict(getattr(gen, "withheld", {}) or {})
             try:
                 self.opener.close(target)
             except OSError:
@@ -378,7 +386,6 @@ class Campaign:
 
 
 def _problem(rule, detail, key=""):
-    from .oracle import Problem
     return Problem(rule, detail, key)
 
 
@@ -427,10 +434,9 @@ def replay_command(board, path) -> str:
 
 
 def read_finding(path):
+    from .finding_file import load_finding
     try:
-        data = json.loads(Path(path).read_text())
+        data = load_finding(path)  # checked first: pauses, sizes, types (FindingFileError)
         return data, FuzzInput.from_json(data["input"])
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such file") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, KeyError, TypeError) as exc:
         raise ValueError(f"{path}: not a finding file ({type(exc).__name__}: {exc})") from None

@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from tetra_conformance.spec import GrammarError, ProfileError, load_profile
+from tetra_conformance.spec.tcp_module import TcpError
 
 
 class CliError(Exception):
@@ -29,6 +30,21 @@ class OutputPath(click.Path):
         return value
 
 
+class HtmlDir(click.Path):
+    """A folder to write (made if missing) or NAME.html; its parent must exist now."""
+
+    def __init__(self):
+        super().__init__(file_okay=True, dir_okay=True, writable=True)
+
+    def convert(self, value, param, ctx):
+        value = super().convert(value, param, ctx)
+        from pathlib import Path
+        parent = Path(value).absolute().parent
+        if not parent.is_dir():
+            self.fail(f"{value}: the folder {parent} does not exist", param, ctx)
+        return value
+
+
 def profile_option(f):
     return click.option("--profile", "profile_path", type=click.Path(dir_okay=False),
                         metavar="NAME|FILE",
@@ -38,7 +54,8 @@ def profile_option(f):
 
 def revision_option(f):
     return click.option("--revision", default=None,
-                        help="Protocol revision (default: the profile's, else 'manual').")(f)
+                        help="Protocol revision (default: the profile's; the default profile speaks the "
+                             "newest, `--profile manual` pins 'manual').")(f)
 
 
 def open_profile(path):
@@ -48,6 +65,17 @@ def open_profile(path):
         raise CliError(str(exc)) from None
 
 
+def check_serial_target(target, option="--target"):
+    """A serial board given as HOST:PORT would be opened as a file: say what to write instead."""
+    import os
+    import re
+    if target in (None, "reference", "model") or "://" in target or os.path.exists(target):
+        return
+    if re.fullmatch(r"(\[[0-9a-fA-F:]+\]|[\w.-]+):\d{1,5}", target):
+        raise CliError(f"{option} {target}: a serial board is not reached at HOST:PORT; give "
+                       f"socket://{target} (a raw TCP serial bridge) or rfc2217://{target}")
+
+
 def parse_hex(tokens) -> bytes:
     """'02 43 47 03 07', '0243470307', '0x02,0x43', '[02] 43' all read as the same bytes."""
     text = " ".join(tokens)
@@ -55,8 +83,13 @@ def parse_hex(tokens) -> bytes:
     out = bytearray()
     for i, tok in enumerate(cleaned.split()):
         t = tok[2:] if tok.lower().startswith("0x") else tok
-        if len(t) % 2 or not t or any(ch not in "0123456789abcdefABCDEF" for ch in t):
-            raise CliError(f"hex token {i + 1} {tok!r} is not whole hex bytes")
+        bad = next((ch for ch in t if ch not in "0123456789abcdefABCDEF"), None)
+        if bad is not None:
+            raise CliError(f"hex token {i + 1} {tok!r}: {bad!r} is not a hex digit")
+        if len(t) % 2 or not t:
+            raise CliError(f"hex token {i + 1} {tok!r}: {len(t)} hex digits, an odd number "
+                           f"(a byte is two: is one missing?)" if t else
+                           f"hex token {i + 1} {tok!r}: no hex digits")
         out += bytes.fromhex(t)
     if not out:
         raise CliError("no bytes given")
@@ -71,6 +104,6 @@ def grammar_errors(fn):
     def wrapper(*a, **kw):
         try:
             return fn(*a, **kw)
-        except (GrammarError, ProfileError) as exc:
+        except (GrammarError, ProfileError, TcpError) as exc:
             raise CliError(str(exc)) from None
     return wrapper

@@ -9,6 +9,8 @@ import click
 from rich.console import Console
 
 from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+from tetra_conformance.spec.framing import STX_B
+from tetra_conformance.spec.tcp_module import tcp_grammar
 
 from . import cli
 from .common import CliError, grammar_errors, open_profile, parse_hex, profile_option, revision_option
@@ -57,7 +59,7 @@ def decode(hex_tokens, board, answer_to, as_json, stream_file, summary, profile_
     events = StreamDecoder("any", max_frame_len=max(64, len(raw))).feed(raw)
     frames = [e for e in events if not isinstance(e, FramingError)]
     errors = [e for e in events if isinstance(e, FramingError)]
-    if not frames and raw[:1] == b"\x02" and len(raw) >= 4:
+    if not frames and raw[:1] == STX_B and len(raw) >= 4:
         # Not cuttable as a stream (e.g. NUM disagrees with the length): judge it as one frame,
         # so the errors say which byte is wrong.
         frames, errors = [_WholeFrame(raw)], []
@@ -155,19 +157,54 @@ def _decode_stream(g, path, board, as_json, summary):
     return _exit(worst)
 
 
+TCP_MESSAGE_LIMIT = 1 << 16  # bytes of a --stream without ',XX' before they are given up on
+
+
+def _tcp_stream(path):
+    """The messages of a TCP byte stream, read in pieces (a big file is never loaded whole, and
+    each ',XX' is found once: no copy of the rest per message)."""
+    try:
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise CliError(f"{path}: {exc.strerror}") from None
+    buf, offset = b"", 0
+    with fh:
+        while True:
+            chunk = fh.read(1 << 16)
+            buf += chunk
+            start = 0
+            while True:
+                end = buf.find(b",XX", start)
+                if end < 0:
+                    break
+                yield offset + start, buf[start:end + 3].strip(b" \r\n\t")
+                start = end + 3
+            offset, buf = offset + start, buf[start:]
+            if len(buf) > TCP_MESSAGE_LIMIT:
+                raise CliError(f"{path}: byte {offset}: no ',XX' in the {len(buf)} bytes from "
+                               f"there (not a TCP message stream?)")
+            if not chunk:
+                return
+
+
 def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
     g = _tcp_grammar(revision, profile_path)
     if stream_file:
-        text = Path(stream_file).read_bytes()
+        if tokens:
+            raise CliError("give either the TCP text or --stream FILE, not both")
+        msgs = (m for _, m in _tcp_stream(stream_file))
+        what = stream_file
     else:
         if not tokens:
-            raise CliError("nothing to decode: give the TCP text, e.g. DS,2,1,STATUS,XX")
-        text = " ".join(tokens).encode()
-    worst = 0
-    msgs = g.split(text)
-    if not msgs:
-        raise CliError(f"not a TCP message: no DS ... XX in {text[:40]!r}")
+            example = tcp_grammar().encode_request("STATUS").decode()
+            raise CliError(f"nothing to decode: give the TCP text, e.g. {example}")
+        # an argument's undecodable bytes come as surrogates (PEP 383): give back those bytes
+        text = " ".join(tokens).encode("utf-8", "surrogateescape")
+        msgs = g.split(text)
+        what = repr(text[:40])
+    worst, seen = 0, 0
     for m in msgs:
+        seen += 1
         d = g.decode(m)
         worst = max(worst, 0 if d.ok else (2 if d.kind == "invalid" else 1))
         if as_json:
@@ -176,6 +213,8 @@ def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
             click.echo(f"{d.command or '?'} {d.kind} {d.fields or list(d.values)}")
             for e in d.errors:
                 click.echo(f"  error: {e}")
+    if not seen:
+        raise CliError(f"not a TCP message: no DS ... XX in {what}")
     return _exit(worst)
 
 
@@ -187,17 +226,27 @@ def _decode_tcp(tokens, stream_file, as_json, revision, profile_path):
 @revision_option
 @grammar_errors
 def encode(board, code, values, profile_path, revision):
-    """Build a request frame and print it as hex: encode --board drive BE 320 320."""
+    """Build a request frame and print it as hex: encode --board drive BE 320 320.
+
+    Exit 0, 2 an unknown command or values that do not fit it."""
     if board == "tcp":
         g = _tcp_grammar(revision, profile_path)
+        for i, v in enumerate(values):  # a TCP field is printable ASCII; a comma would split it
+            bad = next((ch for ch in v if not " " <= ch <= "~" or ch == ","), None)
+            if bad is not None:
+                raise CliError(f"value {i + 1} {_short(v)}: {bad!r} cannot be in a TCP field "
+                               f"(printable ASCII without commas)")
         click.echo(g.encode_request(code, list(values)).decode())
         return 0
     ints = []
     for i, v in enumerate(values):
         try:
+            if len(v) > 40:
+                raise ValueError
             ints.append(int(v))
         except ValueError:
-            raise CliError(f"value {i + 1} {v!r} is not a whole number") from None
+            raise CliError(f"value {i + 1} {_short(v)} is not a whole number (of at most 40 "
+                           f"digits)") from None
     g = _grammar(revision, profile_path)
     raw = g.encode_request(code, ints, board)
     d = g.decode(raw, board)
@@ -205,3 +254,8 @@ def encode(board, code, values, profile_path, revision):
         click.echo(f"warning: {e}", err=True)
     click.echo(raw.hex(" "))
     return 0
+
+
+def _short(text):
+    r = repr(text)
+    return r if len(r) <= 40 else f"{r[:30]}... ({len(text)} characters)"

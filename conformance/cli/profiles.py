@@ -33,7 +33,9 @@ def _tags(sources):
 @click.option("--json", "as_json", is_flag=True, help="A JSON list of {name, base, description, differs}.")
 @click.pass_context
 def profiles(ctx, as_json):
-    """List the built-in device profiles (`--profile NAME` takes any of them, or a file)."""
+    """List the built-in device profiles (`--profile NAME` takes any of them, or a file).
+
+    Exit 0, 2 bad arguments."""
     if ctx.invoked_subcommand is not None:
         return 0
     from tetra_conformance.spec.profile import builtin_names, load_profile
@@ -58,7 +60,9 @@ def profiles(ctx, as_json):
 @click.option("--json", "as_json", is_flag=True, help="Every setting as JSON.")
 def show(profile, as_json):
     """Every disputed setting of PROFILE (a built-in name or a file): value, source tags, who set
-    it, and the alternatives."""
+    it, and the alternatives.
+
+    Exit 0, 2 a profile that cannot be read."""
     from tetra_conformance.spec.settings import describe
     p = open_profile(profile)
     rows = describe(p)

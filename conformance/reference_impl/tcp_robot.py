@@ -124,7 +124,7 @@ class TcpRobot:
         if "odom-variants-swapped" in self.faults and d.command == "ODOM":
             params = [3 - d.values[0]]
         out = self.grammar.encode_response(d.command, data or (), params)
-        if "len-off-by-one" in self.faults and out.startswith(b"DS,"):
+        if "len-off-by-one" in self.faults and self.grammar.decode(out).kind == "response":
             parts = out.split(b",")
             parts[1] = str(int(parts[1]) + 1).encode()
             out = b",".join(parts)
