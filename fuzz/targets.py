@@ -241,6 +241,3 @@ class TcpTarget(_RealTarget):
             s.close()
         self.bytes_in += len(got)
         return got, None
-
-    def close(self):
-        self.sock.close()

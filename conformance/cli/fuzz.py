@@ -191,7 +191,7 @@ def _saturation_json(s):
 
 def _print_summary(out, s, seed, board):
     from tetra_conformance.fuzz.campaign import replay_command
-    p = lambda text: out.print(text, highlight=False)  # noqa: E731
+    p = lambda text: out.print(text, highlight=False, soft_wrap=True)  # noqa: E731 (never wrapped: copied as is)
     p(f"{s.cases} cases in {s.seconds:.1f} s ({s.exec_per_s:,.0f} exec/s), seed {seed}: "
       f"{len(s.findings)} finding(s)" + (f"; the target was restarted {s.restarts} time(s)"
                                          if s.restarts else ""))
