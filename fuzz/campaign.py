@@ -259,7 +259,13 @@ class Campaign:
                     target = self._restart(target, s)
                     recent.clear()
                 elif problems:
-                    target = self._recover(target, problems)
+                    try:
+                        target = self._recover(target, problems)
+                    except Babbling as exc:
+                        self._found(s, seen, [], i - 1, inp, _problem(Rule.BABBLING, str(exc)), [],
+                                    [(0.0, exc.sample)], target, shrinkable=False)
+                        babbling = True
+                        break
                 now = time.monotonic()
                 if self.progress and ((i & 63) == 0 or now - last_progress > 0.5):
                     last_progress = now

@@ -72,7 +72,8 @@ def check_finding(data) -> str | None:
     if not isinstance(notes, list) or not all(isinstance(n, str) for n in notes):
         return f"input.notes: expected a list of strings, got {_what(notes)}"
     chunks = inp.get("chunks")
-    if not isinstance(chunks, list) or not chunks:
+    # (an end check's finding and a TCP "connections" input carry no bytes of their own)
+    if not isinstance(chunks, list) or (not chunks and inp["kind"] not in ("end-check", "connections")):
         return f"input.chunks: expected a list of {{hex, pause_s}}, got {_what(chunks)}"
     if len(chunks) > MAX_CHUNKS:
         return f"input.chunks: {len(chunks)} pieces, more than {MAX_CHUNKS}"

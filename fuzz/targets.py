@@ -13,6 +13,7 @@ import time
 
 import serial
 
+from tetra_conformance.spec.tcp_stream import split_messages
 from tetra_conformance.transport import Babbling, SerialStream, TcpStream, TransportError
 
 __all__ = ["Babbling", "ModelTarget", "SerialTarget", "SimClock", "TargetError", "TcpTarget"]
@@ -226,7 +227,7 @@ class TcpTarget(_RealTarget):
             s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             s.sendall(probe)
             self.bytes_out += len(probe)
-            while b",XX" not in got and b"NAK" not in got:
+            while not split_messages(got, "response"):
                 left = t0 + timeout - time.monotonic()
                 if left <= 0:
                     break
