@@ -115,6 +115,7 @@ class Link:
             first = t if first is None else first
             last = t
             got += chunk
+            self.stream.count_answer(len(got), t, got)  # a target that never stops: Babbling
             complete += self._count(dec, chunk)
         end = time.monotonic()
         if complete < frames:  # judged a silence: the protocol's timeout is the least to wait

@@ -141,6 +141,7 @@ class _RealTarget:
         return got
 
     def _read_for(self, got, t0, deadline, frames_done):
+        n = sum(len(d) for _, d in got)
         while True:
             now = time.monotonic()
             if now >= deadline:
@@ -151,6 +152,8 @@ class _RealTarget:
             if data:
                 got.append((time.monotonic() - t0, data))
                 self.bytes_in += len(data)
+                n += len(data)
+                self.stream.count_answer(n, time.monotonic() - t0, data)  # a babbler: Babbling
 
     def wait(self, seconds):
         time.sleep(seconds)

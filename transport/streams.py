@@ -50,6 +50,14 @@ def write_all(fd: int, data: bytes) -> None:
 class Stream:
     """Subclasses: _write(bytes), read(timeout) -> bytes, pending() -> bool, reopen(), close()."""
     closed = False
+    # More than this in answer to one write is not an answer (a babbling target): whoever reads
+    # an exchange calls `count_answer`. Serial: the longest answers (IC/IV, 1005 bytes) twice
+    # over, and less than a line-rate babbler sends in one response window (300 ms, 3.4 KB).
+    max_answer = 2560
+
+    def count_answer(self, n_bytes: int, seconds: float, sample: bytes = b"") -> None:
+        if n_bytes > self.max_answer:
+            raise Babbling(n_bytes, seconds, sample[:32])
 
     def write(self, data: bytes, flush: bool = True) -> None:
         """flush=False: hand the bytes to the OS and return (a recorder forwarding them)."""
@@ -123,6 +131,8 @@ class SerialStream(Stream):
 
 
 class TcpStream(Stream):
+    max_answer = 1 << 16   # a module's answers are text lines; a batch of them stays well below
+
     def __init__(self, host: str, port: int, connect_timeout: float = 3.0):
         self.addr = (host, port)
         self.connect_timeout = connect_timeout
