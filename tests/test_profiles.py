@@ -86,7 +86,7 @@ def test_a_profile_file_starts_from_its_base(tmp_path):
     ('base = "nope"\n', "base = 'nope'"),
     ('[drive]\nac1_theta = "radians"\n', "[drive] ac1_theta = 'radians': expected"),
     ('[power]\nextensions = "yes"\n', "extensions"),  # the type check (profile_types) or ours
-    ('[drive]\naa_idle_error = 300\n', "whole number 0..255"),
+    ('[drive]\naa_idle_error = 300\n', "300 is outside 0..255"),
     ('[power.binary_words]\nPN = 7\n', "[power.binary_words] PN = 7"),
 ])
 def test_a_bad_profile_file_names_the_file_and_key(tmp_path, text, needle):
