@@ -24,6 +24,9 @@ from .fast_exchange import clean_exchange_judge
 from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 
+CLEAN_CACHE_MAX = 1 << 16  # distinct clean exchanges remembered per link (a saturated link
+#                           repeats a few dozen; an honest capture of ever-new values, millions)
+
 RULES = {
     Rule.BAD_LRC: "a frame whose LRC does not match",
     Rule.MALFORMED: "bytes that do not make a frame of the grammar (syntax, incomplete frame)",
@@ -89,9 +92,6 @@ class _Context:
         self.waiting.append(v)
 
 
-_CLEAN_MAX = 65536  # exchanges remembered as clean per link
-
-
 def _framing_rule(e: FramingError) -> Rule:
     return Rule.STRAY_BYTES if e.rule is Rule.STRAY_BYTES else Rule.MALFORMED
 
@@ -139,7 +139,7 @@ class SerialReplay:
                         code = judge(data, data2, t, t2)  # new bytes: the generated decoders
                         if code is None:
                             break
-                        if len(clean) >= _CLEAN_MAX:
+                        if len(clean) >= CLEAN_CACHE_MAX:
                             clean.clear()
                         e = clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
                     hits.append(e[0])
@@ -257,7 +257,7 @@ class SerialReplay:
                 and first == t and not self.replies._buf):
             # judged clean, the answer read in one piece: the same bytes again are clean too
             # unless later than this: the latest the answer's last piece may arrive
-            if len(self.clean) >= _CLEAN_MAX:  # distinct traffic would grow it without end
+            if len(self.clean) >= CLEAN_CACHE_MAX:  # distinct traffic would grow it without end
                 self.clean.clear()
             self.clean[(candidate[0], raw)] = (code, self._timeout_ns + int(len(raw) * BYTE_TIME * 1e9))
 

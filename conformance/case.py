@@ -69,6 +69,7 @@ class Result:
     seconds: float = 0.0
     # where a failure came from: {rule, step, command, frame (index in exchanges) or None}
     failure: dict | None = None
+    babbling: bool = False    # the target sent without being asked: the run stops asking
 
     def to_json(self):
         c = self.case

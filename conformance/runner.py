@@ -14,13 +14,17 @@ from contextlib import contextmanager
 
 from tetra_conformance.spec import serial_grammar
 from tetra_conformance.spec.procedures import PARAM_TABLES, probe_request, saved_from, snapshot_plan
+from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_module import tcp_grammar
+from tetra_conformance.transport import AddressError, parse_target
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
 from .cases_serial import serial_cases
 from .cases_tcp import TcpContext, tcp_cases
 from .context import Context
-from .links import LinkError, SerialLink, TcpLink
+from .links import Babbling, LinkError, SerialLink, TcpLink
+from .reference_impl.serial_server import start_pty_board
+from .reference_impl.tcp_server import start_tcp_thread
 
 
 class TargetError(Exception):
@@ -44,18 +48,15 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
         try:
             if board == "tcp":
                 if is_ref:
-                    from .reference_impl.tcp_server import start_tcp_thread
                     server, (host, port), stop = start_tcp_thread(
                         revision=revision, state_dir=state, faults=faults, quiet=True)
                 else:
-                    host, _, port = target.rpartition(":")
-                    if not host or not port.isdigit():
-                        raise TargetError(f"TCP target {target!r}: expected HOST:PORT")
+                    addr = parse_target(target, board)
+                    host, port = addr.host, addr.port
                 link = TcpLink(host, int(port))
                 ctx = TcpContext(link, tcp_grammar(revision), profile, server)
             else:
                 if is_ref:
-                    from .reference_impl.serial_server import start_pty_board
                     server = start_pty_board(board, profile=profile, faults=faults, state_dir=state,
                                              revision=revision, line_rate=line_rate)
                     url = server.path
@@ -63,7 +64,7 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False):
                     url = target
                 link = SerialLink(url)
                 ctx = Context(board, link, serial_grammar(revision, profile), profile, server)
-        except LinkError as exc:
+        except (LinkError, AddressError) as exc:
             raise TargetError(str(exc)) from None
         if is_ref:
             # The reference device shares this process: keep the collector's full sweeps over
@@ -157,11 +158,17 @@ def run_cases(ctx, cases, server, revision, no_motion=False, progress=None, rest
     """restore_log: a dict that receives the run's final restore (`warnings`, `frames`)."""
     results = []
     snap = _snapshot(ctx) if ctx.__class__ is Context else {}
+    babbling = None
     try:
         for case in cases:
             if progress:
                 progress(case, None)
-            r = _run_one(ctx, case, server, revision, no_motion)
+            if babbling is not None:  # every case would wait out the drain bound: say so, go on
+                r = Result(case, SKIPPED, f"not run: {babbling}")
+            else:
+                r = _run_one(ctx, case, server, revision, no_motion)
+                if r.babbling:
+                    babbling = r.detail
             results.append(r)
             if progress:
                 progress(case, r)
@@ -206,6 +213,10 @@ def _run_one(ctx, case, server, revision, no_motion):
     except CaseFailed as exc:
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), str(exc)
         failed = exc
+    except Babbling as exc:  # a MUST of §1 whatever the case: a board answers only when asked
+        log = ctx.link.log[mark:]
+        return Result(case, FAIL, str(exc), log, time.monotonic() - t0,
+                      _where(CaseFailed(str(exc), Rule.BABBLING), log), babbling=True)
     except Exception as exc:  # a device that answers nonsense must not end the run
         verdict, detail = (FAIL if case.level == "MUST" else NONSTRICT), \
             f"{type(exc).__name__}: {exc}"

@@ -11,7 +11,7 @@ from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
 from . import cli
 from .cluster_opts import cluster_options
-from .common import CliError, OutputPath, open_profile, profile_option, revision_option
+from .common import CliError, OutputPath, grammar_errors, open_profile, profile_option, revision_option
 from .serve import fault_option
 
 
@@ -69,6 +69,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @fault_option
 @profile_option
 @revision_option
+@grammar_errors
 @cluster_options
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
          show_coverage, replay_path, allow_motion, allow_writes, line_rate, faults, profile_path, revision,
