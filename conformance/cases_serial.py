@@ -12,7 +12,7 @@ from contextlib import contextmanager
 
 from tetra_conformance.spec import settings as S
 from tetra_conformance.spec.command import SerialCommand
-from tetra_conformance.spec.exchange import REFUSED_ANSWER
+from tetra_conformance.spec.exchange import OK_ANSWER, REFUSED_ANSWER, bv_estop_description, bv_estop_form
 from tetra_conformance.spec.fields import WIRE_LIMITS, Digit, OffsetByte, Padded2
 from tetra_conformance.spec.framing import frame_request_fast
 from tetra_conformance.spec.procedures import MOTION_READY, PROBE, sample_values
@@ -322,13 +322,10 @@ def behavioural_cases(board: str) -> list[Case]:
             try:
                 ex = ctx.send(ctx.frame("BV", (100, 100)), "BV")
                 got = ex.received
-                short = got == bytes.fromhex("02 32 03 31")
-                full = len(got) == 16 and got[1] == 0x32 and got[-2] == 0x03
-                follows = "short" if short else "full" if full else None
+                follows = bv_estop_form(got)
                 check(follows == ctx.profile.setting(key),
                       f"BV under E-stop: got {got.hex(' ') or 'nothing'}, expected "
-                      f"{'02 32 03 31' if ctx.profile.setting(key) == 'short' else 'the 16-byte frame with FLAG 0x32'}"
-                      f"{_follows(ctx, key, follows)}")
+                      f"{bv_estop_description(ctx.profile.setting(key))}{_follows(ctx, key, follows)}")
                 d, _ = ctx.ask("AA")
                 check(d.fields["estop"] == 1, "AA DATA6 does not show the E-stop")
             finally:
@@ -445,7 +442,7 @@ def profile_cases(board: str) -> list[Case]:
                 raw = ctx.frame("PE", (mask,))
                 if answered:
                     with depends(ctx, key):
-                        ctx.judge(ctx.send(raw, "PE"), "PE", 0x30)
+                        ctx.judge(ctx.send(raw, "PE"), "PE", OK_ANSWER)
                 else:
                     with depends(ctx, key):
                         ctx.expect_error_answer(raw, "PE", f"PE{mask} on the drive port")
@@ -457,8 +454,8 @@ def profile_cases(board: str) -> list[Case]:
                 if ctx.profile.setting(key) == "known":
                     d, _ = ctx.ask("XL", (6,))
                     return f"XL6 = {d.fields['value']}; {reading(ctx, key)}"
-                ctx.judge(ctx.send(ctx.frame("XL", (6,)), "XL"), "XL", 0x32)
-            return f"XL6 refused with 0x32 (no such parameter); {reading(ctx, key)}"
+                ctx.judge(ctx.send(ctx.frame("XL", (6,)), "XL"), "XL", REFUSED_ANSWER)
+            return f"XL6 refused with 0x{REFUSED_ANSWER:02X} (no such parameter); {reading(ctx, key)}"
         add(5, "drive.parameter_6", "drive parameter 6 exists (XL6)", param6)
 
     if board == "power":
@@ -478,13 +475,13 @@ def profile_cases(board: str) -> list[Case]:
             try:
                 ex = ctx.send(forms[mine], "PO")
                 frames, _ = ctx.replies(ex, "PO")
-                ok = bool(frames) and frames[0].flag == 0x30
+                ok = bool(frames) and frames[0].flag == OK_ANSWER
                 follows = mine if ok else None
                 if not ok:  # which reading does it follow, then?
                     other = next(k for k in forms if k != mine)
                     ex2 = ctx.send(forms[other], "PO")
                     f2, _ = ctx.replies(ex2, "PO")
-                    follows = other if f2 and f2[0].flag == 0x30 else None
+                    follows = other if f2 and f2[0].flag == OK_ANSWER else None
                 check(ok, f"PO with mask 10 as {'PO10' if mine == 'decimal' else 'PO:'}: "
                           f"{ex.received.hex(' ') or 'no answer'}{_follows(ctx, key, follows)}")
                 with depends(ctx, key):

@@ -117,7 +117,7 @@ class UseRules:
                                           f"reads one byte value+'0'", explains=True)
             return None
         if len(payload) == 1 and not payload.isdigit():
-            mask = (payload[0] - 0x30) & 0xFF
+            mask = OffsetByte("mask").decode_bytes(payload)
             shown = payload.decode("latin-1") if 0x20 < payload[0] < 0x7F else f"0x{payload[0]:02X}"
             return Finding(MASK_BYTE, f"{cmd.code} mask byte {shown!r} is not a decimal digit: looks "
                                       f"like one byte value+'0' (mask {mask} sent as {shown!r}); "

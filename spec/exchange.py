@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 from .command import AsciiReply, BinaryReply, BVReply
-from .framing import Flag
+from .framing import BV_REPLY_LEN, ETX, Flag, frame_ascii_reply_fast
 from .grammar import Decoded, GrammarError, serial_grammar
 from .profile import Profile, default_profile
 from .rules import Error, Rule, rules_of
@@ -31,6 +31,23 @@ from .tcp_stream import TcpFramer, TcpMessage
 SYNTAX_ANSWER = Flag.PROTOCOL_ERROR      # bad field syntax, a frame that is not one (§3)
 REFUSED_ANSWER = Flag.PROCESSING_FAIL    # understood, not carried out: range, state (§3)
 REFUSED_RULES = frozenset({Rule.OUT_OF_RANGE, Rule.CONSTRAINT})
+OK_ANSWER = Flag.OK
+
+
+def bv_estop_form(answer: bytes) -> str | None:
+    """Which reading of drive.bv_estop_reply (§8) a BV answer under E-stop follows: "short",
+    the bare FLAG 0x32 real boards send [field]; "full", the 16-byte BV frame with FLAG 0x32
+    the vendor host waits for [host]; None, neither."""
+    if answer == frame_ascii_reply_fast(REFUSED_ANSWER):
+        return "short"
+    if len(answer) == BV_REPLY_LEN and answer[1] == REFUSED_ANSWER and answer[-2] == ETX:
+        return "full"
+    return None
+
+
+def bv_estop_description(form: str) -> str:
+    return (frame_ascii_reply_fast(REFUSED_ANSWER).hex(" ") if form == "short"
+            else f"the {BV_REPLY_LEN}-byte frame with FLAG 0x{REFUSED_ANSWER:02X}")
 
 
 @dataclass(frozen=True)
