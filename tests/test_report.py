@@ -1,6 +1,7 @@
 """`check --json` runs into `report --html`: the matrix, regressions, causes and case pages, read
 back from the DOM a real browser (headless Chromium) renders from disk."""
 import json
+import re
 
 import pytest
 
@@ -62,7 +63,8 @@ def test_matrix_marks_the_regressions_and_groups_the_causes(site):
     assert all(a["data-run"] == "2" for _, a, _ in cells if "regression" in a["class"].split())
     assert "REGRESSION" in "".join(t for _, _, t in dom.find(cls="regmark"))
     groups = dom.find("div", cls="cause")
-    assert len(groups) == 1 and "4 cases: answers arrive after ~35" in groups[0][2]
+    # the fault answers 50 ms after the limit; a loaded machine adds to that, never takes away
+    assert len(groups) == 1 and re.search(r"4 cases: answers arrive after ~3[5-9]\d ms", groups[0][2])
     assert "the profile allows 300 ms" in groups[0][2]
     assert data["runs"][1]["causes"][0]["rule"] == "late-answer"
     # every cell links to its case page
