@@ -121,6 +121,62 @@ class LiveJudge:
                                                   if k != "around"}, t_ns)
 
 
+class TcpLiveJudge:
+    """For `record tcp`: every message decoded (the decoded channel) and replay's TcpReplay
+    judging each connection as it passes (the violations channel). The proxy runs in one asyncio
+    thread, so pieces come in order."""
+
+    def __init__(self, writer, grammar, profile):
+        self.writer, self.g, self.profile = writer, grammar, profile
+        self.links: dict = {}
+
+    def _link(self, link):
+        state = self.links.get(link)
+        if state is None:
+            from tetra_conformance.spec.tcp_stream import TcpFramer
+            from .replay import TcpReplay
+            t0 = [None]
+            state = self.links[link] = {
+                "t0": t0, "sent": 0,
+                "framers": {"client_to_module": TcpFramer("request"), "module_to_client": TcpFramer("response")},
+                "replay": TcpReplay(link, self.g, self.profile.timing("tcp").response_timeout, t0, self.profile)}
+        return state
+
+    def __call__(self, link, direction, data, t_ns):
+        from tetra_conformance.spec.tcp_stream import TcpMessage
+        st = self._link(link)
+        t = t_ns / 1e9
+        if st["t0"][0] is None:
+            st["t0"][0] = t
+        for m in st["framers"][direction].feed(data):
+            if not isinstance(m, TcpMessage):
+                continue
+            d = self.g.decode(m.raw)
+            self.writer.add_decoded(link, {"direction": direction, "kind": d.kind, "command": d.command,
+                                           "hex": m.raw.hex(" "), "fields": dict(getattr(d, "fields", {}) or {}),
+                                           "errors": [str(e) for e in d.errors]}, t_ns)
+        r = st["replay"]
+        r.feed(t, direction, data)
+        new, st["sent"] = r.ctx.violations[st["sent"]:], len(r.ctx.violations)
+        for v in new:
+            self.writer.add_violation(link, {k: val for k, val in v.to_json().items() if k != "around"}, t_ns)
+
+
+class JudgingWriter:
+    """A writer that also hands every piece to a judge (TcpLiveJudge) after recording it."""
+
+    def __init__(self, writer, judge):
+        self.writer, self.judge = writer, judge
+
+    def add(self, link, direction, data, t_ns=None):
+        self.writer.add(link, direction, data, t_ns)
+        if data and t_ns is not None:
+            self.judge(link, direction, data, t_ns)
+
+    def __getattr__(self, name):
+        return getattr(self.writer, name)
+
+
 class Ordered:
     """The recorder's two forwarding threads call back as bytes pass; the host's request can
     reach us after the board's answer to it (the answer races the callback). Decoding and judging

@@ -81,3 +81,32 @@ def test_a_foxglove_client_receives_decoded_frames_and_violations(tmp_path):
     assert in_file["/tetra/drive/decoded"].name == "tetra.Frame"
     assert in_file["/tetra/drive/violations"].name == "tetra.Violation"
     assert violations[0] == got[2][0]
+
+
+def test_record_tcp_decodes_and_judges_each_connection(tmp_path):
+    import socket
+    from mcap.reader import make_reader
+    from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+    server, (host, port), stop = start_tcp_thread(faults={"len-off-by-one"}, quiet=True)
+    out = tmp_path / "tcp.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "record", "tcp", "--target",
+                             f"{host}:{port}", "--decoded", "-o", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lh, lp = proc.stdout.readline().split()[-1].rsplit(":", 1)
+        with socket.create_connection((lh, int(lp)), timeout=3) as c:
+            c.sendall(b"DS,2,1,STATUS,XX")
+            assert c.recv(4096).endswith(b",XX")
+        time.sleep(0.2)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 0
+        stop()
+    with open(out, "rb") as fh:
+        msgs = [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(fh).iter_messages()
+                if ch.topic.endswith(("decoded", "violations"))]
+    decoded = [m for t, m in msgs if t == "/tetra/tcp/0/decoded"]
+    assert [(m["direction"], m["command"]) for m in decoded] == [("client_to_module", "STATUS"),
+                                                                 ("module_to_client", "STATUS")]
+    violations = [m for t, m in msgs if t == "/tetra/tcp/0/violations"]
+    assert violations and violations[0]["command"] == "STATUS"  # the LEN one too many, named

@@ -79,8 +79,8 @@ class _Stop:
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap to write.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--decoded", is_flag=True,
-              help="power/drive: also write a decoded JSON channel (/tetra/<board>/decoded) and the "
-                   "violations replay would report (/tetra/<board>/violations), for Foxglove.")
+              help="Also write a decoded JSON channel (/tetra/<link>/decoded) and the violations "
+                   "replay would report (/tetra/<link>/violations), for Foxglove.")
 @click.option("--live", "live", default=None, is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]",
               help="Also serve every channel as it happens over the Foxglove WebSocket protocol "
                    "(default 127.0.0.1:8765); implies --decoded.")
@@ -126,6 +126,10 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
     if board == "tcp":
         import asyncio
 
+        if decoded:  # each message decoded and judged as it passes, like the serial boards
+            from tetra_conformance.captures.live import JudgingWriter, TcpLiveJudge
+            from tetra_conformance.spec.tcp_module import tcp_grammar
+            writer = JudgingWriter(writer, TcpLiveJudge(writer, tcp_grammar(revision), profile))
         rec = TcpRecorder(up, lis, writer)
 
         async def main():
