@@ -168,11 +168,12 @@ def test_any_single_changed_byte_is_reported(ex, data):
     assert framing_reported or G.decode(frames[0].raw, ex.command.board, answer_to).errors
 
 
-# A reply whose payload holds 0x03 (BV's binary bytes, the fixed-position PB/CS/CP answers) can
-# only be cut right with the request's context (StreamDecoder.expect); without it, the decoder
-# reads what has arrived, so how the bytes were chunked decides. Those are left out here and
-# covered with their context by the replay and fuzz oracles.
-_CONTEXT_FREE = replies().filter(lambda e: b"\x03" not in e.raw[1:-2])
+# A reply whose payload holds 0x03 (BV's binary bytes, the fixed-position PB/CS/CP answers) or
+# 0x02 (a binary word's byte, read without context as a new STX) can only be cut right with the
+# request's context (StreamDecoder.expect); without it, the decoder reads what has arrived, so
+# how the bytes were chunked decides. Those are left out here and covered with their context by
+# the replay and fuzz oracles.
+_CONTEXT_FREE = replies().filter(lambda e: not {2, 3} & set(e.raw[1:-2]))
 
 
 @given(st.lists(st.one_of(requests(), _CONTEXT_FREE), min_size=1, max_size=8), st.data())
