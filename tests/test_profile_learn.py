@@ -178,6 +178,7 @@ def learn_from(board, profile, faults=()):
         findings = learn_serial(board, link, serial_grammar(DEFAULT.revision, DEFAULT), DEFAULT,
                                 pause=simulated_pause(clock, server, link), clock=clock)
         after = stored_state(server.model)
+        learn_from.sent = [e.sent for e in link.log]
     finally:
         link.close()
         server.shutdown()
@@ -594,3 +595,34 @@ def test_a_huge_len_field_held_unterminated_does_not_crash_the_module():
     reference module's unterminated-request check raise (Python's int-string limit)."""
     from tetra_conformance.spec.tcp_module import TcpGrammar
     assert TcpGrammar.unterminated(b"DS," + b"9" * 5000) is False
+
+
+@pytest.mark.parametrize("board", ["power", "drive"])
+def test_learning_sends_nothing_that_writes(board):
+    """No PW, PF, XB, XD, CW, CF, CA (what the grammar flags persistent) ever goes out."""
+    from tetra_conformance.spec.stream import Frame, split_frames
+    learn_from(board, DEFAULT)
+    g = serial_grammar()
+    persistent = {c.code for c in g.commands[board].values() if c.persistent}
+    codes = set()
+    for raw in learn_from.sent:
+        for e in split_frames(raw, "request"):
+            cmd = g.match_code(e.raw[1:4], board) if isinstance(e, Frame) and len(e.raw) > 3 else None
+            if cmd is not None:
+                codes.add(cmd.code)
+    assert codes and not codes & persistent, codes & persistent
+
+
+def test_learning_a_tcp_module_sends_nothing_that_changes_what_it_stores():
+    server, (host, port), stop = start_tcp_thread(revision="2024-01-25", quiet=True)
+    link = TcpLink(host, port)
+    try:
+        learn_tcp(link, tcp_grammar("2024-01-25"), DEFAULT)
+        sent = b"".join(e.sent for e in link.log)
+    finally:
+        link.close()
+        stop()
+    g = tcp_grammar("2024-01-25")
+    storing = {c.code for c in g.commands.values() if c.changes_state}
+    words = set(sent.replace(b"\n", b",").decode("latin-1").split(","))
+    assert not words & storing, words & storing
