@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import cli
+from .cluster_opts import cluster_options, expand_captures, replay_on_cluster_for_cli
 from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 
 
@@ -69,10 +70,11 @@ class _Stop:
 @cli.command()
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
 @click.option("--target", "--device", "device",
-              help="power/drive: the board's port (a device or pyserial URL; --device is the old name).")
+              help="The device: power/drive its port (a device or pyserial URL; --device is the old "
+                   "name), tcp the module's HOST:PORT.")
 @click.option("--pty", "use_pty", is_flag=True, default=True,
               help="power/drive: give the host a new pseudo-terminal (the default and only host side).")
-@click.option("--upstream", help="tcp: the module's HOST:PORT.")
+@click.option("--upstream", help="tcp: the module's HOST:PORT (the same as --target).")
 @click.option("--listen", default="127.0.0.1:0", show_default=True, help="tcp: where clients connect.")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap to write.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
@@ -95,8 +97,9 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
     profile = open_profile(profile_path)
     revision = revision or profile.revision_for(board)
     if board == "tcp":
+        upstream = upstream or device  # --target names the device here too: the module
         if not upstream:
-            raise CliError("record tcp needs --upstream HOST:PORT")
+            raise CliError("record tcp needs --target HOST:PORT (the module; --upstream is the same)")
         up, lis = _host_port(upstream, "--upstream"), _host_port(listen, "--listen")
     elif not device:
         raise CliError(f"record {board} needs --target (a serial device or pyserial URL)")
@@ -142,13 +145,14 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
         dec = None
         if decoded:
             from tetra_conformance.captures.live import LiveJudge, fan_out
-            from tetra_conformance.captures.recorder import _Decoder
+            from tetra_conformance.captures.recorder import DecodedChannel
             from tetra_conformance.spec import serial_grammar
             g = serial_grammar(revision, profile)
-            dec = fan_out(_Decoder(writer, board, board, g),
+            dec = fan_out(DecodedChannel(writer, board, board, g),
                           LiveJudge(writer, board, board, g, profile.timeout_s(board)))
         try:
-            rec = SerialRecorder(device, writer, board, dec)
+            rec = SerialRecorder(device, writer, board, dec,
+                                 log=lambda msg: click.echo(f"warning: {msg}", err=True))
         except RecorderError as exc:
             if dec is not None:
                 dec.close()
@@ -173,7 +177,7 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
 
 
 @cli.command()
-@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("--json", "json_path", type=OutputPath(), help="JSON report.")
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
 @click.option("--html", "html_path", type=OutputPath(),
@@ -181,9 +185,11 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
 @click.option("--show", default=20, show_default=True, help="Bad frames printed per file.")
 @profile_option
 @revision_option
-def replay(files, json_path, junit_path, html_path, show, profile_path, revision):
-    """Replay captures against the grammar and report every violation: one row per bad frame
-    with every rule it broke.
+@cluster_options
+def replay(files, json_path, junit_path, html_path, show, profile_path, revision, workers, scheduler,
+           dashboard):
+    """Replay captures (files, folders of .mcap, globs) against the grammar and report every
+    violation: one row per bad frame with every rule it broke.
 
     Exit 0 clean, 1 violations, 2 a file unreadable or cut short."""
     from tetra_conformance.captures.reader import CaptureError
@@ -192,10 +198,14 @@ def replay(files, json_path, junit_path, html_path, show, profile_path, revision
 
     profile = open_profile(profile_path)
     out = Console()
+    files = expand_captures(files)
+    replay_one = (lambda path: replay_file(path, profile, revision, timing=bool(html_path))) \
+        if not (workers or scheduler) else \
+        replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, bool(html_path))
     reports, worst = [], 0
     for path in files:
         try:
-            rep = replay_file(path, profile, revision, timing=bool(html_path))
+            rep = replay_one(path)
         except CaptureError as exc:
             click.echo(f"error: {exc}", err=True)
             worst = 2
@@ -255,7 +265,7 @@ def _print_report(out, rep, show):
             out.print(f"  … and {len(bad) - show} more bad frames (see --json)")
     if rep.stopped is not None:
         out.print(f"  [red]read stopped at byte {rep.stopped.offset}: {rep.stopped.reason}[/]; "
-                  f"the report covers what came before", highlight=False)
+                  f"the report covers what came before", highlight=False, soft_wrap=True)  # one line
 
 
 def _write_junit(path, reports):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from tetra_conformance.spec import GrammarError, ProfileError, load_profile
+from tetra_conformance.spec.tcp_module import TcpError
 
 
 class CliError(Exception):
@@ -29,6 +30,21 @@ class OutputPath(click.Path):
         return value
 
 
+class HtmlDir(click.Path):
+    """A folder to write (made if missing) or NAME.html; its parent must exist now."""
+
+    def __init__(self):
+        super().__init__(file_okay=True, dir_okay=True, writable=True)
+
+    def convert(self, value, param, ctx):
+        value = super().convert(value, param, ctx)
+        from pathlib import Path
+        parent = Path(value).absolute().parent
+        if not parent.is_dir():
+            self.fail(f"{value}: the folder {parent} does not exist", param, ctx)
+        return value
+
+
 def profile_option(f):
     return click.option("--profile", "profile_path", type=click.Path(dir_okay=False),
                         metavar="NAME|FILE",
@@ -38,7 +54,8 @@ def profile_option(f):
 
 def revision_option(f):
     return click.option("--revision", default=None,
-                        help="Protocol revision (default: the profile's, else 'manual').")(f)
+                        help="Protocol revision (default: the profile's; the default profile speaks the "
+                             "newest, `--profile manual` pins 'manual').")(f)
 
 
 def open_profile(path):
@@ -87,6 +104,6 @@ def grammar_errors(fn):
     def wrapper(*a, **kw):
         try:
             return fn(*a, **kw)
-        except (GrammarError, ProfileError) as exc:
+        except (GrammarError, ProfileError, TcpError) as exc:
             raise CliError(str(exc)) from None
     return wrapper
