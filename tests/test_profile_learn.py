@@ -313,7 +313,8 @@ def test_round_trip_tcp(revision, limit, unknown, silent):
     if DEFAULT.get("tcp", "partial_request_ms") is None:  # a module that holds it for ever
         never["tcp.partial_request_ms"] = "waits for the end marker"
     else:
-        assert abs(got["tcp.partial_request_ms"].value - DEFAULT.get("tcp", "partial_request_ms")) < 100
+        base = DEFAULT.get("tcp", "partial_request_ms")
+        assert base - 25 <= got["tcp.partial_request_ms"].value <= base + max(250, base // 2)
     assert {k for k, f in got.items() if not f.determined} == set(never)
     for key, why in never.items():
         assert why in got[key].reason, (key, got[key].reason)

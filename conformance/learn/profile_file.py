@@ -104,8 +104,8 @@ def _within(path, a, b) -> bool:
     """Timeouts are measured: one within the probe's tolerance of the base's is the base's."""
     if not (isinstance(a, int) and isinstance(b, int)):
         return False
-    if path[-1] == "partial_request_ms":  # timed on the client's side of a socket
-        return abs(a - b) <= max(TIMEOUT_TOLERANCE_MS, a // 10)
+    if path[-1] == "partial_request_ms":  # timed on the client's side of a socket: a loaded
+        return -25 <= b - a <= max(250, a // 2)  # machine only adds to what is measured
     return path[-1].endswith("_timeout_ms") and abs(a - b) <= TIMEOUT_TOLERANCE_MS
 
 

@@ -148,21 +148,23 @@ class TcpProber:
         """Bisect the length of an unterminated request at which the module drops the client."""
         path = ("tcp", "max_request_len")
 
+        def closed():  # the transport layer's stream knows (older links kept it themselves)
+            return getattr(getattr(self.link, "stream", self.link), "closed", False)
+
         def held(n):
             """n bytes with no end marker on a fresh connection: still open after the window?"""
             self._reconnect()
-            self.link.closed = False
             try:
                 self.link._write(b"DS," + b"9" * (n - 3))
             except OSError:  # reset by the module while we wrote: it dropped us
                 return False
             deadline = time.monotonic() + self.window
-            while time.monotonic() < deadline and not self.link.closed:
+            while time.monotonic() < deadline and not closed():
                 try:
                     self.link._read(deadline - time.monotonic())
                 except OSError:
                     return False
-            return not self.link.closed
+            return not closed()
         if held(REQUEST_LEN_MAX):
             self._reconnect()
             return not_determined(path, f"{REQUEST_LEN_MAX} bytes without ',XX' were still held")
