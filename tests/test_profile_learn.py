@@ -269,7 +269,7 @@ def leave_silent(robot, codes):
 
     def quiet(message, now):
         parts = message.split(b",")
-        if len(parts) > 3 and parts[3].decode("latin-1") in codes:
+        if len(parts) > 3 and parts[3].decode("latin-1") in codes and message.endswith(b",XX"):
             return None
         return handle(message, now)
     robot.handle = quiet
@@ -344,6 +344,19 @@ def _served(board, profile):
     path = proc.stdout.readline().strip()
     assert path.startswith("/dev/"), path
     return proc, path
+
+
+def _stop(proc):
+    """End a `serve` this test started (SIGTERM; a loaded machine may need a while; then kill)."""
+    import subprocess
+    proc.stdin.close()
+    proc.terminate()
+    try:
+        proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+    proc.stdout.close()
 
 
 def _check(board, target, profile, tmp_path, tag, only=()):
@@ -421,8 +434,7 @@ def test_learned_profile_passes_check_and_default_fails_exactly_the_differences(
         fails, fails_true = _settle(board, target, tmp_path, str(learned), name, fails, fails_true)
         rc_d, fails_default, cases_default = _check(board, target, "default", tmp_path, "default")
     finally:
-        proc.terminate()
-        proc.wait(5)
+        _stop(proc)
     # The learned file judges the board exactly as the profile it was served with does.
     assert fails == fails_true, (fails, fails_true)
     if fails_true:  # the suite's own cases are wrong for this profile: not learning's doing

@@ -36,13 +36,32 @@ class TcpProber:
         self.timeout = base.timing("tcp").response_timeout
         self.window = self.timeout
 
-    def send(self, text, window=None):
+    def send(self, text, window=None, confirm=True):
         raw = text.encode() if isinstance(text, str) else text
         try:
-            return self.link.exchange(raw, window or self.window)
+            ex = self.link.exchange(raw, window or self.window)
         except OSError:
             self._reconnect()
-            return self.link.exchange(raw, window or self.window)
+            ex = self.link.exchange(raw, window or self.window)
+        if confirm and not ex.received and getattr(self, "sync", None):
+            self._confirm_silence(ex)
+        return ex
+
+    def _confirm_silence(self, ex):
+        """A silence is only one if a read sent after it is answered first: on a loaded machine
+        an answer can come later than the window, and would be taken for the next request's."""
+        from tetra_conformance.spec.tcp_stream import TcpFramer
+        got = self.link.exchange(self.sync.encode(), self.timeout, drain=False)
+        msgs = [m.raw for m in TcpFramer("response", max_len=1 << 20).feed(got.received)
+                if hasattr(m, "end")]
+        sync_code = self.sync.split(",")[3]
+        late = []
+        for m in msgs:
+            if m.startswith(b"DS,") and m.split(b",")[2:3] == [sync_code.encode()]:
+                break
+            late.append(m)
+        if late:
+            ex.received = b"".join(late)
 
     def _reconnect(self):
         try:
@@ -70,6 +89,7 @@ class TcpProber:
             raise LearnError(f"no answer to any read ({', '.join(READS)}), last {req}: "
                              f"{_show(ex.received)}; is this the TCP module?")
         times = [ex.last_byte]
+        self.sync = req  # the read that answers: it confirms every silence from here on
         for _ in range(n - 1):
             ex = self.send(req, self.timeout + 0.5)
             if self.kind(ex) == "answer":
@@ -158,7 +178,7 @@ class TcpProber:
                 self.link._write(b"DS," + b"9" * (n - 3))
             except OSError:  # reset by the module while we wrote: it dropped us
                 return False
-            deadline = time.monotonic() + self.window
+            deadline = time.monotonic() + max(0.2, self.window)  # time for it to read and drop
             while time.monotonic() < deadline and not closed():
                 try:
                     self.link._read(deadline - time.monotonic())
@@ -186,9 +206,9 @@ class TcpProber:
     def partial_request(self):
         """How long the module waits for the end marker of a request before answering NAK."""
         path = ("tcp", "partial_request_ms")
-        req = "DS,2,1,STATUS"
+        req = getattr(self, "sync", "DS,2,1,STATUS,XX").rsplit(",XX", 1)[0]  # a read it answers
         limit = max(1.0, 2 * self.base.get("tcp", "partial_request_ms", 500) / 1000)
-        ex = self.send(req, limit)
+        ex = self.send(req, limit, confirm=False)  # (a read after it would join the unfinished one)
         got = self.kind(ex)
         if got != "NAK":
             self._reconnect()  # whatever it holds of the request goes with the connection
