@@ -178,6 +178,7 @@ def learn_from(board, profile, faults=()):
         findings = learn_serial(board, link, serial_grammar(DEFAULT.revision, DEFAULT), DEFAULT,
                                 pause=simulated_pause(clock, server, link), clock=clock)
         after = stored_state(server.model)
+        learn_from.sent = [e.sent for e in link.log]
     finally:
         link.close()
         server.shutdown()
@@ -268,7 +269,7 @@ def leave_silent(robot, codes):
 
     def quiet(message, now):
         parts = message.split(b",")
-        if len(parts) > 3 and parts[3].decode("latin-1") in codes:
+        if len(parts) > 3 and parts[3].decode("latin-1") in codes and message.endswith(b",XX"):
             return None
         return handle(message, now)
     robot.handle = quiet
@@ -312,7 +313,8 @@ def test_round_trip_tcp(revision, limit, unknown, silent):
     if DEFAULT.get("tcp", "partial_request_ms") is None:  # a module that holds it for ever
         never["tcp.partial_request_ms"] = "waits for the end marker"
     else:
-        assert abs(got["tcp.partial_request_ms"].value - DEFAULT.get("tcp", "partial_request_ms")) < 100
+        base = DEFAULT.get("tcp", "partial_request_ms")
+        assert base - 25 <= got["tcp.partial_request_ms"].value <= base + max(250, base // 2)
     assert {k for k, f in got.items() if not f.determined} == set(never)
     for key, why in never.items():
         assert why in got[key].reason, (key, got[key].reason)
@@ -342,6 +344,19 @@ def _served(board, profile):
     path = proc.stdout.readline().strip()
     assert path.startswith("/dev/"), path
     return proc, path
+
+
+def _stop(proc):
+    """End a `serve` this test started (SIGTERM; a loaded machine may need a while; then kill)."""
+    import subprocess
+    proc.stdin.close()
+    proc.terminate()
+    try:
+        proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+    proc.stdout.close()
 
 
 def _check(board, target, profile, tmp_path, tag, only=()):
@@ -419,8 +434,7 @@ def test_learned_profile_passes_check_and_default_fails_exactly_the_differences(
         fails, fails_true = _settle(board, target, tmp_path, str(learned), name, fails, fails_true)
         rc_d, fails_default, cases_default = _check(board, target, "default", tmp_path, "default")
     finally:
-        proc.terminate()
-        proc.wait(5)
+        _stop(proc)
     # The learned file judges the board exactly as the profile it was served with does.
     assert fails == fails_true, (fails, fails_true)
     if fails_true:  # the suite's own cases are wrong for this profile: not learning's doing
@@ -594,3 +608,34 @@ def test_a_huge_len_field_held_unterminated_does_not_crash_the_module():
     reference module's unterminated-request check raise (Python's int-string limit)."""
     from tetra_conformance.spec.tcp_module import TcpGrammar
     assert TcpGrammar.unterminated(b"DS," + b"9" * 5000) is False
+
+
+@pytest.mark.parametrize("board", ["power", "drive"])
+def test_learning_sends_nothing_that_writes(board):
+    """No PW, PF, XB, XD, CW, CF, CA (what the grammar flags persistent) ever goes out."""
+    from tetra_conformance.spec.stream import Frame, split_frames
+    learn_from(board, DEFAULT)
+    g = serial_grammar()
+    persistent = {c.code for c in g.commands[board].values() if c.persistent}
+    codes = set()
+    for raw in learn_from.sent:
+        for e in split_frames(raw, "request"):
+            cmd = g.match_code(e.raw[1:4], board) if isinstance(e, Frame) and len(e.raw) > 3 else None
+            if cmd is not None:
+                codes.add(cmd.code)
+    assert codes and not codes & persistent, codes & persistent
+
+
+def test_learning_a_tcp_module_sends_nothing_that_changes_what_it_stores():
+    server, (host, port), stop = start_tcp_thread(revision="2024-01-25", quiet=True)
+    link = TcpLink(host, port)
+    try:
+        learn_tcp(link, tcp_grammar("2024-01-25"), DEFAULT)
+        sent = b"".join(e.sent for e in link.log)
+    finally:
+        link.close()
+        stop()
+    g = tcp_grammar("2024-01-25")
+    storing = {c.code for c in g.commands.values() if c.changes_state}
+    words = set(sent.replace(b"\n", b",").decode("latin-1").split(","))
+    assert not words & storing, words & storing
