@@ -11,7 +11,7 @@ from __future__ import annotations
 import statistics
 import time
 
-from tetra_conformance.spec.tcp_module import NAK
+from tetra_conformance.spec.tcp_module import END_MARKER, NAK, START_MARKER
 
 from .findings import HIGH, MEDIUM, Finding, LearnError, not_determined
 
@@ -57,7 +57,7 @@ class TcpProber:
         sync_code = self.sync.split(",")[3]
         late = []
         for m in msgs:
-            if m.startswith(b"DS,") and m.split(b",")[2:3] == [sync_code.encode()]:
+            if m.startswith(START_MARKER + b",") and m.split(b",")[2:3] == [sync_code.encode()]:
                 break
             late.append(m)
         if late:
@@ -120,17 +120,17 @@ class TcpProber:
         return not_determined(path, f"answered {got}, neither NAK nor silence", ev)
 
     def unknown_command(self):
-        return self._nak_or_silence(("tcp", "unknown_command"), "DS,2,1,FOO,XX", "the unknown command")
+        return self._nak_or_silence(("tcp", "unknown_command"), self.grammar.frame(1, "FOO").decode(), "the unknown command")
 
     def bad_markers(self):
-        return self._nak_or_silence(("tcp", "bad_markers"), "XS,2,1,STATUS,XX", "a wrong start marker")
+        return self._nak_or_silence(("tcp", "bad_markers"), "X" + self.grammar.frame(1, "STATUS").decode()[1:], "a wrong start marker")
 
     def revision(self):
         path = ("tcp", "revision")
         if self.no_motion:
             return not_determined(path, "only JOG (a motion command) or LDL/MDL (they delete) tell "
                                         "the revisions apart; --no-motion given")
-        req = "DS,4,2,JOG,0.0,0.0,XX"
+        req = self.grammar.frame(2, "JOG", ("0.0", "0.0")).decode()  # JOG 0;0: a stop
         ex = self.send(req)
         got = self.kind(ex)
         ev = f"JOG 0;0 (a stop) {req!r} -> {_show(ex.received)}"
@@ -145,7 +145,7 @@ class TcpProber:
     def silent(self):
         """Which commands that should answer leave the request unanswered."""
         quiet, notes = [], []
-        gpio = self.send("DS,2,1,GPIO,XX")
+        gpio = self.send(self.grammar.frame(1, "GPIO").decode())
         outs = None
         if self.kind(gpio) == "answer":
             d = self.grammar.decode(self.grammar.split(gpio.received)[0])
@@ -175,7 +175,7 @@ class TcpProber:
             """n bytes with no end marker on a fresh connection: still open after the window?"""
             self._reconnect()
             try:
-                self.link._write(b"DS," + b"9" * (n - 3))
+                self.link._write(START_MARKER + b"," + b"9" * (n - 3))
             except OSError:  # reset by the module while we wrote: it dropped us
                 return False
             deadline = time.monotonic() + max(0.2, self.window)  # time for it to read and drop
@@ -206,7 +206,8 @@ class TcpProber:
     def partial_request(self):
         """How long the module waits for the end marker of a request before answering NAK."""
         path = ("tcp", "partial_request_ms")
-        req = getattr(self, "sync", "DS,2,1,STATUS,XX").rsplit(",XX", 1)[0]  # a read it answers
+        req = getattr(self, "sync", self.grammar.frame(1, "STATUS").decode())
+        req = req.rsplit(END_MARKER.decode(), 1)[0]  # a read it answers, with no end marker
         limit = max(1.0, 2 * self.base.get("tcp", "partial_request_ms", 500) / 1000)
         ex = self.send(req, limit, confirm=False)  # (a read after it would join the unfinished one)
         got = self.kind(ex)
