@@ -59,11 +59,26 @@ def offences(path: Path) -> list[str]:
                 continue
             if isinstance(value, str) and MARKER_TEXT.search(value):
                 out.append(f"{where}: a TCP marker or written-out reply in {tok.string[:40]}")
-        elif tok.type == tokenize.NAME and tok.string in FRAME_NAMES:
-            nxt = tokens[i + 1].string if i + 1 < len(tokens) else ""
-            if nxt in ("=", ","):
-                out.append(f"{where}: defines {tok.string} (spec.framing has it)")
+    for line, name in _defined(text):
+        out.append(f"{path.relative_to(ROOT)}:{line}: defines {name} (spec.framing has it)")
     return out
+
+
+def _defined(text):
+    """(line, name) where a FRAME_NAMES name is assigned. Only an assignment defines one: an
+    import of it from spec, or passing it to a call, is the use the rule asks for."""
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Assign):
+            targets = node.targets
+        elif isinstance(node, (ast.AnnAssign, ast.AugAssign, ast.NamedExpr)):
+            targets = [node.target]
+        else:
+            continue
+        for t in targets:
+            for n in ast.walk(t):
+                name = n.id if isinstance(n, ast.Name) else n.attr if isinstance(n, ast.Attribute) else None
+                if name in FRAME_NAMES:
+                    yield n.lineno, name
 
 
 def _called(tokens, i, name):
@@ -95,7 +110,8 @@ def test_no_protocol_literal_outside_spec():
 
 def test_the_check_catches_each_kind(tmp_path):
     bad = {"x = 0x32\n": "0x32", 'STX = b"\\x02"\n': "STX", 'm = b",XX"\n': "marker",
-           'r = bytes.fromhex("02 32 03 31")\n': "reply", 'n = b"NAK"\n': "nak", "n = 0x2FFF\n": "limit"}
+           'r = bytes.fromhex("02 32 03 31")\n': "reply", 'n = b"NAK"\n': "nak", "n = 0x2FFF\n": "limit",
+           "STX, ETX = 2, 3\n": "STX", "self.END_MARKER = m\n": "marker"}
     for src in bad:
         p = ROOT / "captures" / "_probe_offence.py"
         try:
@@ -105,7 +121,9 @@ def test_the_check_catches_each_kind(tmp_path):
             p.unlink()
     p = ROOT / "captures" / "_probe_offence.py"
     try:
-        p.write_text('"""A docstring may say ,XX and NAK."""\n# 0x32 in a comment\nt = "refused with 0x32"\n')
+        p.write_text('"""A docstring may say ,XX and NAK."""\n# 0x32 in a comment\nt = "refused with 0x32"\n'
+                     "from tetra_conformance.spec.tcp_module import END_MARKER, NAK\n"
+                     "i = b.find(END_MARKER, 0)\n")
         assert not offences(p)
     finally:
         p.unlink()
