@@ -12,7 +12,7 @@ import time
 from tetra_conformance.spec import revisions as spec_revisions
 from tetra_conformance.spec.exchange import Expect, TcpJudge, Timing
 from tetra_conformance.spec.procedures import probe_request, safe_stop
-from tetra_conformance.spec.tcp_module import COMMANDS, NAK
+from tetra_conformance.spec.tcp_module import COMMANDS, NAK, SEPARATOR, WRONG_END_MARKER, rewrite_end
 from tetra_conformance.spec.tcp_stream import split_messages
 
 from .case import Case, CaseFailed, CaseSkipped, case_id, check
@@ -248,12 +248,14 @@ def tcp_cases(grammar, profile) -> list[Case]:
     add("NAK-001", "a request with a wrong start marker gets NAK", "§6", nak)
 
     def nak_end(ctx):
-        ctx.expect_nak("DS,2,1,STATUS,YY", "wrong end marker (DS,2,1,STATUS,YY)")
+        ctx.expect_nak(rewrite_end(ctx.request("STATUS"), WRONG_END_MARKER),
+                       "wrong end marker (DS,2,1,STATUS,YY)")
         return "NAK for a wrong end marker, not a request held open"
     add("NAK-002", "a request with a wrong end marker gets NAK, it is not held open", "§8", nak_end)
 
     def nak_unended(ctx):
-        ctx.expect_nak("DS,2,1,STATUS,", "a request that never ends (no end marker)")
+        ctx.expect_nak(rewrite_end(ctx.request("STATUS"), SEPARATOR),
+                       "a request that never ends (no end marker)")
         return "NAK for a request that never ends"
     add("NAK-003", "a request that never ends is closed out with NAK within the timeout", "§8",
         nak_unended, level="SHOULD")
@@ -312,7 +314,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
             ctx.link._write(ctx.probe[:7])
             ctx.link.pause(pause)
             ex = ctx.ask(ctx.probe[7:], drain=False)
-            check(ex.received.strip() != NAK and not ex.received.startswith(b"NAK"),
+            check(ex.received.strip() != NAK and not ex.received.startswith(NAK),
                   f"DS,2,1 | {pause * 1e3:.0f} ms | STATUS,XX: answered {ex.received[:40]!r}: "
                   f"each segment was read as a request of its own")
             ctx.judge(ex, "STATUS")

@@ -71,7 +71,8 @@ class Coverage:
             c["no answer"] += 1
             return
         if self.tcp:
-            c["NAK" if raw.strip().startswith(b"NAK") else "response"] += 1
+            from tetra_conformance.spec.tcp_module import NAK
+            c["NAK" if raw.strip().startswith(NAK) else "response"] += 1
             return
         try:
             d = self.g.decode(raw, self.board, command)
@@ -148,7 +149,9 @@ def from_check_report(data: dict, cov: Coverage | None = None) -> Coverage:
 def from_capture(path, cov: Coverage | None = None, profile=None) -> Coverage:
     """Requests and answers of a capture, paired in order (each answer to the latest request)."""
     from tetra_conformance.captures.reader import Meta, Pieces, read_capture
-    from tetra_conformance.spec import FramingError, StreamDecoder
+    from tetra_conformance.spec import FramingError
+    from tetra_conformance.spec.stream import capture_decoder
+    from tetra_conformance.spec.tcp_module import END_MARKER, NAK
     decoders, last, items = {}, {}, []
     meta = {}
     for item in read_capture(path):
@@ -164,9 +167,9 @@ def from_capture(path, cov: Coverage | None = None, profile=None) -> Coverage:
     for _, link, is_answer, data in items:
         if cov.tcp:
             buf = decoders.get((link, is_answer), b"") + data
-            while b",XX" in buf or (is_answer and b"NAK" in buf):
-                end = buf.find(b",XX")
-                cutat = end + 3 if end >= 0 else buf.find(b"NAK") + 3
+            while END_MARKER in buf or (is_answer and NAK in buf):
+                end = buf.find(END_MARKER)
+                cutat = end + len(END_MARKER) if end >= 0 else buf.find(NAK) + len(NAK)
                 msg, buf = buf[:cutat], buf[cutat:]
                 if is_answer:
                     cov.answer(msg, last.pop(link, None))
@@ -175,8 +178,8 @@ def from_capture(path, cov: Coverage | None = None, profile=None) -> Coverage:
             decoders[(link, is_answer)] = buf
             continue
         if (link, is_answer) not in decoders:
-            decoders[(link, False)] = StreamDecoder("request", max_frame_len=4096)
-            decoders[(link, True)] = StreamDecoder("reply", max_frame_len=4096, max_binary_len=0x2FFF)
+            decoders[(link, False)] = capture_decoder("request")
+            decoders[(link, True)] = capture_decoder("reply")
         dec = decoders[(link, is_answer)]
         for e in dec.feed(data):
             if isinstance(e, FramingError):

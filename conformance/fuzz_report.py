@@ -31,8 +31,9 @@ class Tally:
     def _requests(self, data):
         cov = self.coverage
         if cov.tcp:
-            for msg in data.split(b",XX")[:-1]:
-                cov.request(msg + b",XX")
+            from tetra_conformance.spec.tcp_module import END_MARKER
+            for msg in data.split(END_MARKER)[:-1]:
+                cov.request(msg + END_MARKER)
             return
         from tetra_conformance.spec import FramingError, StreamDecoder
         for e in StreamDecoder("request").feed(data):
@@ -58,7 +59,8 @@ class AnswerTally:
         if inp is not None and inp.base:
             stream = b"".join(d for _, d in pieces)
             if cov.tcp:
-                first = stream.split(b",XX")[0] + b",XX" if b",XX" in stream else (stream or None)
+                from tetra_conformance.spec.tcp_module import END_MARKER
+                first = stream.split(END_MARKER)[0] + END_MARKER if END_MARKER in stream else (stream or None)
             else:
                 from .frame_view import split_replies
                 frames = [f for f, stray in split_replies(stream, inp.base, cov.revision) if not stray]

@@ -15,6 +15,9 @@ import os
 import re
 from pathlib import Path
 
+from tetra_conformance.spec.exchange import OK_ANSWER
+from tetra_conformance.spec.framing import ETX, STX
+
 from . import causes as causes_mod
 from .frame_view import cut, decoded_fields, frame_text, split_replies
 
@@ -230,7 +233,7 @@ def _refused(frame):
     if frame.get("step") != "restore":
         return None
     got = bytes.fromhex(frame.get("received", ""))
-    if len(got) == 4 and got[0] == 0x02 and got[2] == 0x03 and 0x31 <= got[1] <= 0x3F:
+    if len(got) == 4 and got[0] == STX and got[2] == ETX and OK_ANSWER < got[1] <= 0x3F:
         return got[1]
     return None
 

@@ -111,6 +111,11 @@ class Padded2(Field):
         return int(raw)
 
 
+def offset_byte(value: int) -> int:
+    """The byte OffsetByte puts on the wire for `value`: value + '0', wrapping at 256."""
+    return (value + 0x30) & 0xFF
+
+
 @dataclass(frozen=True)
 class OffsetByte(Field):
     """One raw byte holding value + '0', wrapping at 256 (§8: the vendor host's PO/PE mask: 5 is
@@ -119,7 +124,7 @@ class OffsetByte(Field):
     encoding: ClassVar[str] = "one raw byte, value + '0' (wrapping)"
 
     def piece(self, last):
-        return c.ExprAdapter(c.Byte, lambda b, ctx: (b - 0x30) & 0xFF, lambda v, ctx: (v + 0x30) & 0xFF)
+        return c.ExprAdapter(c.Byte, lambda b, ctx: (b - 0x30) & 0xFF, lambda v, ctx: offset_byte(v))
 
     def decode_bytes(self, raw):
         return (raw[0] - 0x30) & 0xFF

@@ -21,6 +21,8 @@ KILL_TEXT = " MAPPING / NAV MODE EXIT "
 NAK = b"NAK"
 START_MARKER = b"DS"
 END_MARKER = b",XX"      # a request or framed response ends here
+SEPARATOR = b","         # between fields
+WRONG_END_MARKER = b",YY"  # not END_MARKER: what a case sends to see a wrong end refused (§8)
 # \Z, not $: `$` also matches before a trailing newline, and a name becomes a file name
 NAME_RE = re.compile(r"[A-Za-z0-9_\-]{1,64}\Z")
 INT_RE = re.compile(r"-?\d+\Z")
@@ -388,6 +390,14 @@ class TcpGrammar:
             f = spec[i] if i < len(spec) else spec[-1]
             out.append(format_value(f, v))
         return ",".join(["DS", str(1 + len(out)), code, *out, "XX"]).encode()
+
+
+def rewrite_end(msg: bytes, end: bytes) -> bytes:
+    """A framed message with END_MARKER replaced by `end`: the requests a case sends wrong on
+    purpose (WRONG_END_MARKER, or SEPARATOR alone: a request that never ends)."""
+    if not msg.endswith(END_MARKER):
+        raise ValueError(f"{msg!r} does not end with {END_MARKER!r}")
+    return msg[:-len(END_MARKER)] + end
 
 
 def _short(text: str) -> str:

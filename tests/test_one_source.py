@@ -93,10 +93,7 @@ def _is_docstring(tokens, i):
 
 # Code merged while spec.exchange landed still spells these out (their owners' work in
 # progress): a ratchet, not a licence. A file may not gain one, and each number only goes down.
-KNOWN = {"conformance/cases_tcp.py": 3, "conformance/cli/decode.py": 1,
-         "conformance/coverage.py": 6, "conformance/fuzz_report.py": 5,
-         "conformance/learn/serial_probes.py": 6, "conformance/learn/tcp_probes.py": 6,
-         "conformance/report_site.py": 1}
+KNOWN = {"conformance/cli/decode.py": 1}
 
 
 def test_no_protocol_literal_outside_spec():

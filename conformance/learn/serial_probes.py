@@ -14,8 +14,10 @@ import time
 from tetra_conformance.spec import FramingError, StreamDecoder
 from tetra_conformance.spec.command import AsciiReply, BinaryReply
 from tetra_conformance.spec.exchange import SerialJudge
-from tetra_conformance.spec.framing import frame_request_fast
+from tetra_conformance.spec.fields import offset_byte
+from tetra_conformance.spec.framing import ETX, STX, STX_B, frame_request_fast
 from tetra_conformance.spec.profile import ANSWERS
+from tetra_conformance.spec.settings import setting
 
 from .findings import HIGH, LOW, MEDIUM, Finding, LearnError, hexs, not_determined
 
@@ -33,6 +35,8 @@ PLANNED = {
 INTER_BYTE_MAX = 1.1    # s: a board still waiting after this is reported as "at least"
 FRAME_LEN_MAX = 1024    # bytes
 XL_IDS = range(100)     # XB sends two digits: no drive parameter ID above 99 can be written
+# AA's idle error byte: each reading §8 knows (the vendor host's and the manual example's)
+AA_IDLE_ERRORS = tuple(a.value for a in setting("drive.aa_idle_error").alternatives)
 
 
 class SerialProber:
@@ -294,7 +298,7 @@ class SerialProber:
 
     def _frame_len_by_giving_up(self, path, flag):
         def gives_up(n):  # STX and n-1 letters, no ETX
-            ex = self.send(b"\x02" + b"A" * (n - 1), None, quiet=0.01,
+            ex = self.send(STX_B + b"A" * (n - 1), None, quiet=0.01,
                            settle=self.inter_byte + 0.01)  # a held partial frame expires first
             return self.label(ex) == flag
         got = self._bisect_len(gives_up)
@@ -432,8 +436,8 @@ class SerialProber:
             v = f["left_error"]
             out.append(Finding(("drive", "aa_idle_error"), v,
                                ev + f": DATA1 = DATA3 = 0x{v:02X}",
-                               tuple(f"0x{c:02X}" for c in (0x30, 0x32) if c != v),
-                               HIGH if v in (0x30, 0x32) else LOW))
+                               tuple(f"0x{c:02X}" for c in AA_IDLE_ERRORS if c != v),
+                               HIGH if v in AA_IDLE_ERRORS else LOW))
         else:
             out.append(not_determined(("drive", "aa_idle_error"),
                                       f"the wheels differ (0x{f['left_error']:02X}, "
@@ -542,8 +546,8 @@ class SerialProber:
             return not_determined(path, "PI or PD gave no answer to read the masks from")
         cur = {"PO": pi.fields.get("out_bits"), "PE": pd.fields.get("power_status", 0) & 0x3F}
         for code, v in cur.items():
-            b = (v + 0x30) & 0xFF
-            if v >= 10 and b not in (0x02, 0x03):
+            b = offset_byte(v)
+            if v >= 10 and b not in (STX, ETX):
                 raw = frame_request_fast(code.encode() + bytes([b]))
                 ex = self.send(raw, code)
                 got = self.label(ex, code)
