@@ -148,7 +148,7 @@ def from_check_report(data: dict, cov: Coverage | None = None) -> Coverage:
 
 def from_capture(path, cov: Coverage | None = None, profile=None) -> Coverage:
     """Requests and answers of a capture, paired in order (each answer to the latest request)."""
-    from tetra_conformance.captures.reader import Meta, Pieces, read_capture
+    from tetra_conformance.captures.reader import CaptureError, Meta, Pieces, Stopped, read_capture
     from tetra_conformance.spec import FramingError
     from tetra_conformance.spec.stream import capture_decoder
     from tetra_conformance.spec.tcp_module import END_MARKER, NAK
@@ -160,6 +160,8 @@ def from_capture(path, cov: Coverage | None = None, profile=None) -> Coverage:
         elif isinstance(item, Pieces):
             for ns, is_answer, data in item.pieces:
                 items.append((ns, item.link, is_answer, data))
+        elif isinstance(item, Stopped):  # a cut or damaged file: no coverage from half of it
+            raise CaptureError(f"{path}: read stopped at byte {item.offset}: {item.reason}")
     board = meta.get("board", "drive")
     cov = cov or Coverage(board, meta.get("revision"), profile)
     cov.sources.append(f"capture {path}")

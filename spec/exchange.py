@@ -80,16 +80,16 @@ class Expect:
             return f"the {self.code} answer" + (f" (or FLAG {', '.join('0x%02X' % f for f in self.also)})"
                                                  if self.also else "")
         if self.what == "flag":
-            return f"FLAG 0x{self.flag:02X} ({self.why})"
+            return f"FLAG 0x{self.flag:02X}" + (f" ({self.why})" if self.why else "")
         if self.what == "any":
             return f"an answer to {self.code or 'the request'}"
         if self.what == "framed":
             return f"a {self.code} response" + (" or NAK" if self.also else "")
         if self.what == "nak":
-            return f"NAK ({self.why})"
+            return "NAK" + (f" ({self.why})" if self.why else "")
         if self.what == "kill":
             return "the KILL text"
-        return f"no answer ({self.why})"
+        return "no answer" + (f" ({self.why})" if self.why else "")
 
 
 @dataclass(frozen=True)

@@ -41,3 +41,12 @@ def test_a_fuzz_campaign_reports_its_coverage(tmp_path):
     cov = json.loads(js.read_text())["coverage"]
     assert cov["totals"]["commands"][0] >= 10 and cov["totals"]["malformed_requests"] > 0
     assert "0x31" in cov["answer_outcomes"]
+
+
+def test_a_cut_capture_gives_no_coverage_but_an_error(tmp_path, capsys):
+    sample = Path(__file__).resolve().parents[1] / "captures" / "samples" / "drive-every-command.mcap"
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(sample.read_bytes()[:len(sample.read_bytes()) // 2])
+    assert main(["coverage", str(cut)]) == 2
+    err = capsys.readouterr().err
+    assert "read stopped at byte" in err and "cut.mcap" in err and "Traceback" not in err
