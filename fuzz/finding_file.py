@@ -72,7 +72,7 @@ def check_finding(data) -> str | None:
     if not isinstance(notes, list) or not all(isinstance(n, str) for n in notes):
         return f"input.notes: expected a list of strings, got {_what(notes)}"
     chunks = inp.get("chunks")
-    if not isinstance(chunks, list) or not chunks:
+    if not isinstance(chunks, list):  # (empty for an end check: it sends what it checks)
         return f"input.chunks: expected a list of {{hex, pause_s}}, got {_what(chunks)}"
     if len(chunks) > MAX_CHUNKS:
         return f"input.chunks: {len(chunks)} pieces, more than {MAX_CHUNKS}"
