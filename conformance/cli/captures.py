@@ -142,13 +142,14 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
         dec = None
         if decoded:
             from tetra_conformance.captures.live import LiveJudge, fan_out
-            from tetra_conformance.captures.recorder import _Decoder
+            from tetra_conformance.captures.recorder import DecodedChannel
             from tetra_conformance.spec import serial_grammar
             g = serial_grammar(revision, profile)
-            dec = fan_out(_Decoder(writer, board, board, g),
+            dec = fan_out(DecodedChannel(writer, board, board, g),
                           LiveJudge(writer, board, board, g, profile.timeout_s(board)))
         try:
-            rec = SerialRecorder(device, writer, board, dec)
+            rec = SerialRecorder(device, writer, board, dec,
+                                 log=lambda msg: click.echo(f"warning: {msg}", err=True))
         except RecorderError as exc:
             if dec is not None:
                 dec.close()
