@@ -13,6 +13,7 @@ MAX_INPUT_BYTES = 1 << 20
 MAX_PAUSE_S = 60.0         # a board's longest timeout (parameter 30: 60000 ms)
 MAX_TOTAL_PAUSE_S = 300.0
 MAX_DIGITS = 40
+BOARDS = ("power", "drive", "tcp")
 
 
 class FindingFileError(ValueError):
@@ -53,9 +54,11 @@ def check_finding(data) -> str | None:
     """-> what is wrong with a finding's JSON object, with its place; None when it can be replayed."""
     if not isinstance(data, dict):
         return f"expected an object, got {_what(data)}"
-    for key in ("rule", "board"):
-        if not isinstance(data.get(key), str):
-            return f"{key}: expected a string, got {_what(data.get(key))}"
+    if data.get("board") not in BOARDS:
+        return f"board: expected one of {', '.join(BOARDS)}, got {_what(data.get('board'))}"
+    rule = data.get("rule")
+    if not isinstance(rule, str) or not rule.isprintable() or len(rule) > 80:
+        return f"rule: expected a rule name (printable, at most 80 characters), got {_what(rule)}"
     if data.get("revision") is not None and not isinstance(data["revision"], str):
         return f"revision: expected a string, got {_what(data['revision'])}"
     faults = data.get("faults") or []
