@@ -4,15 +4,13 @@ revision one the grammar knows: checked when the file is loaded, so a wrong valu
 naming the file and the key, not a crash where the value is first used.
 
 Keys the default profile lacks are allowed when plain (a newer profile may carry more); a new
-row of a table whose rows are tables (a parameter) must have the shape of the other rows. The
-disputed settings of spec/settings.py are left to their own declared checks.
+row of a table whose rows are tables (a parameter) must have the shape of the other rows.
 """
 from __future__ import annotations
 
 import math
 
 from .revisions import NAMES
-from .settings import BY_KEY as DECLARED
 
 MAX_NUMBER = 10**12
 MAX_DEPTH = 6
@@ -29,6 +27,7 @@ RANGES = {
     "max_request_len": (16, 1 << 20, True),
     "max_name_len": (1, 4096, True),
     "aa_idle_status": (0, 255, True),
+    "aa_idle_error": (0, 255, True),
     "binary_words.*": (0, 1024, True),
     "parameters.*.min": (-2**31, 2**31 - 1, True),
     "parameters.*.max": (-2**31, 2**31 - 1, True),
@@ -58,8 +57,6 @@ def check_types(default: dict, over: dict, source: str, where: str = "") -> None
         raise ProfileError(f"{source}: {path}: {msg}")
 
     def walk(base, value, path, depth):
-        if path in DECLARED:
-            return  # a disputed setting: spec/settings.py checks it, with its alternatives
         if depth > MAX_DEPTH:
             fail(path, "nested too deep")
         if isinstance(value, bool) or value is None:
