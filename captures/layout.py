@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import struct
+from itertools import accumulate, repeat
 
 ENCODING = "tetra.pieces.v1"
 METADATA_NAME = "tetra"
@@ -55,15 +56,25 @@ def unpack_pieces(t0_ns: int, data: bytes, tag=None) -> list[tuple]:
     pos = 2 + count * _PIECE.size
     if pos > len(data):
         raise LayoutError(f"piece table of {count} entries runs past the {len(data)}-byte message")
-    out = []
-    for dt_us, length in _PIECE.iter_unpack(data[2:pos]):
+    # One pass in C for the table and the offsets, then one slice per piece: replay reads
+    # every piece of a capture through here (a per-piece Python loop cost ~0.2x the plain loop)
+    table = _PIECE.iter_unpack(data[2:pos])
+    dts, lengths = zip(*table) if count else ((), ())
+    ends = list(accumulate(lengths, initial=pos))
+    if ends[-1] != len(data):
+        _layout_error(data, pos, lengths)
+    times = [t0_ns + dt * 1000 for dt in dts]
+    if tag is None:
+        return list(zip(times, map(data.__getitem__, map(slice, ends, ends[1:]))))
+    return list(zip(times, repeat(tag), map(data.__getitem__, map(slice, ends, ends[1:]))))
+
+
+def _layout_error(data, pos, lengths):
+    """The first thing wrong with a message whose pieces do not add up to its length."""
+    for length in lengths:
         end = pos + length
         if end > len(data):
             raise LayoutError(f"piece of {length} bytes at offset {pos} runs past the "
                               f"{len(data)}-byte message")
-        out.append((t0_ns + dt_us * 1000, data[pos:end]) if tag is None else
-                   (t0_ns + dt_us * 1000, tag, data[pos:end]))
         pos = end
-    if pos != len(data):
-        raise LayoutError(f"{len(data) - pos} byte(s) after the last piece")
-    return out
+    raise LayoutError(f"{len(data) - pos} byte(s) after the last piece")

@@ -43,6 +43,7 @@ class Pieces:
     direction: str
     pieces: list  # [(arrival ns, is_answer, bytes)]: is_answer False for host/client bytes
     log_time: int
+    nbytes: int = 0   # the pieces' bytes together (the message less its piece table)
 
 
 @dataclass
@@ -97,7 +98,8 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
                 except layout.LayoutError as exc:
                     yield Stopped(f.tell(), f"message {rec.sequence} on {ch.topic}: {exc}")
                     return
-                yield Pieces(ch.metadata.get("link", ""), direction, pieces, rec.log_time)
+                yield Pieces(ch.metadata.get("link", ""), direction, pieces, rec.log_time,
+                             len(rec.data) - 2 - 8 * len(pieces))
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
             elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:

@@ -26,6 +26,8 @@ from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 CLEAN_CACHE_MAX = 1 << 16  # distinct clean exchanges remembered per link (a saturated link
 #                           repeats a few dozen; an honest capture of ever-new values, millions)
+CACHE_PROBE = 4096    # misses after which the cache's hit rate is looked at
+CACHE_REST = 1 << 16  # exchanges judged without the cache when under 1 in 9 lookups hit
 
 RULES = {
     Rule.BAD_LRC: "a frame whose LRC does not match",
@@ -117,32 +119,66 @@ class SerialReplay:
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
         self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
+        self._cache_hits = self._cache_misses = 0
+        self._cache_rest = 0         # exchanges to judge before the cache is asked again
         self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
         clean, hits, ctx, judge = self.clean, [], self.ctx, self._judge_clean
         req_dec, rep_dec = self.requests, self.replies
+        append = hits.append
         i, n = 0, len(items)
         while i < n:
             if (self.pending is None and not req_dec._buf and not rep_dec._buf
                     and not ctx.waiting):
                 start = i
                 skipped_q = skipped_a = 0
-                while i + 1 < n:
+                # The cache of clean exchanges is asked only while it answers: on traffic that
+                # differs frame to frame it never does, and asking and filling it is pure cost
+                use_cache = self._cache_rest <= 0
+                if not use_cache:  # the same loop without the cache, kept tight
+                    while i + 1 < n:
+                        t, is_answer, data = items[i]
+                        t2, is_answer2, data2 = items[i + 1]
+                        if is_answer or not is_answer2:
+                            break
+                        code = judge(data, data2, t, t2)
+                        if code is None:
+                            break
+                        append(code)
+                        i += 2
+                    self._cache_rest -= (i - start) // 2
+                    skipped_q = sum(map(len, map(_data, items[start:i:2])))
+                    skipped_a = sum(map(len, map(_data, items[start + 1:i:2])))
+                while use_cache and i + 1 < n:
                     t, is_answer, data = items[i]
                     t2, is_answer2, data2 = items[i + 1]
                     if is_answer or not is_answer2:
                         break
-                    e = clean.get((data, data2))
-                    if e is None or t2 - t > e[1]:
-                        code = judge(data, data2, t, t2)  # new bytes: the generated decoders
-                        if code is None:
-                            break
+                    if use_cache:
+                        e = clean.get((data, data2))
+                        if e is not None and t2 - t <= e[1]:
+                            append(e[0])
+                            skipped_q += len(data)
+                            skipped_a += len(data2)
+                            i += 2
+                            self._cache_hits += 1
+                            continue
+                    code = judge(data, data2, t, t2)  # new bytes: the generated decoders
+                    if code is None:
+                        break
+                    if use_cache:
                         if len(clean) >= CLEAN_CACHE_MAX:
                             clean.clear()
-                        e = clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
-                    hits.append(e[0])
+                        clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
+                        self._cache_misses += 1
+                        if self._cache_misses >= CACHE_PROBE:
+                            if self._cache_hits * 8 < self._cache_misses:
+                                self._cache_rest = CACHE_REST  # useless here: rest a while
+                                use_cache = False  # (the next exchanges after this one)
+                            self._cache_hits = self._cache_misses = 0
+                    append(code)
                     skipped_q += len(data)
                     skipped_a += len(data2)
                     i += 2
@@ -156,7 +192,7 @@ class SerialReplay:
             self.feed(t / 1e9, "board_to_host" if is_answer else "host_to_board", data)
             i += 1
         if hits:
-            self.commands.update(Counter(hits))
+            self.commands.update(hits)
 
     def feed(self, t, direction, data):
         if direction == "host_to_board":
@@ -451,7 +487,7 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
                 continue
             items = held.setdefault(item.link, [])
             items.extend(item.pieces)
-            report.bytes += sum(map(len, map(_data, item.pieces)))
+            report.bytes += item.nbytes
             newest = max(newest, item.pieces[-1][0])
             if t0[0] is None:
                 t0[0] = item.pieces[0][0] / 1e9

@@ -65,6 +65,18 @@ _ENCODE = {
 }
 
 
+def _text10_decode(f):
+    """The common shape of a Text10 (spaces, then digits, a point and exactly `decimals`
+    digits) read inline; anything else goes through the field's own decode_bytes, which decides."""
+    if f.decimals:
+        fast = ["s = {c}.strip(b' ')", "w, dot, fr = s.partition(b'.')",
+                "if dot and len(fr) == %d and fr.isdigit() and (w.isdigit() or (w[:1] == b'-' "
+                "and w[1:].isdigit())):" % f.decimals, "    {v} = float(s)"]
+    else:
+        fast = ["s = {c}.strip(b' ')", "if s.isdigit():", "    {v} = int(s)"]
+    return fast + ["else:"] + ["    " + line for line in _CALL_DECODE]
+
+
 def _text10_encode(f):
     if f.decimals:
         return ["if {v}.__class__ is not float and {v}.__class__ is not int:", "    return None",
@@ -135,7 +147,10 @@ def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p"):
                 lines += [f"e = {var}.find(b';', {at})", "if e < 0:", "    return None"]
                 end, chunk, nxt = "e", f"{var}[{at}:e]", "e + 1"
             tpl = _DECODE.get(type(f))
-            if tpl is None:
+            if type(f) is Text10:
+                lines += [f"c = {chunk}"] + _fill(_text10_decode(f), v=names[i], c="c",
+                                                  F=src.const(f, "F"))
+            elif tpl is None:
                 lines += _fill(_CALL_DECODE, v=names[i], c=chunk, F=src.const(f, "F"))
             else:
                 b = f"{var}[{at}]" if fixed else f"{var}[pos]"
