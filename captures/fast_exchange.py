@@ -16,6 +16,7 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
     """-> judge(request, answer, t_ns, t2_ns): the command code if the exchange is clean, else
     None. `requests`/`replies` are the link's StreamDecoders (they say what a piece cuts to)."""
     generated = grammar.generated.generated
+    clean_request = grammar.generated.clean_request
     rep_whole = replies.whole
     # requests.whole(q) for a piece while nothing is held: its one-request regex (stream.py)
     req_whole = requests._run[2] if requests._run is not None else (lambda q: None)
@@ -29,10 +30,9 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
     def judge(q, a, t, t2):
         if req_whole(q) is None:
             return None
-        d = generated(q, board)
-        if d is None:
+        code = clean_request(q, board)  # generated(q, board).command, without the Decoded
+        if code is None:
             return None
-        code = d.command
         if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
                                             or generated(a, board, code) is None):
             return None

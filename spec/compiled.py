@@ -109,9 +109,10 @@ def _fill(template, **kw):
     return [line.format(**kw) for line in template]
 
 
-def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p"):
+def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p", build=True):
     """Lines that parse bytes `var` as `payload` into v0, v1 ... (or return None), check the
-    ranges and constraints, and leave `vals` (tuple) and `flds` (dict)."""
+    ranges and constraints, and leave `vals` (tuple) and `flds` (dict; with build=False only
+    where a constraint reads it)."""
     fields = payload.fields
     names = [f"v{i}" for i in range(len(fields))]
     lines: list[str] = []
@@ -182,9 +183,12 @@ def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p"):
         elif f.lo is not None:
             lines += [f"if not {f.lo!r} <= {v} <= {f.hi!r}:", "    return None"]
     tup = "(" + "".join(f"{v}, " for v in names) + ")"
-    lines += [f"vals = {tup}",
-              "flds = {" + ", ".join(f"{f.name!r}: {names[i]}" for i, f in enumerate(fields)) + "}"]
-    for _, ok in getattr(cmd, "constraints", ()) if payload is cmd.request else ():
+    constraints = getattr(cmd, "constraints", ()) if payload is cmd.request else ()
+    if build:
+        lines += [f"vals = {tup}"]
+    if build or constraints:
+        lines += ["flds = {" + ", ".join(f"{f.name!r}: {names[i]}" for i, f in enumerate(fields)) + "}"]
+    for _, ok in constraints:
         lines += [f"if not {src.const(ok, 'C')}(flds):", "    return None"]
     src.emit(indent, lines)
     return True
@@ -216,11 +220,15 @@ class GeneratedGrammar:
                       ValidationError=_validation_error())
         boards = (None, *grammar.commands)
         requests = {b: {} for b in boards}   # board -> code bytes -> function name
+        checks = {b: {} for b in grammar.commands}  # the same, of the check-only functions
         replies = {b: {} for b in boards}    # board -> code -> function name
         self._encoders: dict = {}            # (board, code, q|r) -> function name
         for board, table in grammar.commands.items():
             for code, cmd in table.items():
                 rq, rp = self._request_fn(src, cmd), self._reply_fn(src, cmd)
+                ck = self._request_fn(src, cmd, check=True)
+                if ck:
+                    checks[board][code.encode()] = ck
                 self._encode_fns(src, cmd)
                 for b in (board, None) if grammar._by_code.get(code) is cmd else (board,):
                     if rq:
@@ -229,6 +237,7 @@ class GeneratedGrammar:
                         replies[b][code] = rp
         src.ns["_RQ"] = {b: {} for b in boards}
         src.ns["_RP"] = {b: {} for b in boards}
+        src.ns["_CK"] = {b: {} for b in grammar.commands}
         self._dispatch(src)
         self.source = "\n".join(src.lines) + "\n"
         exec(compile(self.source, f"<generated decoder: {grammar.revision}>", "exec"), src.ns)
@@ -236,8 +245,13 @@ class GeneratedGrammar:
         for b in boards:  # the dispatch tables, now that the functions exist
             src.ns["_RQ"][b].update(_by_two_bytes({k: src.ns[v] for k, v in requests[b].items()}))
             src.ns["_RP"][b].update({k: src.ns[v] for k, v in replies[b].items()})
+        for b in grammar.commands:
+            src.ns["_CK"][b].update(_by_two_bytes({k: src.ns[v] for k, v in checks[b].items()}))
         self.decode = src.ns["decode"]
         self.generated = src.ns["generated"]  # a verdict only for a wholly valid frame, else None
+        # clean_request(raw, board): the command's code exactly where generated(raw, board)
+        # reads raw as a request (first byte after STX >= 0x41) without building its Decoded
+        self.clean_request = src.ns["clean_request"]
         # The bare-FLAG answers (02 F 03 LRC) each command may get with nothing wrong, found by
         # asking the generated decoder itself: most exchanges end in one of these.
         self.clean_flag_answers = {
@@ -262,9 +276,10 @@ class GeneratedGrammar:
         return f"_{kind}_{cmd.board}_{''.join(ch if ch.isalnum() else '_' for ch in cmd.code)}_" \
                f"{'u' if cmd.code[-1:].isupper() else 'l'}"
 
-    def _request_fn(self, src, cmd):
-        """def f(raw, n): raw is STX code payload ETX LRC with ETX and LRC already checked."""
-        name = self._name("rq", cmd)
+    def _request_fn(self, src, cmd, check=False):
+        """def f(raw, n): raw is STX code payload ETX LRC with ETX and LRC already checked.
+        check=True: the same tests, returning the command's code instead of a Decoded."""
+        name = self._name("ck" if check else "rq", cmd)
         start = len(src.lines)
         code_len = len(cmd.code)
         src.emit(0, [f"def {name}(raw, n):"])
@@ -272,13 +287,13 @@ class GeneratedGrammar:
             src.emit(1, [f"if n != {BV_REQUEST_LEN}:", "    return None"])
         if not cmd.request.fields:  # a poll: nothing to parse
             src.emit(1, [f"if n != {code_len + 3}:", "    return None"])
-            src.emit(1, [f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='()', fields='{}', lrc_ok='True', errors='()', payload=repr(b''), syntax_ok='True')}"])
+            src.emit(1, [f"return {cmd.code!r}" if check else f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='()', fields='{}', lrc_ok='True', errors='()', payload=repr(b''), syntax_ok='True')}"])
             return name
         src.emit(1, [f"p = raw[{1 + code_len}:-2]"])
-        if _payload(src, self.grammar, cmd, cmd.request, 1) is None:
+        if _payload(src, self.grammar, cmd, cmd.request, 1, build=not check) is None:
             del src.lines[start:]
             return None
-        src.emit(1, [f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='vals', fields='flds', lrc_ok='True', errors='()', payload='p', syntax_ok='True')}"])
+        src.emit(1, [f"return {cmd.code!r}" if check else f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='vals', fields='flds', lrc_ok='True', errors='()', payload='p', syntax_ok='True')}"])
         return name
 
     def _reply_fn(self, src, cmd):
@@ -417,6 +432,27 @@ class GeneratedGrammar:
         ]
         # `decode` hands what it does not return to the interpreter; `generated` returns None
         # there instead (the property tests compare the generated verdicts with construct)
+        src.emit(0, [
+            "def clean_request(raw, board):",
+            "    n = len(raw)",
+            "    if n < 4 or raw[0] != 2 or raw[1] < 0x41 or raw[n - 2] != 3:",
+            "        return None",
+            "    t = _CK.get(board)",
+            "    if t is None:",
+            "        return None",
+            "    if n < 48:",
+            "        x = 0",
+            "        for b in raw[1:n - 1]:",
+            "            x ^= b",
+            "    else:",
+            "        x = _lrc(raw[1:n - 1])",
+            "    if x != raw[n - 1]:",
+            "        return None",
+            "    f = t.get(raw[1:3])",
+            "    if f.__class__ is tuple:",
+            "        f = f[0].get(raw[1:4], f[1])",
+            "    return None if f is None else f(raw, n)",
+        ])
         for name, fallback in (("decode", "return _generic(raw, board, answer_to)"),
                                ("generated", "return None")):
             src.emit(0, [""] + [line.replace("{name}", name).replace("{fallback}", fallback)

@@ -120,6 +120,34 @@ def test_generated_and_interpreted_verdicts_agree_on_any_changed_frame(ex, data)
         assert G.generated.generated(bad, board, answer_to) == outcome[0]
 
 
+def _clean_request_agrees(raw, board):
+    """clean_request (replay's judge of a request) says a command exactly where the generated
+    decoder reads raw as that board's request, and nothing where it does not."""
+    if len(raw) < 2 or raw[1] < 0x41 or board is None:
+        return
+    mine = G.generated.generated(raw, board)
+    assert G.generated.clean_request(raw, board) == (None if mine is None else mine.command), raw
+
+
+@given(st.one_of(requests(), replies()), st.data())
+def test_clean_request_is_the_generated_verdict_on_any_changed_frame(ex, data):
+    raw = ex.raw
+    i = data.draw(st.integers(0, len(raw) - 1), label="index")
+    b = data.draw(st.integers(0, 255), label="byte")
+    bad = data.draw(st.sampled_from([raw, raw[:i] + bytes([b]) + raw[i + 1:], raw[:i] + raw[i + 1:],
+                                     raw[:i] + bytes([b]) + raw[i:]]), label="frame")
+    for board in ("power", "drive"):
+        _clean_request_agrees(bad, board)
+
+
+@given(requests(), _JUNK, st.integers(0, 12))
+def test_clean_request_is_the_generated_verdict_on_mangled_frames(ex, junk, at):
+    body = ex.raw[1:-2]
+    at = min(at + 1 + len(ex.command.code), len(body))
+    bad_body = body[:at] + junk + body[at:]
+    _clean_request_agrees(b"\x02" + bad_body + bytes((3, lrc(bad_body) ^ 3)), ex.command.board)
+
+
 @given(replies())
 def test_generated_code_reads_every_valid_reply(ex):
     mine = G.generated.generated(ex.raw, ex.command.board, ex.command.code)
@@ -269,3 +297,27 @@ def test_generated_code_and_interpreter_agree_on_tricky_field_text():
             assert (mine is None) == bool(reference.errors), (cmd, token, reference.errors)
             checked += 1
     assert checked > 100
+
+
+_TEXT10 = [b"12", b"-12", b"+12", b"1 2", b"", b"-", b"1.5", b"-1.5", b".5", b"-.5", b"1.", b"1.55",
+           b"1_0", b"\xd9\xa3", b"0x5", b"1e3", b"12.5 ", b" nan", b"1.-5", b"--1.5", b"9999999999"]
+
+
+def test_generated_code_and_interpreter_agree_on_padded_text():
+    """AC0/AC1's 10-character numbers (read inline by the generated code, anything unusual
+    handed to the field's decode_bytes): every odd text, one verdict with the interpreter."""
+    checked = 0
+    for code in ("AC0", "AC1"):
+        cmd = G.commands["drive"][code]
+        for token in _TEXT10:
+            for right_pad in (False, True):
+                text = (token.ljust(10) if right_pad else token.rjust(10))[:10]
+                payload = text * len(cmd.reply.payload.fields)
+                body = bytes((cmd.reply.ok,)) + payload
+                raw = b"\x02" + body + bytes((3, lrc(body) ^ 3))
+                reference = G._decode(raw, "drive", code)
+                mine = G.generated.generated(raw, "drive", code)
+                assert (mine is None) == bool(reference.errors), (code, text, reference.errors)
+                assert mine is None or mine == reference, (code, text)
+                checked += 1
+    assert checked == 2 * 2 * len(_TEXT10)
