@@ -43,4 +43,28 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
                 return None
         return code
 
+    def clean_run(items, i, n, append):
+        """Judge items[i], items[i + 1] ... as (request, answer) pairs while they are clean,
+        appending each one's code; -> the index of the first item not judged clean. The loop
+        of replay's fast path with judge() inlined (a call per exchange is a tenth of its cost)."""
+        while i + 1 < n:
+            t, is_answer, q = items[i]
+            t2, is_answer2, a = items[i + 1]
+            if is_answer or not is_answer2 or req_whole(q) is None:
+                break
+            code = clean_request(q, board)
+            if code is None:
+                break
+            if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
+                                                or generated(a, board, code) is None):
+                break
+            if t2 - t > surely_in_time_ns:
+                ts, t2s = t / 1e9, t2 / 1e9
+                if max(0.0, min(t2s, t2s - len(a) * BYTE_TIME) - ts) > timeout_s:
+                    break
+            append(code)
+            i += 2
+        return i
+
+    judge.run = clean_run
     return judge

@@ -63,7 +63,7 @@ def unpack_pieces(t0_ns: int, data: bytes, tag=None) -> list[tuple]:
     ends = list(accumulate(lengths, initial=pos))
     if ends[-1] != len(data):
         _layout_error(data, pos, lengths)
-    times = [t0_ns + dt * 1000 for dt in dts]
+    times = map(t0_ns.__add__, map((1000).__mul__, dts))
     if tag is None:
         return list(zip(times, map(data.__getitem__, map(slice, ends, ends[1:]))))
     return list(zip(times, repeat(tag), map(data.__getitem__, map(slice, ends, ends[1:]))))

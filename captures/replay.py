@@ -122,6 +122,7 @@ class SerialReplay:
         self._cache_hits = self._cache_misses = 0
         self._cache_rest = 0         # exchanges to judge before the cache is asked again
         self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
+        self._clean_run = self._judge_clean.run  # judge() over a run of pairs
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
@@ -138,16 +139,7 @@ class SerialReplay:
                 # differs frame to frame it never does, and asking and filling it is pure cost
                 use_cache = self._cache_rest <= 0
                 if not use_cache:  # the same loop without the cache, kept tight
-                    while i + 1 < n:
-                        t, is_answer, data = items[i]
-                        t2, is_answer2, data2 = items[i + 1]
-                        if is_answer or not is_answer2:
-                            break
-                        code = judge(data, data2, t, t2)
-                        if code is None:
-                            break
-                        append(code)
-                        i += 2
+                    i = self._clean_run(items, i, n, append)
                     self._cache_rest -= (i - start) // 2
                     skipped_q = sum(map(len, map(_data, items[start:i:2])))
                     skipped_a = sum(map(len, map(_data, items[start + 1:i:2])))
@@ -468,6 +460,7 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
         if not fast:
             r.clean = _NeverClean()
             r._judge_clean = lambda *_: None
+            r._clean_run = lambda items, i, n, append: i
         if timing:
             r.latencies = []
         return r
