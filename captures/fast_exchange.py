@@ -26,12 +26,15 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
     # Below this many ns between request and answer no float rounding can make it late (times
     # in seconds as floats lose a few microseconds at most, to the year 2286): skip the exact test
     surely_in_time_ns = int(timeout_s * 1e9) - 10_000
+    # requests proved free of STX/ETX by clean_request itself: the one-request regex can only
+    # agree (tests/test_grammar_properties.py), so it is asked only of the others
+    text_only = {code for b, code in grammar.generated.text_only_requests if b == board}
+    max_len = requests.max_frame_len
 
     def judge(q, a, t, t2):
-        if req_whole(q) is None:
-            return None
         code = clean_request(q, board)  # generated(q, board).command, without the Decoded
-        if code is None:
+        if code is None or ((code not in text_only or len(q) > max_len)
+                            and req_whole(q) is None):
             return None
         if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
                                             or generated(a, board, code) is None):
@@ -50,10 +53,11 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
         while i + 1 < n:
             t, is_answer, q = items[i]
             t2, is_answer2, a = items[i + 1]
-            if is_answer or not is_answer2 or req_whole(q) is None:
+            if is_answer or not is_answer2:
                 break
             code = clean_request(q, board)
-            if code is None:
+            if code is None or ((code not in text_only or len(q) > max_len)
+                                and req_whole(q) is None):
                 break
             if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
                                                 or generated(a, board, code) is None):

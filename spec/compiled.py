@@ -41,6 +41,8 @@ _DECODE = {
     RawByte: ["{v} = {b}"],
     Nibble: ["{v} = {b} - 48", "if not 0 <= {v} <= 15:", "    return None"],
 }
+# Field types whose bytes, once the generated code accepts them, are printable text only
+_TEXT_FIELDS = (Dec, Digit, Padded2, Nibble, Text10)
 _CALL_DECODE = ["try:", "    {v} = {F}.decode_bytes({c})", "except (ValidationError, ValueError):",
                 "    return None"]
 
@@ -252,6 +254,14 @@ class GeneratedGrammar:
         # clean_request(raw, board): the command's code exactly where generated(raw, board)
         # reads raw as a request (first byte after STX >= 0x41) without building its Decoded
         self.clean_request = src.ns["clean_request"]
+        # (board, code) of the requests whose every byte between code and ETX clean_request
+        # has proved printable (digits, sign, point, space, ';', 0x30-0x3F): such a frame holds
+        # no STX or ETX, so a stream decoder cuts it whole by its first ETX
+        self.text_only_requests = frozenset(
+            (board, code) for board, table in grammar.commands.items()
+            for code, cmd in table.items()
+            if not cmd.binary_request and not code.startswith("BV") and code.isalnum()
+            and all(type(f) in _TEXT_FIELDS for f in cmd.request.fields))
         # The bare-FLAG answers (02 F 03 LRC) each command may get with nothing wrong, found by
         # asking the generated decoder itself: most exchanges end in one of these.
         self.clean_flag_answers = {

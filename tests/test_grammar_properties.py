@@ -126,7 +126,10 @@ def _clean_request_agrees(raw, board):
     if len(raw) < 2 or raw[1] < 0x41 or board is None:
         return
     mine = G.generated.generated(raw, board)
-    assert G.generated.clean_request(raw, board) == (None if mine is None else mine.command), raw
+    code = G.generated.clean_request(raw, board)
+    assert code == (None if mine is None else mine.command), raw
+    if (board, code) in G.generated.text_only_requests:  # replay then skips the cut's regex
+        assert [e.raw for e in StreamDecoder("request", max_frame_len=len(raw)).feed(raw)] == [raw]
 
 
 @given(st.one_of(requests(), replies()), st.data())
