@@ -9,6 +9,7 @@ from __future__ import annotations
 from bisect import bisect_right
 from collections import Counter, deque
 from dataclasses import dataclass, field
+from operator import itemgetter
 
 from tetra_conformance.spec import FramingError, serial_grammar
 from tetra_conformance.spec.exchange import SerialJudge, TcpJudge, Timing
@@ -26,6 +27,7 @@ from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 CLEAN_CACHE_MAX = 1 << 16  # distinct clean exchanges remembered per link (a saturated link
 #                           repeats a few dozen; an honest capture of ever-new values, millions)
+_DATA = itemgetter(2)  # a piece's bytes
 CACHE_PROBE = 4096    # misses after which the cache's hit rate is looked at
 CACHE_REST = 1 << 16  # exchanges judged without the cache when under 1 in 9 lookups hit
 
@@ -141,8 +143,8 @@ class SerialReplay:
                 if not use_cache:  # the same loop without the cache, kept tight
                     i = self._clean_run(items, i, n, append)
                     self._cache_rest -= (i - start) // 2
-                    skipped_q = sum(map(len, map(_data, items[start:i:2])))
-                    skipped_a = sum(map(len, map(_data, items[start + 1:i:2])))
+                    skipped_q = sum(map(len, map(_DATA, items[start:i:2])))
+                    skipped_a = sum(map(len, map(_DATA, items[start + 1:i:2])))
                 while use_cache and i + 1 < n:
                     t, is_answer, data = items[i]
                     t2, is_answer2, data2 = items[i + 1]
