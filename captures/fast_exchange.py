@@ -17,6 +17,7 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
     None. `requests`/`replies` are the link's StreamDecoders (they say what a piece cuts to)."""
     generated = grammar.generated.generated
     clean_request = grammar.generated.clean_request
+    clean_answer = grammar.generated.clean_answer  # generated(a, board, code) is not None
     rep_whole = replies.whole
     # requests.whole(q) for a piece while nothing is held: its one-request regex (stream.py)
     req_whole = requests._run[2] if requests._run is not None else (lambda q: None)
@@ -37,7 +38,7 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
                             and req_whole(q) is None):
             return None
         if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
-                                            or generated(a, board, code) is None):
+                                            or not clean_answer(a, board, code)):
             return None
         if t2 - t > surely_in_time_ns:
             ts, t2s = t / 1e9, t2 / 1e9
@@ -60,7 +61,7 @@ def clean_exchange_judge(grammar, board, timeout_s, requests, replies):
                                 and req_whole(q) is None):
                 break
             if a not in flag_answers[code] and (not rep_whole(a, ok_len.get(code))
-                                                or generated(a, board, code) is None):
+                                                or not clean_answer(a, board, code)):
                 break
             if t2 - t > surely_in_time_ns:
                 ts, t2s = t / 1e9, t2 / 1e9

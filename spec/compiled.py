@@ -223,6 +223,7 @@ class GeneratedGrammar:
         boards = (None, *grammar.commands)
         requests = {b: {} for b in boards}   # board -> code bytes -> function name
         checks = {b: {} for b in grammar.commands}  # the same, of the check-only functions
+        answer_checks = {b: {} for b in grammar.commands}
         replies = {b: {} for b in boards}    # board -> code -> function name
         self._encoders: dict = {}            # (board, code, q|r) -> function name
         for board, table in grammar.commands.items():
@@ -231,6 +232,9 @@ class GeneratedGrammar:
                 ck = self._request_fn(src, cmd, check=True)
                 if ck:
                     checks[board][code.encode()] = ck
+                cp = self._reply_fn(src, cmd, check=True)
+                if cp:
+                    answer_checks[board][code] = cp
                 self._encode_fns(src, cmd)
                 for b in (board, None) if grammar._by_code.get(code) is cmd else (board,):
                     if rq:
@@ -240,6 +244,7 @@ class GeneratedGrammar:
         src.ns["_RQ"] = {b: {} for b in boards}
         src.ns["_RP"] = {b: {} for b in boards}
         src.ns["_CK"] = {b: {} for b in grammar.commands}
+        src.ns["_CP"] = {b: {} for b in grammar.commands}
         self._dispatch(src)
         self.source = "\n".join(src.lines) + "\n"
         exec(compile(self.source, f"<generated decoder: {grammar.revision}>", "exec"), src.ns)
@@ -249,11 +254,15 @@ class GeneratedGrammar:
             src.ns["_RP"][b].update({k: src.ns[v] for k, v in replies[b].items()})
         for b in grammar.commands:
             src.ns["_CK"][b].update(_by_two_bytes({k: src.ns[v] for k, v in checks[b].items()}))
+            src.ns["_CP"][b].update({k: src.ns[v] for k, v in answer_checks[b].items()})
         self.decode = src.ns["decode"]
         self.generated = src.ns["generated"]  # a verdict only for a wholly valid frame, else None
         # clean_request(raw, board): the command's code exactly where generated(raw, board)
         # reads raw as a request (first byte after STX >= 0x41) without building its Decoded
         self.clean_request = src.ns["clean_request"]
+        # clean_answer(raw, board, answer_to): generated(raw, board, answer_to) is not None,
+        # for a board and a command given, without building the Decoded
+        self.clean_answer = src.ns["clean_answer"]
         # (board, code) of the requests whose every byte between code and ETX clean_request
         # has proved printable (digits, sign, point, space, ';', 0x30-0x3F): such a frame holds
         # no STX or ETX, so a stream decoder cuts it whole by its first ETX
@@ -306,13 +315,14 @@ class GeneratedGrammar:
         src.emit(1, [f"return {cmd.code!r}" if check else f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='vals', fields='flds', lrc_ok='True', errors='()', payload='p', syntax_ok='True')}"])
         return name
 
-    def _reply_fn(self, src, cmd):
+    def _reply_fn(self, src, cmd, check=False):
         """def f(raw, n, flag): an ASCII (FLAG) reply with ETX, LRC and FLAG checked; or, for a
-        binary reply, raw with NUM, ETX, LRC and the whole number of words checked."""
-        name = self._name("rp", cmd)
+        binary reply, raw with NUM, ETX, LRC and the whole number of words checked.
+        check=True: the same tests, returning True instead of a Decoded."""
+        name = self._name("cp" if check else "rp", cmd)
         start = len(src.lines)
         reply = cmd.reply
-        new = lambda kind, flag, values, fields, payload: _new_decoded(  # noqa: E731
+        new = (lambda *_: "True") if check else lambda kind, flag, values, fields, payload: _new_decoded(  # noqa: E731
             src, raw="raw", kind=repr(kind), command=repr(cmd.code), board=repr(cmd.board),
             flag=flag, values=values, fields=fields, lrc_ok="True", errors="()", payload=payload,
             syntax_ok="True")
@@ -343,7 +353,7 @@ class GeneratedGrammar:
                 src.emit(1, [f"if flag != {reply.ok}:",
                              f"    return {new('ascii', 'flag', '()', '{}', 'raw[2:-2]')}",
                              "p = raw[2:-2]"])
-                if _payload(src, self.grammar, cmd, reply.payload, 1) is None:
+                if _payload(src, self.grammar, cmd, reply.payload, 1, build=not check) is None:
                     del src.lines[start:]
                     return None
                 src.emit(1, [f"return {new('ascii', 'flag', 'vals', 'flds', 'p')}"])
@@ -462,6 +472,28 @@ class GeneratedGrammar:
             "    if f.__class__ is tuple:",
             "        f = f[0].get(raw[1:4], f[1])",
             "    return None if f is None else f(raw, n)",
+        ])
+        src.emit(0, [
+            "def clean_answer(raw, board, answer_to):",
+            "    n = len(raw)",
+            "    if n < 4 or raw[0] != 2:",
+            "        return False",
+            "    b1 = raw[1]",
+            "    if b1 >= 0x41:",
+            "        return False",
+            "    t = _CP.get(board)",
+            "    f = t.get(answer_to) if t is not None else None",
+            "    if b1 >= 0x30:",
+            "        if b1 <= 0x3F and raw[n - 2] == 3:",
+            f"            if answer_to == 'BV' and n == {BV_REPLY_LEN} and b1 == 0x30:",
+            "                return _bv(raw) is not None",
+            "            if b1 in _FLAGS and _xor(raw, 1, n - 1) == raw[n - 1] and f is not None:",
+            "                return f(raw, n, b1) is not None",
+            "        return False",
+            "    if n >= 5 and ((b1 << 8) | raw[2]) == n - 5 and n & 1 and raw[n - 2] == 3 \\",
+            "            and _xor(raw, 3, n - 2) == raw[n - 1] and f is not None:",
+            "        return f(raw, n, None) is not None",
+            "    return False",
         ])
         for name, fallback in (("decode", "return _generic(raw, board, answer_to)"),
                                ("generated", "return None")):

@@ -143,6 +143,25 @@ def test_clean_request_is_the_generated_verdict_on_any_changed_frame(ex, data):
         _clean_request_agrees(bad, board)
 
 
+@given(replies(), st.data())
+def test_clean_answer_is_the_generated_verdict_on_any_changed_answer(ex, data):
+    """clean_answer (replay's judge of an answer) is True exactly where the generated decoder
+    reads the bytes as an answer to that command."""
+    raw = ex.raw
+    i = data.draw(st.integers(0, len(raw) - 1), label="index")
+    b = data.draw(st.integers(0, 255), label="byte")
+    bad = data.draw(st.sampled_from([raw, raw[:i] + bytes([b]) + raw[i + 1:], raw[:i] + raw[i + 1:],
+                                     raw[:i] + bytes([b]) + raw[i:]]), label="frame")
+    body = bad[1:-2]
+    fixed = bad[:1] + body + bytes((3, lrc(body) ^ 3 if bad[1:2] >= b"\x30" else lrc(body[2:]) ^ 3))
+    for frame in (bad, fixed):
+        for board in ("power", "drive"):
+            for answer_to in {ex.command.code, "BV", "AA", "XX"}:
+                mine = G.generated.generated(frame, board, answer_to)
+                assert G.generated.clean_answer(frame, board, answer_to) == (mine is not None), \
+                    (frame, board, answer_to)
+
+
 @given(requests(), _JUNK, st.integers(0, 12))
 def test_clean_request_is_the_generated_verdict_on_mangled_frames(ex, junk, at):
     body = ex.raw[1:-2]
