@@ -11,7 +11,8 @@ Two captures:
   Printed beside the honest figure, never instead of it.
 
 Aims: distinct >= 0.4x the plain loop (issue 16); 8 MB/s on the cycled capture (issue 7).
-Each figure is the best of --repeat runs (the machine is shared); the spread is printed.
+Each figure is the best of --repeat runs, the plain loop and replay in turn (the machine is
+shared); the spread and each round's ratio are printed.
 """
 from __future__ import annotations
 
@@ -50,6 +51,22 @@ def best(fn, repeat):
     return min(runs), max(runs), out
 
 
+def interleaved(first, second, repeat):
+    """Both timed in turn, `repeat` rounds: -> (best, worst, result) of each, and each round's
+    ratio first/second of times."""
+    a, b, rounds = [], [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out1 = first()
+        t1 = time.perf_counter()
+        out2 = second()
+        t2 = time.perf_counter()
+        a.append(t1 - t0)
+        b.append(t2 - t1)
+        rounds.append((t1 - t0) / (t2 - t1))
+    return (min(a), max(a), out1), (min(b), max(b), out2), rounds
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=400_000)
@@ -71,10 +88,14 @@ def main():
         wire = (pairs * cycles)[:frames // 2]
         print(f"{label} capture: {frames:,} frames, {len(pairs):,} distinct exchanges, "
               f"{nbytes / 1e6:.1f} MB of serial traffic, file {os.path.getsize(path) / 1e6:.1f} MB")
-        lo, hi, _ = best(lambda: plain_loop(wire), args.repeat)
+        # interleaved, so a burst of load from other processes hits both alike
+        (lo, hi, _), (rlo, rhi, rep), rounds = interleaved(
+            lambda: plain_loop(wire), lambda: replay_file(path, profile), args.repeat)
         print(f"  plain loop        {nbytes / lo / 1e6:6.2f} MB/s (spread {nbytes / hi / 1e6:.2f}-{nbytes / lo / 1e6:.2f})")
         plain = nbytes / lo
-        lo, hi, rep = best(lambda: replay_file(path, profile), args.repeat)
+        lo, hi = rlo, rhi
+        print(f"  ratio in each round (plain time / replay time): "
+              f"{', '.join(f'{r:.2f}' for r in rounds)}")
         assert not rep.violations and rep.stopped is None, rep.violations[:3]
         print(f"  replay            {nbytes / lo / 1e6:6.2f} MB/s (spread {nbytes / hi / 1e6:.2f}-{nbytes / lo / 1e6:.2f}), "
               f"{frames / lo:,.0f} frames/s; 1 GB would take {1e9 / (nbytes / lo) / 60:.1f} min")
