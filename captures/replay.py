@@ -128,7 +128,7 @@ class SerialReplay:
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
-        clean, hits, ctx, judge = self.clean, [], self.ctx, self._judge_clean
+        hits, ctx = [], self.ctx
         req_dec, rep_dec = self.requests, self.replies
         append = hits.append
         i, n = 0, len(items)
@@ -136,46 +136,15 @@ class SerialReplay:
             if (self.pending is None and not req_dec._buf and not rep_dec._buf
                     and not ctx.waiting):
                 start = i
-                skipped_q = skipped_a = 0
                 # The cache of clean exchanges is asked only while it answers: on traffic that
                 # differs frame to frame it never does, and asking and filling it is pure cost
-                use_cache = self._cache_rest <= 0
-                if not use_cache:  # the same loop without the cache, kept tight
+                if self._cache_rest > 0:  # the same loop without the cache, kept tight
                     i = self._clean_run(items, i, n, append)
                     self._cache_rest -= (i - start) // 2
-                    skipped_q = sum(map(len, map(_DATA, items[start:i:2])))
-                    skipped_a = sum(map(len, map(_DATA, items[start + 1:i:2])))
-                while use_cache and i + 1 < n:
-                    t, is_answer, data = items[i]
-                    t2, is_answer2, data2 = items[i + 1]
-                    if is_answer or not is_answer2:
-                        break
-                    if use_cache:
-                        e = clean.get((data, data2))
-                        if e is not None and t2 - t <= e[1]:
-                            append(e[0])
-                            skipped_q += len(data)
-                            skipped_a += len(data2)
-                            i += 2
-                            self._cache_hits += 1
-                            continue
-                    code = judge(data, data2, t, t2)  # new bytes: the generated decoders
-                    if code is None:
-                        break
-                    if use_cache:
-                        if len(clean) >= CLEAN_CACHE_MAX:
-                            clean.clear()
-                        clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
-                        self._cache_misses += 1
-                        if self._cache_misses >= CACHE_PROBE:
-                            if self._cache_hits * 8 < self._cache_misses:
-                                self._cache_rest = CACHE_REST  # useless here: rest a while
-                                use_cache = False  # (the next exchanges after this one)
-                            self._cache_hits = self._cache_misses = 0
-                    append(code)
-                    skipped_q += len(data)
-                    skipped_a += len(data2)
-                    i += 2
+                else:
+                    i = self._cached_run(items, i, n, append)
+                skipped_q = sum(map(len, map(_DATA, items[start:i:2])))
+                skipped_a = sum(map(len, map(_DATA, items[start + 1:i:2])))
                 if i > start:
                     req_dec.skip(skipped_q)
                     rep_dec.skip(skipped_a)
@@ -187,6 +156,40 @@ class SerialReplay:
             i += 1
         if hits:
             self.commands.update(hits)
+
+    def _cached_run(self, items, i, n, append):
+        """_clean_run, asking the cache of clean exchanges first; -> the index it stopped at.
+        Gives the cache a rest when under 1 in 9 of CACHE_PROBE lookups hit."""
+        clean, judge, timeout_ns = self.clean, self._judge_clean, self._timeout_ns
+        hit_n = 0
+        while i + 1 < n:
+            t, is_answer, data = items[i]
+            t2, is_answer2, data2 = items[i + 1]
+            if is_answer or not is_answer2:
+                break
+            e = clean.get((data, data2))
+            if e is not None and t2 - t <= e[1]:
+                append(e[0])
+                i += 2
+                hit_n += 1
+                continue
+            code = judge(data, data2, t, t2)  # new bytes: the generated decoders
+            if code is None:
+                break
+            if len(clean) >= CLEAN_CACHE_MAX:
+                clean.clear()
+            clean[(data, data2)] = (code, timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
+            append(code)
+            i += 2
+            self._cache_misses += 1
+            if self._cache_misses >= CACHE_PROBE:
+                if (self._cache_hits + hit_n) * 8 < self._cache_misses:
+                    self._cache_rest = CACHE_REST  # useless here: rest a while
+                    self._cache_hits = self._cache_misses = 0
+                    return i
+                self._cache_hits = self._cache_misses = hit_n = 0
+        self._cache_hits += hit_n
+        return i
 
     def feed(self, t, direction, data):
         if direction == "host_to_board":
