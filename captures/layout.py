@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import struct
-from itertools import accumulate, repeat
 
 ENCODING = "tetra.pieces.v1"
 METADATA_NAME = "tetra"
@@ -56,17 +55,24 @@ def unpack_pieces(t0_ns: int, data: bytes, tag=None) -> list[tuple]:
     pos = 2 + count * _PIECE.size
     if pos > len(data):
         raise LayoutError(f"piece table of {count} entries runs past the {len(data)}-byte message")
-    # One pass in C for the table and the offsets, then one slice per piece: replay reads
-    # every piece of a capture through here (a per-piece Python loop cost ~0.2x the plain loop)
-    table = _PIECE.iter_unpack(data[2:pos])
-    dts, lengths = zip(*table) if count else ((), ())
-    ends = list(accumulate(lengths, initial=pos))
-    if ends[-1] != len(data):
-        _layout_error(data, pos, lengths)
-    times = map(t0_ns.__add__, map((1000).__mul__, dts))
+    # The bounds are checked once, after the loop: offsets only grow, so a piece that runs
+    # past the message leaves pos past its end (then _layout_error says which)
+    out = []
+    append = out.append
     if tag is None:
-        return list(zip(times, map(data.__getitem__, map(slice, ends, ends[1:]))))
-    return list(zip(times, repeat(tag), map(data.__getitem__, map(slice, ends, ends[1:]))))
+        for dt_us, length in _PIECE.iter_unpack(data[2:pos]):
+            end = pos + length
+            append((t0_ns + dt_us * 1000, data[pos:end]))
+            pos = end
+    else:
+        for dt_us, length in _PIECE.iter_unpack(data[2:pos]):
+            end = pos + length
+            append((t0_ns + dt_us * 1000, tag, data[pos:end]))
+            pos = end
+    if pos != len(data):
+        _layout_error(data, 2 + count * _PIECE.size, [length for _, length in
+                                                      _PIECE.iter_unpack(data[2:2 + count * _PIECE.size])])
+    return out
 
 
 def _layout_error(data, pos, lengths):
