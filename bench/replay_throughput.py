@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -95,7 +96,7 @@ def main():
         plain = nbytes / lo
         lo, hi = rlo, rhi
         print(f"  ratio in each round (plain time / replay time): "
-              f"{', '.join(f'{r:.2f}' for r in rounds)}")
+              f"{', '.join(f'{r:.2f}' for r in rounds)}; median {statistics.median(rounds):.2f}")
         assert not rep.violations and rep.stopped is None, rep.violations[:3]
         print(f"  replay            {nbytes / lo / 1e6:6.2f} MB/s (spread {nbytes / hi / 1e6:.2f}-{nbytes / lo / 1e6:.2f}), "
               f"{frames / lo:,.0f} frames/s; 1 GB would take {1e9 / (nbytes / lo) / 60:.1f} min")
