@@ -122,6 +122,7 @@ class SerialStream(Stream):
         # stays closed for flush() after a close (loop:// then fails "I/O operation on closed file")
         try:
             self.port.close()
+            time.sleep(0.05)  # closed long enough to be seen: a board (our pty's too) resets on it
             self.port = serial.serial_for_url(self.url, baudrate=BAUD, timeout=self._timeout)
         except (serial.SerialException, ValueError, OSError) as exc:
             raise TransportError(f"cannot reopen {self.url}: {exc}") from None
