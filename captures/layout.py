@@ -55,15 +55,32 @@ def unpack_pieces(t0_ns: int, data: bytes, tag=None) -> list[tuple]:
     pos = 2 + count * _PIECE.size
     if pos > len(data):
         raise LayoutError(f"piece table of {count} entries runs past the {len(data)}-byte message")
+    # The bounds are checked once, after the loop: offsets only grow, so a piece that runs
+    # past the message leaves pos past its end (then _layout_error says which)
     out = []
-    for dt_us, length in _PIECE.iter_unpack(data[2:pos]):
+    append = out.append
+    if tag is None:
+        for dt_us, length in _PIECE.iter_unpack(data[2:pos]):
+            end = pos + length
+            append((t0_ns + dt_us * 1000, data[pos:end]))
+            pos = end
+    else:
+        for dt_us, length in _PIECE.iter_unpack(data[2:pos]):
+            end = pos + length
+            append((t0_ns + dt_us * 1000, tag, data[pos:end]))
+            pos = end
+    if pos != len(data):
+        _layout_error(data, 2 + count * _PIECE.size, [length for _, length in
+                                                      _PIECE.iter_unpack(data[2:2 + count * _PIECE.size])])
+    return out
+
+
+def _layout_error(data, pos, lengths):
+    """The first thing wrong with a message whose pieces do not add up to its length."""
+    for length in lengths:
         end = pos + length
         if end > len(data):
             raise LayoutError(f"piece of {length} bytes at offset {pos} runs past the "
                               f"{len(data)}-byte message")
-        out.append((t0_ns + dt_us * 1000, data[pos:end]) if tag is None else
-                   (t0_ns + dt_us * 1000, tag, data[pos:end]))
         pos = end
-    if pos != len(data):
-        raise LayoutError(f"{len(data) - pos} byte(s) after the last piece")
-    return out
+    raise LayoutError(f"{len(data) - pos} byte(s) after the last piece")

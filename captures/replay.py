@@ -9,6 +9,7 @@ from __future__ import annotations
 from bisect import bisect_right
 from collections import Counter, deque
 from dataclasses import dataclass, field
+from operator import itemgetter
 
 from tetra_conformance.spec import FramingError, serial_grammar
 from tetra_conformance.spec.exchange import SerialJudge, TcpJudge, Timing
@@ -26,6 +27,9 @@ from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
 
 CLEAN_CACHE_MAX = 1 << 16  # distinct clean exchanges remembered per link (a saturated link
 #                           repeats a few dozen; an honest capture of ever-new values, millions)
+_DATA = itemgetter(2)  # a piece's bytes
+CACHE_PROBE = 4096    # misses after which the cache's hit rate is looked at
+CACHE_REST = 1 << 16  # exchanges judged without the cache when under 1 in 9 lookups hit
 
 RULES = {
     Rule.BAD_LRC: "a frame whose LRC does not match",
@@ -117,35 +121,30 @@ class SerialReplay:
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
         self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
+        self._cache_hits = self._cache_misses = 0
+        self._cache_rest = 0         # exchanges to judge before the cache is asked again
         self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
+        self._clean_run = self._judge_clean.run  # judge() over a run of pairs
 
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
-        clean, hits, ctx, judge = self.clean, [], self.ctx, self._judge_clean
+        hits, ctx = [], self.ctx
         req_dec, rep_dec = self.requests, self.replies
+        append = hits.append
         i, n = 0, len(items)
         while i < n:
             if (self.pending is None and not req_dec._buf and not rep_dec._buf
                     and not ctx.waiting):
                 start = i
-                skipped_q = skipped_a = 0
-                while i + 1 < n:
-                    t, is_answer, data = items[i]
-                    t2, is_answer2, data2 = items[i + 1]
-                    if is_answer or not is_answer2:
-                        break
-                    e = clean.get((data, data2))
-                    if e is None or t2 - t > e[1]:
-                        code = judge(data, data2, t, t2)  # new bytes: the generated decoders
-                        if code is None:
-                            break
-                        if len(clean) >= CLEAN_CACHE_MAX:
-                            clean.clear()
-                        e = clean[(data, data2)] = (code, self._timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
-                    hits.append(e[0])
-                    skipped_q += len(data)
-                    skipped_a += len(data2)
-                    i += 2
+                # The cache of clean exchanges is asked only while it answers: on traffic that
+                # differs frame to frame it never does, and asking and filling it is pure cost
+                if self._cache_rest > 0:  # the same loop without the cache, kept tight
+                    i = self._clean_run(items, i, n, append)
+                    self._cache_rest -= (i - start) // 2
+                else:
+                    i = self._cached_run(items, i, n, append)
+                skipped_q = sum(map(len, map(_DATA, items[start:i:2])))
+                skipped_a = sum(map(len, map(_DATA, items[start + 1:i:2])))
                 if i > start:
                     req_dec.skip(skipped_q)
                     rep_dec.skip(skipped_a)
@@ -156,7 +155,41 @@ class SerialReplay:
             self.feed(t / 1e9, "board_to_host" if is_answer else "host_to_board", data)
             i += 1
         if hits:
-            self.commands.update(Counter(hits))
+            self.commands.update(hits)
+
+    def _cached_run(self, items, i, n, append):
+        """_clean_run, asking the cache of clean exchanges first; -> the index it stopped at.
+        Gives the cache a rest when under 1 in 9 of CACHE_PROBE lookups hit."""
+        clean, judge, timeout_ns = self.clean, self._judge_clean, self._timeout_ns
+        hit_n = 0
+        while i + 1 < n:
+            t, is_answer, data = items[i]
+            t2, is_answer2, data2 = items[i + 1]
+            if is_answer or not is_answer2:
+                break
+            e = clean.get((data, data2))
+            if e is not None and t2 - t <= e[1]:
+                append(e[0])
+                i += 2
+                hit_n += 1
+                continue
+            code = judge(data, data2, t, t2)  # new bytes: the generated decoders
+            if code is None:
+                break
+            if len(clean) >= CLEAN_CACHE_MAX:
+                clean.clear()
+            clean[(data, data2)] = (code, timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
+            append(code)
+            i += 2
+            self._cache_misses += 1
+            if self._cache_misses >= CACHE_PROBE:
+                if (self._cache_hits + hit_n) * 8 < self._cache_misses:
+                    self._cache_rest = CACHE_REST  # useless here: rest a while
+                    self._cache_hits = self._cache_misses = 0
+                    return i
+                self._cache_hits = self._cache_misses = hit_n = 0
+        self._cache_hits += hit_n
+        return i
 
     def feed(self, t, direction, data):
         if direction == "host_to_board":
@@ -432,6 +465,7 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
         if not fast:
             r.clean = _NeverClean()
             r._judge_clean = lambda *_: None
+            r._clean_run = lambda items, i, n, append: i
         if timing:
             r.latencies = []
         return r
@@ -451,7 +485,7 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
                 continue
             items = held.setdefault(item.link, [])
             items.extend(item.pieces)
-            report.bytes += sum(map(len, map(_data, item.pieces)))
+            report.bytes += item.nbytes
             newest = max(newest, item.pieces[-1][0])
             if t0[0] is None:
                 t0[0] = item.pieces[0][0] / 1e9

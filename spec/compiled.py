@@ -41,6 +41,8 @@ _DECODE = {
     RawByte: ["{v} = {b}"],
     Nibble: ["{v} = {b} - 48", "if not 0 <= {v} <= 15:", "    return None"],
 }
+# Field types whose bytes, once the generated code accepts them, are printable text only
+_TEXT_FIELDS = (Dec, Digit, Padded2, Nibble, Text10)
 _CALL_DECODE = ["try:", "    {v} = {F}.decode_bytes({c})", "except (ValidationError, ValueError):",
                 "    return None"]
 
@@ -63,6 +65,18 @@ _ENCODE = {
     Nibble: ["if {v}.__class__ is not int or not 0 <= {v} <= 15:", "    return None",
              "{o} = bytes((48 + {v},))"],
 }
+
+
+def _text10_decode(f):
+    """The common shape of a Text10 (spaces, then digits, a point and exactly `decimals`
+    digits) read inline; anything else goes through the field's own decode_bytes, which decides."""
+    if f.decimals:
+        fast = ["s = {c}.strip(b' ')", "w, dot, fr = s.partition(b'.')",
+                "if dot and len(fr) == %d and fr.isdigit() and (w.isdigit() or (w[:1] == b'-' "
+                "and w[1:].isdigit())):" % f.decimals, "    {v} = float(s)"]
+    else:
+        fast = ["s = {c}.strip(b' ')", "if s.isdigit():", "    {v} = int(s)"]
+    return fast + ["else:"] + ["    " + line for line in _CALL_DECODE]
 
 
 def _text10_encode(f):
@@ -97,9 +111,10 @@ def _fill(template, **kw):
     return [line.format(**kw) for line in template]
 
 
-def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p"):
+def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p", build=True):
     """Lines that parse bytes `var` as `payload` into v0, v1 ... (or return None), check the
-    ranges and constraints, and leave `vals` (tuple) and `flds` (dict)."""
+    ranges and constraints, and leave `vals` (tuple) and `flds` (dict; with build=False only
+    where a constraint reads it)."""
     fields = payload.fields
     names = [f"v{i}" for i in range(len(fields))]
     lines: list[str] = []
@@ -135,7 +150,10 @@ def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p"):
                 lines += [f"e = {var}.find(b';', {at})", "if e < 0:", "    return None"]
                 end, chunk, nxt = "e", f"{var}[{at}:e]", "e + 1"
             tpl = _DECODE.get(type(f))
-            if tpl is None:
+            if type(f) is Text10:
+                lines += [f"c = {chunk}"] + _fill(_text10_decode(f), v=names[i], c="c",
+                                                  F=src.const(f, "F"))
+            elif tpl is None:
                 lines += _fill(_CALL_DECODE, v=names[i], c=chunk, F=src.const(f, "F"))
             else:
                 b = f"{var}[{at}]" if fixed else f"{var}[pos]"
@@ -167,9 +185,12 @@ def _payload(src: _Source, grammar, cmd, payload, indent: int, var="p"):
         elif f.lo is not None:
             lines += [f"if not {f.lo!r} <= {v} <= {f.hi!r}:", "    return None"]
     tup = "(" + "".join(f"{v}, " for v in names) + ")"
-    lines += [f"vals = {tup}",
-              "flds = {" + ", ".join(f"{f.name!r}: {names[i]}" for i, f in enumerate(fields)) + "}"]
-    for _, ok in getattr(cmd, "constraints", ()) if payload is cmd.request else ():
+    constraints = getattr(cmd, "constraints", ()) if payload is cmd.request else ()
+    if build:
+        lines += [f"vals = {tup}"]
+    if build or constraints:
+        lines += ["flds = {" + ", ".join(f"{f.name!r}: {names[i]}" for i, f in enumerate(fields)) + "}"]
+    for _, ok in constraints:
         lines += [f"if not {src.const(ok, 'C')}(flds):", "    return None"]
     src.emit(indent, lines)
     return True
@@ -201,11 +222,19 @@ class GeneratedGrammar:
                       ValidationError=_validation_error())
         boards = (None, *grammar.commands)
         requests = {b: {} for b in boards}   # board -> code bytes -> function name
+        checks = {b: {} for b in grammar.commands}  # the same, of the check-only functions
+        answer_checks = {b: {} for b in grammar.commands}
         replies = {b: {} for b in boards}    # board -> code -> function name
         self._encoders: dict = {}            # (board, code, q|r) -> function name
         for board, table in grammar.commands.items():
             for code, cmd in table.items():
                 rq, rp = self._request_fn(src, cmd), self._reply_fn(src, cmd)
+                ck = self._request_fn(src, cmd, check=True)
+                if ck:
+                    checks[board][code.encode()] = ck
+                cp = self._reply_fn(src, cmd, check=True)
+                if cp:
+                    answer_checks[board][code] = cp
                 self._encode_fns(src, cmd)
                 for b in (board, None) if grammar._by_code.get(code) is cmd else (board,):
                     if rq:
@@ -214,6 +243,8 @@ class GeneratedGrammar:
                         replies[b][code] = rp
         src.ns["_RQ"] = {b: {} for b in boards}
         src.ns["_RP"] = {b: {} for b in boards}
+        src.ns["_CK"] = {b: {} for b in grammar.commands}
+        src.ns["_CP"] = {b: {} for b in grammar.commands}
         self._dispatch(src)
         self.source = "\n".join(src.lines) + "\n"
         exec(compile(self.source, f"<generated decoder: {grammar.revision}>", "exec"), src.ns)
@@ -221,8 +252,25 @@ class GeneratedGrammar:
         for b in boards:  # the dispatch tables, now that the functions exist
             src.ns["_RQ"][b].update(_by_two_bytes({k: src.ns[v] for k, v in requests[b].items()}))
             src.ns["_RP"][b].update({k: src.ns[v] for k, v in replies[b].items()})
+        for b in grammar.commands:
+            src.ns["_CK"][b].update(_by_two_bytes({k: src.ns[v] for k, v in checks[b].items()}))
+            src.ns["_CP"][b].update({k: src.ns[v] for k, v in answer_checks[b].items()})
         self.decode = src.ns["decode"]
         self.generated = src.ns["generated"]  # a verdict only for a wholly valid frame, else None
+        # clean_request(raw, board): the command's code exactly where generated(raw, board)
+        # reads raw as a request (first byte after STX >= 0x41) without building its Decoded
+        self.clean_request = src.ns["clean_request"]
+        # clean_answer(raw, board, answer_to): generated(raw, board, answer_to) is not None,
+        # for a board and a command given, without building the Decoded
+        self.clean_answer = src.ns["clean_answer"]
+        # (board, code) of the requests whose every byte between code and ETX clean_request
+        # has proved printable (digits, sign, point, space, ';', 0x30-0x3F): such a frame holds
+        # no STX or ETX, so a stream decoder cuts it whole by its first ETX
+        self.text_only_requests = frozenset(
+            (board, code) for board, table in grammar.commands.items()
+            for code, cmd in table.items()
+            if not cmd.binary_request and not code.startswith("BV") and code.isalnum()
+            and all(type(f) in _TEXT_FIELDS for f in cmd.request.fields))
         # The bare-FLAG answers (02 F 03 LRC) each command may get with nothing wrong, found by
         # asking the generated decoder itself: most exchanges end in one of these.
         self.clean_flag_answers = {
@@ -247,9 +295,10 @@ class GeneratedGrammar:
         return f"_{kind}_{cmd.board}_{''.join(ch if ch.isalnum() else '_' for ch in cmd.code)}_" \
                f"{'u' if cmd.code[-1:].isupper() else 'l'}"
 
-    def _request_fn(self, src, cmd):
-        """def f(raw, n): raw is STX code payload ETX LRC with ETX and LRC already checked."""
-        name = self._name("rq", cmd)
+    def _request_fn(self, src, cmd, check=False):
+        """def f(raw, n): raw is STX code payload ETX LRC with ETX and LRC already checked.
+        check=True: the same tests, returning the command's code instead of a Decoded."""
+        name = self._name("ck" if check else "rq", cmd)
         start = len(src.lines)
         code_len = len(cmd.code)
         src.emit(0, [f"def {name}(raw, n):"])
@@ -257,22 +306,23 @@ class GeneratedGrammar:
             src.emit(1, [f"if n != {BV_REQUEST_LEN}:", "    return None"])
         if not cmd.request.fields:  # a poll: nothing to parse
             src.emit(1, [f"if n != {code_len + 3}:", "    return None"])
-            src.emit(1, [f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='()', fields='{}', lrc_ok='True', errors='()', payload=repr(b''), syntax_ok='True')}"])
+            src.emit(1, [f"return {cmd.code!r}" if check else f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='()', fields='{}', lrc_ok='True', errors='()', payload=repr(b''), syntax_ok='True')}"])
             return name
         src.emit(1, [f"p = raw[{1 + code_len}:-2]"])
-        if _payload(src, self.grammar, cmd, cmd.request, 1) is None:
+        if _payload(src, self.grammar, cmd, cmd.request, 1, build=not check) is None:
             del src.lines[start:]
             return None
-        src.emit(1, [f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='vals', fields='flds', lrc_ok='True', errors='()', payload='p', syntax_ok='True')}"])
+        src.emit(1, [f"return {cmd.code!r}" if check else f"return {_new_decoded(src, raw='raw', kind=repr('request'), command=repr(cmd.code), board=repr(cmd.board), flag='None', values='vals', fields='flds', lrc_ok='True', errors='()', payload='p', syntax_ok='True')}"])
         return name
 
-    def _reply_fn(self, src, cmd):
+    def _reply_fn(self, src, cmd, check=False):
         """def f(raw, n, flag): an ASCII (FLAG) reply with ETX, LRC and FLAG checked; or, for a
-        binary reply, raw with NUM, ETX, LRC and the whole number of words checked."""
-        name = self._name("rp", cmd)
+        binary reply, raw with NUM, ETX, LRC and the whole number of words checked.
+        check=True: the same tests, returning True instead of a Decoded."""
+        name = self._name("cp" if check else "rp", cmd)
         start = len(src.lines)
         reply = cmd.reply
-        new = lambda kind, flag, values, fields, payload: _new_decoded(  # noqa: E731
+        new = (lambda *_: "True") if check else lambda kind, flag, values, fields, payload: _new_decoded(  # noqa: E731
             src, raw="raw", kind=repr(kind), command=repr(cmd.code), board=repr(cmd.board),
             flag=flag, values=values, fields=fields, lrc_ok="True", errors="()", payload=payload,
             syntax_ok="True")
@@ -303,7 +353,7 @@ class GeneratedGrammar:
                 src.emit(1, [f"if flag != {reply.ok}:",
                              f"    return {new('ascii', 'flag', '()', '{}', 'raw[2:-2]')}",
                              "p = raw[2:-2]"])
-                if _payload(src, self.grammar, cmd, reply.payload, 1) is None:
+                if _payload(src, self.grammar, cmd, reply.payload, 1, build=not check) is None:
                     del src.lines[start:]
                     return None
                 src.emit(1, [f"return {new('ascii', 'flag', 'vals', 'flds', 'p')}"])
@@ -402,6 +452,49 @@ class GeneratedGrammar:
         ]
         # `decode` hands what it does not return to the interpreter; `generated` returns None
         # there instead (the property tests compare the generated verdicts with construct)
+        src.emit(0, [
+            "def clean_request(raw, board):",
+            "    n = len(raw)",
+            "    if n < 4 or raw[0] != 2 or raw[1] < 0x41 or raw[n - 2] != 3:",
+            "        return None",
+            "    t = _CK.get(board)",
+            "    if t is None:",
+            "        return None",
+            "    if n < 48:",  # STX ^ the LRC's bytes ^ LRC is STX when the LRC is right
+            "        x = 0",
+            "        for b in raw:",
+            "            x ^= b",
+            "        if x != 2:",
+            "            return None",
+            "    elif _lrc(raw[1:n - 1]) != raw[n - 1]:",
+            "        return None",
+            "    f = t.get(raw[1:3])",
+            "    if f.__class__ is tuple:",
+            "        f = f[0].get(raw[1:4], f[1])",
+            "    return None if f is None else f(raw, n)",
+        ])
+        src.emit(0, [
+            "def clean_answer(raw, board, answer_to):",
+            "    n = len(raw)",
+            "    if n < 4 or raw[0] != 2:",
+            "        return False",
+            "    b1 = raw[1]",
+            "    if b1 >= 0x41:",
+            "        return False",
+            "    t = _CP.get(board)",
+            "    f = t.get(answer_to) if t is not None else None",
+            "    if b1 >= 0x30:",
+            "        if b1 <= 0x3F and raw[n - 2] == 3:",
+            f"            if answer_to == 'BV' and n == {BV_REPLY_LEN} and b1 == 0x30:",
+            "                return _bv(raw) is not None",
+            "            if b1 in _FLAGS and _xor(raw, 1, n - 1) == raw[n - 1] and f is not None:",
+            "                return f(raw, n, b1) is not None",
+            "        return False",
+            "    if n >= 5 and ((b1 << 8) | raw[2]) == n - 5 and n & 1 and raw[n - 2] == 3 \\",
+            "            and _xor(raw, 3, n - 2) == raw[n - 1] and f is not None:",
+            "        return f(raw, n, None) is not None",
+            "    return False",
+        ])
         for name, fallback in (("decode", "return _generic(raw, board, answer_to)"),
                                ("generated", "return None")):
             src.emit(0, [""] + [line.replace("{name}", name).replace("{fallback}", fallback)
