@@ -1,14 +1,18 @@
 """Fuzz campaigns: clean reference targets give nothing, every fault gives a finding that
 replays and was shrunk, same seed same inputs, the state machines, the shrinker, the harness
 targets, and hardware safety (no motion, no writes unless allowed)."""
+import contextlib
+import io
 import json
 import random
 import subprocess
 import sys
+import types
 
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from tetra_conformance.conformance.cli import main
 from tetra_conformance.conformance.reference_impl.faults import FAULTS
 from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
 from tetra_conformance.fuzz import machines
@@ -24,6 +28,15 @@ PROFILE = default_profile()
 def cli(*args, **kw):
     return subprocess.run([sys.executable, "-m", "tetra_conformance", *map(str, args)],
                           capture_output=True, text=True, timeout=600, **kw)
+
+
+def cli_here(*args):
+    """The same command in this process: the fault matrix runs ~150 of them, and a fresh
+    interpreter for each (imports, grammar generation) cost more than the campaigns."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in args])
+    return types.SimpleNamespace(returncode=rc, stdout=out.getvalue(), stderr=err.getvalue())
 
 
 @pytest.mark.parametrize("board", ["power", "drive", "tcp"])
@@ -45,16 +58,16 @@ MATRIX = [(f.name, b) for f in FAULTS for b in f.boards]
 def test_every_fault_gives_a_finding_that_replays_and_was_shrunk(fault, board, tmp_path):
     out = tmp_path / "findings"
     # a smaller budget than the default: one finding is the point, and each costs shrinking
-    r = cli("fuzz", board, "--fault", fault, "--cases", 400, "--max-findings", 1, "--findings", out)
+    r = cli_here("fuzz", board, "--fault", fault, "--cases", 400, "--max-findings", 1, "--findings", out)
     assert r.returncode == 1, f"{fault} on {board}: nothing found\n{r.stdout}{r.stderr}"
     files = sorted(out.glob("*.json"))
     assert files
     data = json.loads(files[0].read_text())
     assert data["length"] <= data["original_length"] and data["faults"] == [fault]
     assert data["expected"] is not None and data["input_hex"] is not None and data["seed"] == 0
-    again = cli("fuzz", board, "--replay", files[0])
+    again = cli_here("fuzz", board, "--replay", files[0])
     assert again.returncode == 1 and again.stdout.startswith("reproduced: " + data["rule"]), again.stdout
-    clean = cli("fuzz", board, "--replay", files[0], "--target", "reference", "--fault",
+    clean = cli_here("fuzz", board, "--replay", files[0], "--target", "reference", "--fault",
                 "stray-prefix" if fault != "stray-prefix" and board != "tcp" else fault)
     assert clean.returncode in (0, 1)  # another fault: reproduces or not, but says which
 
