@@ -93,7 +93,7 @@ def _is_docstring(tokens, i):
 
 # Code merged while spec.exchange landed still spells these out (their owners' work in
 # progress): a ratchet, not a licence. A file may not gain one, and each number only goes down.
-KNOWN = {"conformance/cli/decode.py": 1}
+KNOWN: dict[str, int] = {}
 
 
 def test_no_protocol_literal_outside_spec():

@@ -10,7 +10,7 @@ from rich.console import Console
 
 from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
 from tetra_conformance.spec.framing import STX_B
-from tetra_conformance.spec.tcp_module import tcp_grammar
+from tetra_conformance.spec.tcp_module import END_MARKER, tcp_grammar
 
 from . import cli
 from .common import CliError, grammar_errors, open_profile, parse_hex, profile_option, revision_option
@@ -24,7 +24,7 @@ def _grammar(revision, profile_path):
 
 
 def _tcp_grammar(revision, profile_path):
-    from tetra_conformance.spec.tcp_module import tcp_grammar
+    from tetra_conformance.spec.tcp_module import END_MARKER, tcp_grammar
     profile = open_profile(profile_path)
     return tcp_grammar(revision or profile.revision_for("tcp"))
 
@@ -174,11 +174,11 @@ def _tcp_stream(path):
             buf += chunk
             start = 0
             while True:
-                end = buf.find(b",XX", start)
+                end = buf.find(END_MARKER, start)
                 if end < 0:
                     break
-                yield offset + start, buf[start:end + 3].strip(b" \r\n\t")
-                start = end + 3
+                yield offset + start, buf[start:end + len(END_MARKER)].strip(b" \r\n\t")
+                start = end + len(END_MARKER)
             offset, buf = offset + start, buf[start:]
             if len(buf) > TCP_MESSAGE_LIMIT:
                 raise CliError(f"{path}: byte {offset}: no ',XX' in the {len(buf)} bytes from "
