@@ -27,7 +27,7 @@ _FRAME_RULE = {Rule.WRONG_ANSWER: Rule.WRONG_ANSWER, Rule.MALFORMED_ANSWER: Rule
 
 @dataclass(frozen=True)
 class Problem:
-    rule: Rule   # no-answer, late-answer, answer-in-pieces, bad-answer, wrong-answer,
+    rule: Rule   # no-answer, late-answer, answer-in-pieces, bad-lrc, malformed, wrong-answer,
                  # extra-answer, stray-bytes, malformed-answer, connection-closed, state
     detail: str
     key: str = ""  # what was expected, where that tells findings of one rule apart
@@ -152,7 +152,9 @@ class SerialOracle:
 
     def _check(self, e, raw):
         v = self.judge_.judge_frame(e, raw)
-        return [Problem(_FRAME_RULE.get(x.rule, Rule.BAD_ANSWER), x.text,
+        # spec's rule ids as they are (bad-lrc, out-of-range, ...): replay and clientcheck name
+        # the same bytes the same way; only an answer where silence belongs is renamed
+        return [Problem(_FRAME_RULE.get(x.rule, x.rule), x.text,
                         e.key if x.rule is Rule.WRONG_ANSWER else "") for x in v.errors]
 
     # --- state invariants: what was set is read back ---------------------------------------------
@@ -248,8 +250,7 @@ class TcpOracle:
             pos = m.end
             v = self.judge_.judge_message(e, m.raw)
             for x in v.errors:  # the key: what was expected, the cause class a shrink must keep
-                problems.append(Problem(Rule.WRONG_ANSWER if x.rule is Rule.WRONG_ANSWER
-                                        else Rule.BAD_ANSWER, x.text, e.key))
+                problems.append(Problem(x.rule, x.text, e.key))
             if v.errors and e.what in ("nak", "kill"):
                 return pos, True, starts
         return pos, True, starts

@@ -242,3 +242,16 @@ def test_on_a_real_tcp_module_a_campaign_changes_no_maps_or_modes_unless_allowed
     assert {"LDL", "MDL", "KILL", "MSV"} <= forbidden
     sent = [g.decode(m).command for m in g.split(b"".join(seen))]
     assert sent and not forbidden & set(sent), forbidden & set(sent)
+
+
+def test_fuzz_names_a_bad_answer_with_the_rule_replay_gives_it(tmp_path):
+    """One vocabulary: an answer with a wrong LRC is `bad-lrc` in a fuzz finding, as in replay
+    (the faulty sample's answers) and clientcheck; not a fuzz-only `bad-answer`."""
+    from tetra_conformance.captures.replay import replay_file
+    from pathlib import Path
+    r = cli_here("fuzz", "drive", "--target", "model", "--fault", "lrc-wrong-bytes", "--cases", 300,
+                 "--max-findings", 1, "--findings", tmp_path / "f", "--json", tmp_path / "s.json")
+    assert r.returncode == 1, r.stdout
+    assert [f["rule"] for f in json.loads((tmp_path / "s.json").read_text())["findings"]] == ["bad-lrc"]
+    sample = Path(__file__).resolve().parents[1] / "captures" / "samples" / "drive-faulty-late-lrc.mcap"
+    assert "bad-lrc" in {str(v.rule) for v in replay_file(sample, PROFILE).violations}
