@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 from .revisions import NAMES
+from .settings import SETTINGS
 
 MAX_NUMBER = 10**12
 MAX_DEPTH = 6
@@ -27,7 +28,6 @@ RANGES = {
     "max_request_len": (16, 1 << 20, True),
     "max_name_len": (1, 4096, True),
     "aa_idle_status": (0, 255, True),
-    "aa_idle_error": (0, 255, True),
     "binary_words.*": (0, 1024, True),
     "parameters.*.min": (-2**31, 2**31 - 1, True),
     "parameters.*.max": (-2**31, 2**31 - 1, True),
@@ -36,6 +36,8 @@ RANGES = {
     "conveyor_parameters.*.max": (-2**31, 2**31 - 1, True),
     "conveyor_parameters.*.default": (-2**31, 2**31 - 1, True),
 }
+# A disputed setting that takes any whole number of a range says so in the registry (open_range).
+RANGES.update({s.key.split(".")[-1]: (*s.open_range, True) for s in SETTINGS if s.open_range})
 
 
 def _range_for(path):

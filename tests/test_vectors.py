@@ -1,4 +1,4 @@
-"""Every byte-exact example of ../shared/vectors/seed-examples.json decodes as documented."""
+"""Every byte-exact example of spec/vectors/seed-examples.json (copied from the project seed, with its sources) decodes as documented."""
 import pytest
 
 from tetra_conformance.spec import serial_grammar
