@@ -1,4 +1,5 @@
-"""Replay many captures on a Dask cluster: one task per capture, reports merged in the order
+"""Replay many captures on a Dask cluster: one task per capture, or per time slice of a large
+one (captures/slices.py, stitched back into the capture's report); reports merged in the order
 the files were given, so the result is the serial replay's, whatever order the tasks end in.
 
 Workers read the files themselves: on a cluster of several machines the paths must name the
@@ -10,6 +11,7 @@ import os
 
 from .reader import CaptureError
 from .replay import replay_file
+from .slices import SLICE_BYTES, NotStitched, SliceResult, plan_slices, replay_slice, stitch
 
 
 def replay_task(path, profile, revision, timing=False):
@@ -28,22 +30,68 @@ def merge(paths, done: dict) -> list:
     return [done[i] for i in range(len(paths))]
 
 
-def replay_on_cluster(client, paths, profile, revision=None, timing=False, progress=None) -> list:
-    """Every capture replayed as its own task; -> results in the order of `paths`.
-    `progress(done_bytes, total_bytes, path)` is called as each task ends."""
+def slice_task(plan, k, profile, revision, timing=False):
+    """One time slice on a worker -> its SliceResult."""
+    try:
+        return replay_slice(plan, k, profile, revision, timing)
+    except CaptureError as exc:  # a link the metadata cannot make: the whole-file task says so
+        return SliceResult(k, {}, problem=str(exc))
+
+
+def replay_on_cluster(client, paths, profile, revision=None, timing=False, progress=None,
+                      slice_bytes=SLICE_BYTES, stats: dict | None = None) -> list:
+    """Every capture replayed as its own task, or one per slice when over twice `slice_bytes`;
+    -> results in the order of `paths`. `progress(done_bytes, total_bytes, path)` is called as
+    each task ends. A capture whose slices cannot be stitched is replayed again whole; `stats`
+    (a dict) is told how many captures went in how many slices, and which went whole again."""
     from distributed import as_completed
 
     sizes = [_size(p) for p in paths]
-    futures = {client.submit(replay_task, str(p), profile, revision, timing, pure=False,
-                             key=f"replay-{i}-{os.path.basename(str(p))}"): i
-               for i, p in enumerate(paths)}
+    total = sum(sizes)
+    futures, plans, slices_done = {}, {}, {}
+    ac = as_completed()
+
+    def whole(i):
+        fut = client.submit(replay_task, str(paths[i]), profile, revision, timing, pure=False,
+                            key=f"replay-{i}-{os.path.basename(str(paths[i]))}")
+        futures[fut] = (i, None)
+        ac.add(fut)
+
+    for i, p in enumerate(paths):
+        plan = plan_slices(str(p), slice_bytes) if sizes[i] > 2 * slice_bytes else None
+        if plan is None:
+            whole(i)
+            continue
+        plans[i], slices_done[i] = plan, {}
+        for k in range(plan.slices):
+            fut = client.submit(slice_task, plan, k, profile, revision, timing, pure=False,
+                                key=f"replay-{i}-{os.path.basename(str(p))}-slice-{k}")
+            futures[fut] = (i, k)
+            ac.add(fut)
     done, got = {}, 0
-    for fut in as_completed(futures):
-        i = futures[fut]
-        done[i] = fut.result()   # a task's own exception (a bug) is raised here
-        got += sizes[i]
+    stats = {} if stats is None else stats
+    stats.update(sliced=0, slices=0, whole_again=[])
+    for fut in ac:
+        i, k = futures.pop(fut)
+        result = fut.result()   # a task's own exception (a bug) is raised here
+        if k is None:
+            done[i] = result
+            got += sizes[i] if i not in plans else 0
+        else:
+            slices_done[i][k] = result
+            got += plans[i].slice_bytes(k)
+            if len(slices_done[i]) == plans[i].slices:
+                try:
+                    done[i] = stitch(plans[i], list(slices_done[i].values()), timing=timing)
+                    stats["sliced"] += 1
+                    stats["slices"] += plans[i].slices
+                except NotStitched as exc:
+                    stats["whole_again"].append((str(paths[i]), str(exc)))
+                    got -= sizes[i]
+                    whole(i)
+                    del plans[i]
         if progress:
-            progress(got, sum(sizes), paths[i])
+            progress(max(0, got), total, paths[i])
     return merge(paths, done)
 
 

@@ -88,22 +88,75 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
                 return
             seen_any = True
             if isinstance(rec, Message):
-                ch = channels.get(rec.channel_id)
-                if ch is None or ch.message_encoding != layout.ENCODING:
-                    continue  # the decoded channel, or someone else's
-                try:
-                    direction = ch.metadata.get("direction", "")
-                    pieces = layout.unpack_pieces(rec.log_time, rec.data,
-                                                  direction not in layout.REQUEST_DIRECTIONS)
-                except layout.LayoutError as exc:
-                    yield Stopped(f.tell(), f"message {rec.sequence} on {ch.topic}: {exc}")
-                    return
-                yield Pieces(ch.metadata.get("link", ""), direction, pieces, rec.log_time,
-                             len(rec.data) - 2 - 8 * len(pieces))
+                item = _as_pieces(rec, channels, f)
+                if item is not None:
+                    yield item
+                    if isinstance(item, Stopped):
+                        return
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
             elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:
                 yield Meta(dict(rec.metadata))
+
+
+def _as_pieces(rec: Message, channels: dict, f):
+    """A message of ours as Pieces, Stopped if its bytes break the layout, None if not ours."""
+    ch = channels.get(rec.channel_id)
+    if ch is None or ch.message_encoding != layout.ENCODING:
+        return None  # the decoded channel, or someone else's
+    try:
+        direction = ch.metadata.get("direction", "")
+        pieces = layout.unpack_pieces(rec.log_time, rec.data,
+                                      direction not in layout.REQUEST_DIRECTIONS)
+    except layout.LayoutError as exc:
+        return Stopped(f.tell(), f"message {rec.sequence} on {ch.topic}: {exc}")
+    return Pieces(ch.metadata.get("link", ""), direction, pieces, rec.log_time,
+                  len(rec.data) - 2 - 8 * len(pieces))
+
+
+@dataclass
+class ChunkEnd:
+    """Said after the messages of each chunk `read_chunks` read: how many messages it held
+    (every channel's: what the summary's statistics count)."""
+    index: int
+    messages: int
+
+
+def read_chunks(path, chunks, channels: dict, record_size_limit=64 * 1024 * 1024):
+    """The Pieces of some chunks only, each (index, file offset) found in the summary's chunk
+    index; `channels` is the summary's (a chunk need not repeat a channel it uses). Yields
+    Pieces and a ChunkEnd per chunk, then stops; or a Stopped where the file breaks."""
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise CaptureError(f"{path}: {exc.strerror}") from None
+    channels = dict(channels)
+    with f:
+        for index, offset in chunks:
+            try:
+                f.seek(offset)
+                rec = next(StreamReader(f, skip_magic=True, record_size_limit=record_size_limit,
+                                        validate_crcs=True, emit_chunks=True).records)
+                if not isinstance(rec, Chunk):
+                    raise ValueError(f"the summary's chunk index points at byte {offset}, "
+                                     f"where a {type(rec).__name__} record is")
+                records = chunk_records(rec, offset, record_size_limit)
+            except (StopIteration, *READ_ERRORS) as exc:
+                yield Stopped(offset, _reason(exc) if not isinstance(exc, StopIteration)
+                              else f"no record at byte {offset}")
+                return
+            n = 0
+            for r in records:
+                if isinstance(r, Message):
+                    n += 1
+                    item = _as_pieces(r, channels, f)
+                    if item is not None:
+                        yield item
+                        if isinstance(item, Stopped):
+                            return
+                elif isinstance(r, Channel):
+                    channels[r.id] = r
+            yield ChunkEnd(index, n)
 
 
 def _chunk_start(f, chunk):

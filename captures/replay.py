@@ -126,6 +126,20 @@ class SerialReplay:
         self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
         self._clean_run = self._judge_clean.run  # judge() over a run of pairs
 
+    def idle_key(self):
+        """None unless between exchanges: no request waiting, no bytes held, no violation
+        waiting for the frame after it. Then the only state the rest of the replay depends on:
+        the frames kept for context. Two replays of one link with equal keys before the same
+        piece go on identically from it (captures/slices.py stitches time slices there)."""
+        if (self.pending is not None or self.requests._buf or self.replies._buf
+                or self.replies._expect_len is not None or self.ctx.waiting):
+            return None
+        return tuple(self.ctx.recent)
+
+    def held_bytes(self) -> bool:
+        """Bytes of a frame not yet whole: what end() reports at the capture's last time."""
+        return bool(self.requests._buf or self.replies._buf)
+
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
         hits, ctx = [], self.ctx
@@ -334,6 +348,15 @@ class TcpReplay:
         for t, is_answer, data in items:
             self.feed(t / 1e9, "module_to_client" if is_answer else "client_to_module", data)
 
+    def idle_key(self):
+        """As SerialReplay.idle_key: None while a request waits or a message is half read."""
+        if self.pending or self.ctx.waiting or any(f.pending for f in self.framers.values()):
+            return None
+        return tuple(self.ctx.recent)
+
+    def held_bytes(self) -> bool:
+        return any(f.pending for f in self.framers.values())
+
     def _message(self, t, direction, raw):
         self.ctx.frame(t, direction, raw)
         d = self.grammar.decode(raw)
@@ -424,6 +447,44 @@ REORDER_S = 4 * layout.WINDOW_S
 _BATCH = 20000  # pieces held per link before a release is tried
 
 
+class LinkMaker:
+    """The replay of one link, made when its first piece comes: a board's or a TCP
+    connection's, at the revision given, else the capture's metadata's, else the profile's."""
+
+    def __init__(self, path, profile, revision, fast, timing, meta: dict, t0: list):
+        self.path, self.profile, self.revision = path, profile, revision
+        self.fast, self.timing, self.meta, self.t0 = fast, timing, meta, t0
+
+    def __call__(self, name):
+        try:
+            return self._make(name)
+        except ValueError as exc:  # GrammarError, TcpError: the metadata names what we lack
+            raise CaptureError(f"{self.path}: {exc} (the capture's metadata says "
+                               f"{self.meta}; give --revision)") from None
+
+    def _make(self, name):
+        profile, meta, timing = self.profile, self.meta, self.timing
+        board_ = "tcp" if name.startswith("tcp") else (name if name in ("power", "drive")
+                                                         else meta.get("board", "drive"))
+        rev = self.revision or meta.get("revision") or profile.revision_for(board_)
+        if name.startswith("tcp"):
+            r = TcpReplay(name, tcp_grammar(rev), profile.timing("tcp").response_timeout, self.t0, profile)
+            r.latencies = [] if timing else None
+            return r
+        board = name if name in ("power", "drive") else meta.get("board", "drive")
+        if board not in ("power", "drive"):
+            raise ValueError(f"link {name!r} is no board this grammar knows")
+        r = SerialReplay(name, board, serial_grammar(rev, profile),
+                         profile.timing(board).response_timeout, self.t0)
+        if not self.fast:
+            r.clean = _NeverClean()
+            r._judge_clean = lambda *_: None
+            r._clean_run = lambda items, i, n, append: i
+        if timing:
+            r.latencies = []
+        return r
+
+
 def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
                 timing=False) -> ReplayReport:
     """fast=False judges every exchange the slow way (the tests compare the two); timing=True
@@ -436,38 +497,12 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
     last_t = 0
     newest = 0
 
+    make = LinkMaker(path, profile, revision, fast, timing, report.meta, t0)
+
     def link_for(name):
         r = links.get(name)
         if r is None:
-            r = links[name] = _new_link(name)
-        return r
-
-    def _new_link(name):
-        try:
-            return _make_link(name)
-        except ValueError as exc:  # GrammarError, TcpError: the metadata names what we lack
-            raise CaptureError(f"{path}: {exc} (the capture's metadata says "
-                               f"{report.meta}; give --revision)") from None
-
-    def _make_link(name):
-        board_ = "tcp" if name.startswith("tcp") else (name if name in ("power", "drive")
-                                                         else report.meta.get("board", "drive"))
-        rev = revision or report.meta.get("revision") or profile.revision_for(board_)
-        if name.startswith("tcp"):
-            r = TcpReplay(name, tcp_grammar(rev), profile.timing("tcp").response_timeout, t0, profile)
-            r.latencies = [] if timing else None
-            return r
-        board = name if name in ("power", "drive") else report.meta.get("board", "drive")
-        if board not in ("power", "drive"):
-            raise ValueError(f"link {name!r} is no board this grammar knows")
-        r = SerialReplay(name, board, serial_grammar(rev, profile),
-                         profile.timing(board).response_timeout, t0)
-        if not fast:
-            r.clean = _NeverClean()
-            r._judge_clean = lambda *_: None
-            r._clean_run = lambda items, i, n, append: i
-        if timing:
-            r.latencies = []
+            r = links[name] = make(name)
         return r
 
     def release(name, upto):

@@ -31,10 +31,10 @@ def _version():
 
 class CaptureWriter:
     def __init__(self, path, *, board: str, profile: str = "default", revision: str = "manual",
-                 source: str = "recorder", clock_ns=time.time_ns):
+                 source: str = "recorder", clock_ns=time.time_ns, chunk_size: int = 4 * 1024 * 1024):
         self.path = str(path)
         self._file = open(self.path, "wb")
-        self._mcap = Writer(self._file, compression=_COMPRESSION, chunk_size=4 * 1024 * 1024)
+        self._mcap = Writer(self._file, compression=_COMPRESSION, chunk_size=chunk_size)
         self._mcap.start(profile="tetra", library=f"tetra-conformance {_version()}")
         self._mcap.add_metadata(layout.METADATA_NAME, {
             "board": board, "profile": profile, "revision": revision, "source": source,

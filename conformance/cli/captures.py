@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import cli
-from .cluster_opts import cluster_options, expand_captures, replay_on_cluster_for_cli
+from .cluster_opts import cluster_options, expand_captures, replay_on_cluster_for_cli, slice_option
 from .common import CliError, OutputPath, open_profile, profile_option, revision_option
 
 
@@ -190,8 +190,9 @@ def record(board, device, use_pty, upstream, listen, output, force, decoded, liv
 @profile_option
 @revision_option
 @cluster_options
+@slice_option
 def replay(files, json_path, junit_path, html_path, show, profile_path, revision, workers, scheduler,
-           dashboard):
+           dashboard, slice_mb):
     """Replay captures (files, folders of .mcap, globs) against the grammar and report every
     violation: one row per bad frame with every rule it broke.
 
@@ -205,7 +206,8 @@ def replay(files, json_path, junit_path, html_path, show, profile_path, revision
     files = expand_captures(files)
     replay_one = (lambda path: replay_file(path, profile, revision, timing=bool(html_path))) \
         if not (workers or scheduler) else \
-        replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, bool(html_path))
+        replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, bool(html_path),
+                                  slice_mb)
     reports, worst = [], 0
     for path in files:
         try:

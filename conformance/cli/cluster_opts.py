@@ -41,7 +41,15 @@ def expand_captures(items) -> list[str]:
     return out
 
 
-def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, timing=False):
+def slice_option(f):
+    return click.option("--slice-mb", type=click.FloatRange(min=0.01), default=64.0, show_default=True,
+                        metavar="MB", help="With --workers/--scheduler: a capture over twice this "
+                        "size is replayed as time slices of about this many MB, each a task (the "
+                        "report is the whole file's).")(f)
+
+
+def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, timing=False,
+                              slice_mb=64.0):
     """Replay every file on the cluster now (a rich bar of the bytes done), and return the
     per-file lookup the serial loop calls: a report, or CaptureError for an unreadable file."""
     from rich.console import Console
@@ -66,12 +74,19 @@ def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dash
                           TimeRemainingColumn(), console=err, transient=True) as bar:
                 where = scheduler or f"{workers} local worker(s)"
                 task = bar.add_task("replay", total=None, where=where)
+                stats: dict = {}
                 results = replay_on_cluster(client, files, profile, revision, timing,
-                                            lambda got, total, _: bar.update(task, completed=got, total=total))
+                                            lambda got, total, _: bar.update(task, completed=got, total=total),
+                                            int(slice_mb * 1e6), stats)
     except ClusterError as exc:
         raise CliError(str(exc)) from None
     except KilledWorker as exc:
         raise CliError(f"the cluster lost a worker running a replay: {exc}") from None
+    if stats["sliced"]:
+        err.print(f"{stats['sliced']} large capture(s) replayed as {stats['slices']} time slices",
+                  highlight=False)
+    for path, why in stats["whole_again"]:
+        err.print(f"{path}: replayed whole, its slices could not be stitched ({why})", highlight=False)
     by_path = dict(zip(files, results))
 
     def one(path):

@@ -1,0 +1,161 @@
+"""Time slices of one capture, replayed apart and stitched, give the whole-file report byte for
+byte as JSON (and the same latencies), over random captures and random cuts; a wrong notion
+of "between exchanges" is caught by the same comparison; what cannot be stitched says so."""
+import json
+import os
+import random
+
+from hypothesis import given, settings, strategies as st
+
+from tetra_conformance.captures.make_samples import every_command
+from tetra_conformance.captures.replay import SerialReplay, replay_file
+from tetra_conformance.captures.slices import NotStitched, plan_slices, replay_slice, stitch
+from tetra_conformance.captures.writer import CaptureWriter
+from tetra_conformance.conformance.reference_impl.serial_server import make_board
+from tetra_conformance.spec import default_profile
+from tetra_conformance.spec.framing import BYTE_TIME
+
+import pytest
+
+PROFILE = default_profile()
+T0 = 1_700_000_000 * 10**9
+
+
+def _pairs(board):
+    model, now, out = make_board(board, profile=PROFILE), 0.0, []
+    for req in every_command(board, PROFILE):
+        model.receive(req, now)
+        now += 0.001
+        ans = model.poll(now)
+        if ans:
+            out.append((req, ans))
+    return out
+
+
+PAIRS = {b: _pairs(b) for b in ("drive", "power")}
+
+
+def write_traffic(path, seed, exchanges=3000, chunk_size=16 * 1024):
+    """Both boards' links, polled back to back at wire speed, with the faults replay reports
+    (bad LRC, late and missing answers, stray bytes, answers in pieces) and pauses between."""
+    rnd, t = random.Random(seed), T0
+    with CaptureWriter(path, board="drive", profile=PROFILE.name, clock_ns=lambda: t,
+                       chunk_size=chunk_size) as w:
+        for _ in range(exchanges):
+            link = "drive" if rnd.random() < 0.7 else "power"
+            req, ans = rnd.choice(PAIRS[link])
+            x = rnd.random()
+            w.add(link, "host_to_board", req, t)
+            t += int(len(req) * BYTE_TIME * 1e9) + 200_000
+            if x < 0.02:
+                ans = ans[:-1] + bytes([ans[-1] ^ 1])           # a bad LRC
+            elif x < 0.04:
+                t += 300_000_000                                  # late
+            elif x < 0.06:
+                continue                                          # no answer
+            elif x < 0.08:
+                w.add(link, "board_to_host", ans[:3], t)          # in two pieces
+                t += 5_000_000
+                ans = ans[3:]
+            elif x < 0.09:
+                w.add(link, "board_to_host", b"\xff\x00", t)      # stray bytes
+                t += 1_000_000
+            t += int(len(ans) * BYTE_TIME * 1e9)
+            w.add(link, "board_to_host", ans, t)
+            t += 100_000
+            if rnd.random() < 0.003:
+                t += rnd.choice((500_000_000, 3_000_000_000))    # a pause, across a cut or not
+    return path
+
+
+def as_json(report):
+    return json.dumps(report.to_json(), sort_keys=True)
+
+
+def sliced(path, cuts, timing=False):
+    plan = plan_slices(str(path), cuts=cuts)
+    assert plan is not None and plan.slices == len(set(cuts) | {0})
+    results = [replay_slice(plan, k, PROFILE, timing=timing) for k in range(plan.slices)]
+    random.Random(len(cuts)).shuffle(results)  # tasks end in any order
+    return stitch(plan, results, timing=timing)
+
+
+@pytest.fixture(scope="module")
+def captures(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("slices")
+    return [write_traffic(folder / f"c{s}.mcap", s) for s in range(3)]
+
+
+@settings(max_examples=int(os.environ.get("SLICE_EXAMPLES", 25)), deadline=None)
+@given(which=st.integers(0, 2), data=st.data())
+def test_slices_stitch_into_the_whole_file_report_over_random_cuts(captures, which, data):
+    path = captures[which]
+    n = len(plan_slices(str(path), cuts=[0, 1]).offsets)
+    assert n >= 8, "the capture must have many chunks to cut"
+    cuts = data.draw(st.lists(st.integers(1, n - 1), min_size=1, max_size=n - 1, unique=True))
+    whole = replay_file(path, PROFILE)
+    assert len(whole.by_rule) >= 4  # a report that can differ
+    assert as_json(sliced(path, cuts)) == as_json(whole)
+
+
+def test_every_chunk_its_own_slice_with_latencies(captures):
+    path = captures[0]
+    n = len(plan_slices(str(path), cuts=[0, 1]).offsets)
+    whole = replay_file(path, PROFILE, timing=True)
+    got = sliced(path, list(range(1, n)), timing=True)
+    assert as_json(got) == as_json(whole)
+    assert sorted(got.latencies) == sorted(whole.latencies) and whole.latencies
+
+
+def test_a_wrong_idea_of_between_exchanges_is_caught(tmp_path, monkeypatch):
+    """Seeded fault: if "between exchanges" ignored a waiting request (and context), a request
+    left unanswered just before a cut, with the link quiet past the cut, would vanish."""
+    path = tmp_path / "pending.mcap"
+    req, ans = PAIRS["drive"][0]
+    t = T0
+    with CaptureWriter(path, board="drive", profile=PROFILE.name, clock_ns=lambda: t,
+                       chunk_size=64) as w:   # a chunk per message: a cut can fall in the quiet
+        for i in range(2000):
+            w.add("drive", "host_to_board", req, t)
+            t += 3_000_000
+            if i != 1000:
+                w.add("drive", "board_to_host", ans, t)
+            else:
+                t += 500_000_000
+                w.tick(force=True)   # the recorder's timer writes the request out
+                t += 1_500_000_000   # unanswered, then quiet for longer than replay's window
+            t += 1_000_000
+    plan = plan_slices(str(path), cuts=[0, 1])
+    # the first chunk after the quiet: the request's message is written before it
+    first_chunk_after = next(c for c in range(len(plan.starts)) if plan.starts[c] > T0 + 5_900_000_000)
+    whole = replay_file(path, PROFILE)
+    assert whole.by_rule.get("unanswered") == 1
+    assert as_json(sliced(path, [first_chunk_after])) == as_json(whole)
+    monkeypatch.setattr(SerialReplay, "idle_key", lambda self: ())
+    wrong = sliced(path, [first_chunk_after])
+    assert as_json(wrong) != as_json(whole) and not wrong.by_rule.get("unanswered")
+
+
+def test_what_cannot_be_stitched_says_why(captures, tmp_path):
+    path = captures[1]
+    plan = plan_slices(str(path), cuts=[0, 3, 6])
+    results = [replay_slice(plan, k, PROFILE) for k in range(plan.slices)]
+    with pytest.raises(NotStitched, match="missing"):
+        stitch(plan, results[:2])
+    results[1].links["drive"].entry = []   # as if slice 1 never came between exchanges
+    with pytest.raises(NotStitched, match="no checkpoint shared by slices 0 and 1"):
+        stitch(plan, results)
+    # a chunk damaged inside the file: the slice says where, the whole-file replay reports it
+    damaged = tmp_path / "damaged.mcap"
+    data = bytearray(path.read_bytes())
+    at = plan.offsets[4] + 40
+    data[at:at + 16] = b"\x00" * 16
+    damaged.write_bytes(bytes(data))
+    dplan = plan_slices(str(damaged), cuts=[0, 3, 6])
+    with pytest.raises(NotStitched, match="breaks at byte"):
+        stitch(dplan, [replay_slice(dplan, k, PROFILE) for k in range(dplan.slices)])
+    assert replay_file(damaged, PROFILE).stopped is not None
+    # a capture whose recorder was killed has no summary: not cut, replayed whole
+    cut_short = tmp_path / "killed.mcap"
+    cut_short.write_bytes(path.read_bytes()[: plan.offsets[5]])
+    assert plan_slices(str(cut_short)) is None
