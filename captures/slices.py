@@ -14,7 +14,6 @@ piece later than the layout allows, a link silent for a whole slice, a damaged c
 """
 from __future__ import annotations
 
-import os
 from bisect import bisect_left
 from collections import Counter
 from dataclasses import dataclass, field

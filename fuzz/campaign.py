@@ -43,6 +43,8 @@ class Finding:
     count: int = 1
     path: str | None = None
     before: list = field(default_factory=list)  # the inputs sent just before (crash findings)
+    recent: list = field(default_factory=list)  # with defer_shrink: the inputs before it, to shrink later
+    deferred: bool = False   # found, not yet shrunk nor confirmed (Campaign.settle does both)
 
     @property
     def signature(self):
@@ -80,8 +82,11 @@ class Summary:
 class Campaign:
     def __init__(self, *, board, opener, oracle, generator, seed=0, cases=2000, duration=None,
                  findings_dir=None, max_findings=10, meta=None, progress=None, end_checks=(),
-                 stop_on_saturation=False):
+                 stop_on_saturation=False, defer_shrink=False):
         self.board = board
+        # A shard of a sharded campaign finds, and leaves shrinking to one task per cause after
+        # the merge: shrinking costs most of a campaign's time, and every shard finds each cause
+        self.defer_shrink = defer_shrink
         self.opener = opener          # .open() the target; .fresh() one in its start state
         self.oracle = oracle
         self.gen = generator
@@ -340,6 +345,10 @@ class Campaign:
             shrinkable = shrinkable and self.opener.kind != "device"  # it cannot be restarted
         if shrinkable and inp.kind == "connections":
             shrinkable = False   # not bytes: nothing to cut
+        if shrinkable and self.defer_shrink:
+            f.recent, f.deferred = list(recent), True
+            s.findings.append(f)
+            return
         if shrinkable:
             self._shrink(f, recent)
             if not f.reproduced_alone and not target.simulated:
@@ -355,6 +364,13 @@ class Campaign:
         s.findings.append(f)
         if self.findings_dir:
             f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed}))
+
+    def settle(self, f) -> bool:
+        """A deferred finding shrunk and confirmed as the campaign would have at once; -> False
+        if no replay shows it again on a real link (then it is listed as not confirmed)."""
+        self._shrink(f, f.recent)
+        f.recent, f.deferred = [], False
+        return f.reproduced_alone or self.opener.kind == "model"
 
     def _shrink(self, f, recent):
         rule, key = f.rule, f.key

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from .campaign import Summary
 
 PROGRESS_TOPIC = "tetra-fuzz-progress"
+OURS = ("reference", "model")   # targets each task starts its own of (a device is one board)
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,7 @@ class Shard:
 def plan(cases: int, targets: list[str], workers: int | None) -> list[Shard]:
     """One shard per target (devices: one per board in the rack), or `workers` shards of the
     same target (`reference`, `model`: each shard starts its own). Case ranges split evenly."""
-    ours = len(targets) == 1 and targets[0] in ("reference", "model")  # one started per shard
+    ours = len(targets) == 1 and targets[0] in OURS  # one started per shard
     shards = max(1, workers or 1) if ours else len(targets)
     shards = min(shards, cases)
     per, extra = divmod(cases, shards)
@@ -91,11 +92,21 @@ def run_shard(shard: Shard, make_parts, seed: int, max_findings: int, meta: dict
     campaign = Campaign(board=meta.get("board"), opener=opener, oracle=oracle,
                         generator=FromCase(gen, shard.first_case), seed=seed, cases=shard.cases,
                         findings_dir=None, max_findings=max_findings,
-                        meta=meta | {"target": shard.target}, progress=progress, end_checks=ends)
+                        meta=meta | {"target": shard.target}, progress=progress, end_checks=ends,
+                        defer_shrink=shard.target in OURS)
     s = campaign.run()
     for f in s.findings + s.unconfirmed:
         f.case += shard.first_case  # the campaign counts from 0: the case of the whole run
     return ShardResult(shard, s, meta | {"target": shard.target})
+
+
+def settle_task(make_parts, target: str, finding, meta: dict):
+    """On a worker, with a board of its own: shrink and confirm one deferred finding."""
+    from .campaign import Campaign
+
+    opener, oracle, gen, ends = make_parts(target)
+    c = Campaign(board=meta.get("board"), opener=opener, oracle=oracle, generator=gen, meta=meta)
+    return finding, c.settle(finding)
 
 
 def merge(results: list[ShardResult]) -> tuple[Summary, dict]:
@@ -154,4 +165,25 @@ def fuzz_on_cluster(client, shards, make_parts, seed, max_findings, meta, progre
     finally:
         if progress:
             client.unsubscribe_topic(PROGRESS_TOPIC)
-    return merge(results)
+    total, where = merge(results)
+    # one task per cause, side by side: each shard found its causes and left them unshrunk
+    deferred = [f for f in total.findings if f.deferred]
+    if deferred:
+        futures = [client.submit(settle_task, make_parts, where[id(f)], f, meta | {"target": where[id(f)]},
+                                 pure=False, key=f"fuzz-settle-{i}-s{seed}-c{f.case}")
+                   for i, f in enumerate(deferred)]
+        settled = {}
+        for fut in as_completed(futures):
+            f, confirmed = fut.result()
+            settled[(f.rule, f.key)] = (f, confirmed)
+        kept = []
+        for f in total.findings:
+            if not f.deferred:
+                kept.append(f)
+                continue
+            g, confirmed = settled[f.signature]
+            g.count = f.count
+            where[id(g)] = where.pop(id(f))
+            (kept if confirmed else total.unconfirmed).append(g)
+        total.findings = kept
+    return total, where

@@ -10,10 +10,12 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from capture_traffic import write_traffic
 from tetra_conformance.captures.cluster_replay import merge as merge_replays, replay_task
+from tetra_conformance.captures.slices import plan_slices
 from tetra_conformance.captures.writer import CaptureWriter
 from tetra_conformance.fuzz.campaign import Campaign
-from tetra_conformance.fuzz.cluster import FromCase, Shard, input_at, merge, plan, run_shard
+from tetra_conformance.fuzz.cluster import FromCase, Shard, input_at, merge, plan, run_shard, settle_task
 from tetra_conformance.fuzz.generate import SerialGenerator
 from tetra_conformance.fuzz.openers import opener_for
 from tetra_conformance.fuzz.oracle import SerialOracle
@@ -73,7 +75,7 @@ def test_a_plan_covers_every_case_once(cases, workers, devices):
 def test_sharded_findings_are_the_single_campaigns_over_random_splits(cuts):
     """In-process shards (run_shard, as a worker runs it) of a campaign on a faulty model: the
     merged findings are the single campaign's, one per cause, at the same first case."""
-    faults, cases = ("no-range-checks", "lrc-wrong-bytes"), 800
+    faults, cases = ("no-range-checks", "malformed-0x30"), 800
     make = _parts(faults)
     opener, oracle, gen, ends = make("model")
     single = Campaign(board="drive", opener=opener, oracle=oracle, generator=gen, seed=5,
@@ -84,7 +86,12 @@ def test_sharded_findings_are_the_single_campaigns_over_random_splits(cuts):
     merged, _ = merge(results)
     assert merged.cases == cases
     assert [(f.signature, f.case) for f in merged.findings] == [(f.signature, f.case) for f in single.findings]
-    assert single.findings  # the faults were found at all
+    assert len(single.findings) >= 2  # both faults were found at all
+    # shards leave shrinking to one task per cause after the merge: it ends where one campaign's does
+    assert all(f.deferred for f in merged.findings)
+    settled = [settle_task(make, "model", f, {"board": "drive"}) for f in merged.findings]
+    assert all(confirmed for _, confirmed in settled)
+    assert [f.input for f, _ in settled] == [f.input for f in single.findings]
 
 
 def _capture(path, pieces):
@@ -120,14 +127,32 @@ def test_replay_and_fuzz_on_a_local_cluster_of_two_workers(tmp_path):
     assert (tmp_path / "s.json").read_bytes() == (tmp_path / "c.json").read_bytes()
     assert serial.stdout == cluster.stdout and "Traceback" not in cluster.stderr
 
+    # large captures as time slices: one stitched, one damaged inside (so replayed whole again)
+    big = write_traffic(tmp_path / "big.mcap", 5)
+    damaged = tmp_path / "damaged.mcap"
+    data = bytearray(big.read_bytes())
+    at = plan_slices(str(big), cuts=[0, 1]).offsets[6] + 40
+    data[at:at + 16] = bytes(16)
+    damaged.write_bytes(bytes(data))
+    args = ["replay", big, damaged, "--json"]
+    serial = cli(*args, tmp_path / "s2.json")
+    cluster = cli(*args, tmp_path / "c2.json", "--workers", 2, "--slice-mb", 0.01)
+    assert serial.returncode == cluster.returncode == 2, cluster.stderr
+    assert (tmp_path / "s2.json").read_bytes() == (tmp_path / "c2.json").read_bytes()
+    assert serial.stdout == cluster.stdout
+    assert "1 large capture(s) replayed as" in cluster.stderr, cluster.stderr
+    assert "damaged.mcap: replayed whole, its slices could not be stitched" in cluster.stderr
+
+    # two seeded faults, neither answering every case wrong (which would hide the other)
     fuzz = ["fuzz", "drive", "--target", "model", "--fault", "no-range-checks", "--fault",
-            "lrc-wrong-bytes", "--cases", 1500, "--seed", 3, "--max-findings", 50]
+            "malformed-0x30", "--cases", 1500, "--seed", 3, "--max-findings", 50]
     one = cli(*fuzz, "--json", tmp_path / "one.json", "--findings", tmp_path / "one")
     two = cli(*fuzz, "--json", tmp_path / "two.json", "--findings", tmp_path / "two", "--workers", 2)
     assert one.returncode == two.returncode == 1, two.stderr
     a, b = (json.loads((tmp_path / f).read_text()) for f in ("one.json", "two.json"))
     assert b["cases"] == a["cases"] == 1500 and len(b["shards"]) == 2
     assert [(f["rule"], f["case"]) for f in b["findings"]] == [(f["rule"], f["case"]) for f in a["findings"]]
+    assert len(a["findings"]) >= 2  # both faults found: a merge that lost one would show
     for f in b["findings"]:
         r = cli("fuzz", "drive", "--target", "model", "--replay", f["file"])
         assert r.returncode == 1 and "reproduced" in r.stdout, (f, r.stdout, r.stderr)

@@ -86,7 +86,8 @@ def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dash
         err.print(f"{stats['sliced']} large capture(s) replayed as {stats['slices']} time slices",
                   highlight=False)
     for path, why in stats["whole_again"]:
-        err.print(f"{path}: replayed whole, its slices could not be stitched ({why})", highlight=False)
+        err.print(f"{path}: replayed whole, its slices could not be stitched ({why})", highlight=False,
+                  soft_wrap=True)
     by_path = dict(zip(files, results))
 
     def one(path):
