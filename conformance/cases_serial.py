@@ -7,6 +7,8 @@ meaning: 001 valid request, 002 lowest values, 003 highest values, 004 out of ra
 """
 from __future__ import annotations
 
+import time
+
 
 from contextlib import contextmanager
 
@@ -158,10 +160,17 @@ def behavioural_cases(board: str) -> list[Case]:
 
     def split(ctx):
         raw = ctx.frame(R)
-        ctx.link.drain()
-        ctx.link.write_ahead(raw[:2])  # recorded with the rest: the report shows both pieces
-        ctx.link.pause(min(0.005, ctx.inter_byte / 4))
-        ex = ctx.send(raw[2:], R, drain=False)
+        for _ in range(3):
+            ctx.link.drain()
+            t0 = time.monotonic()
+            ctx.link.write_ahead(raw[:2])  # recorded with the rest: the report shows both pieces
+            ctx.link.pause(min(0.005, ctx.inter_byte / 4))
+            host_gap = time.monotonic() - t0
+            ex = ctx.send(raw[2:], R, drain=False)
+            # a host stalled past the inter-byte timeout between the pieces (a loaded machine)
+            # is rightly not answered: that is our fault, not the board's; try again
+            if ex.received or host_gap < ctx.inter_byte:
+                break
         d = ctx.judge(ex, R)
         return f"split request answered: {d.raw.hex(' ')}"
     add("FRM-002", "a request written in two pieces is answered", "§2.1", split)

@@ -106,7 +106,12 @@ def settle_task(make_parts, target: str, finding, meta: dict):
 
     opener, oracle, gen, ends = make_parts(target)
     c = Campaign(board=meta.get("board"), opener=opener, oracle=oracle, generator=gen, meta=meta)
-    return finding, c.settle(finding)
+    try:
+        return finding, c.settle(finding)
+    finally:
+        board = getattr(opener, "target", None)  # the board shrinking started, if it did
+        if board is not None:
+            opener.close(board)
 
 
 def merge(results: list[ShardResult]) -> tuple[Summary, dict]:

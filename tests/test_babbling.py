@@ -8,7 +8,6 @@ import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 import tty
 
@@ -20,7 +19,9 @@ SAYS = "the target sends without being asked"
 
 
 class Babbler:
-    """A pty whose far end sends seeded random bytes, about line rate, until stopped."""
+    """A pty whose far end sends seeded random bytes, about line rate, until stopped. The
+    sender is a process of its own (forked): a thread would stall with the test's process (its
+    GIL, its garbage collector) and a 50 ms pause reads as the quiet that ends a drain."""
 
     def __init__(self, seed=7):
         self.master, slave = os.openpty()
@@ -28,21 +29,22 @@ class Babbler:
         self.path = os.ttyname(slave)
         self._slave = slave          # held open: bytes wait in the pty while no one reads
         os.set_blocking(self.master, False)
-        self.rnd = random.Random(seed)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        while not self.stop.wait(0.002):
+        self.pid = os.fork()
+        if self.pid == 0:  # the sender: nothing of pytest's runs here, it only writes
+            rnd = random.Random(seed)
             try:
-                os.write(self.master, bytes(self.rnd.getrandbits(8) for _ in range(24)))
-            except (BlockingIOError, OSError):
-                pass  # the pty is full: nobody reads; keep trying
+                while True:
+                    time.sleep(0.002)
+                    try:
+                        os.write(self.master, bytes(rnd.getrandbits(8) for _ in range(24)))
+                    except (BlockingIOError, OSError):
+                        pass  # the pty is full: nobody reads; keep trying
+            finally:
+                os._exit(0)
 
     def close(self):
-        self.stop.set()
-        self.thread.join(2)
+        os.kill(self.pid, signal.SIGKILL)
+        os.waitpid(self.pid, 0)
         for fd in (self.master, self._slave):
             os.close(fd)
 
