@@ -26,7 +26,7 @@ from .replay import REORDER_S, LinkMaker, ReplayReport, SerialReplay
 SLICE_BYTES = 64 << 20    # file bytes per slice task (a 2 GB day of one link: ~25 tasks)
 CHECKPOINTS = 24          # checkpoints noted per link on each side of a cut
 SEARCH_PIECES = 64 * CHECKPOINTS  # pieces looked at for them before giving up (a babbling link)
-MAX_OVERRUN = 3           # chunks read past a slice's own, looking for checkpoints
+MAX_OVERRUN = 3           # chunks read past the next slice's bound, looking for checkpoints
 _STX = bytes([STX])
 _LATE_NS = int(REORDER_S * 1e9)  # the latest a piece may arrive after its message's log time,
 #                                  and a message after a later one in the file (replay's window)
@@ -135,6 +135,7 @@ class LinkPart:
     end_violations: list = field(default_factory=list)  # what end() adds, were this the end
     end_needs_time: bool = False   # end() reports held bytes at the time it is given
     last_t: int = 0                # its last piece this task fed (or dropped, when done)
+    skipped: int = 0               # pieces dropped before its first request (the head start)
 
 
 @dataclass
@@ -164,6 +165,7 @@ class _Link:
         # or a binary NUM read as a frame start would hold the decoder out of step for long.
         # (Only a head start: what is kept is decided by the checkpoints, whatever was dropped.)
         self.waiting_for_request = entry_bound is not None
+        self.skipped = 0
         self.serial = isinstance(replay, SerialReplay)
 
     def _snap(self):
@@ -189,6 +191,7 @@ class _Link:
             while i < n and (items[i][1] or self.serial and items[i][2][:1] != _STX):
                 i += 1
             self.waiting_for_request = i == n
+            self.skipped += i
         while i < n and not self.done:
             if self._windowed(items[i][0]):
                 self._one(items[i])  # piece by piece: a checkpoint may sit before any of them
@@ -251,12 +254,12 @@ def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) 
 
     def settled(limit):
         # a link silent since before the bound may go on in a later chunk: read on for it
-        return limit > exit_bound and all(link.done for link in links.values())
+        return all(link.done for link in links.values())
 
     chunk = plan.cuts[k]
     limit = float("-inf")
-    last_chunk = n_chunks if last else min(n_chunks, own_end + MAX_OVERRUN)
-    for item in read_chunks(plan.path, [(c, plan.offsets[c]) for c in range(chunk, last_chunk)],
+    past_bound = 0   # chunks read past the exit bound, looking for checkpoints
+    for item in read_chunks(plan.path, [(c, plan.offsets[c]) for c in range(chunk, n_chunks)],
                             plan.channels):
         if isinstance(item, Pieces):
             own = chunk < own_end
@@ -282,8 +285,10 @@ def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) 
             chunk = item.index + 1
             limit = later_start[chunk]
             process(limit)
-            if not last and chunk >= own_end and settled(limit):
-                break
+            if not last and chunk >= own_end and limit > exit_bound:
+                past_bound += 1
+                if settled(limit) or past_bound > MAX_OVERRUN:
+                    break
         elif isinstance(item, Stopped):
             res.problem = f"the file breaks at byte {item.offset}: {item.reason}"
             return res
@@ -295,7 +300,8 @@ def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) 
         r = link.r
         part = LinkPart(r.ctx.violations[:], r.commands.copy(),
                         list(r.latencies) if r.latencies is not None else [],
-                        link.entry, link.exit, end_needs_time=r.held_bytes(), last_t=link.last_t)
+                        link.entry, link.exit, end_needs_time=r.held_bytes(), last_t=link.last_t,
+                        skipped=link.skipped)
         seen = len(r.ctx.violations)
         r.end(res.newest / 1e9)   # as if the capture ended here: kept only if it does, for this link
         part.end_violations = r.ctx.violations[seen:]
@@ -354,6 +360,9 @@ def _segments(plan, results, name) -> list:
         part = res.links.get(name)
         if owner is None:
             if part is not None:  # no slice before saw it: this one saw it from its start
+                if part.skipped:
+                    raise NotStitched(f"{name} begins inside slice {j} with bytes before its "
+                                      f"first request")
                 owner = (j, ZERO)
             continue
         if ended is not None:

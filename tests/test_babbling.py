@@ -29,9 +29,12 @@ class Babbler:
         self.path = os.ttyname(slave)
         self._slave = slave          # held open: bytes wait in the pty while no one reads
         os.set_blocking(self.master, False)
+        rnd = random.Random(seed)
+        # what a board that has babbled a while leaves waiting (the pty holds ~20 KB): more than
+        # a drain takes, however late the sender is scheduled on a loaded machine
+        os.write(self.master, bytes(rnd.getrandbits(8) for _ in range(8192)))
         self.pid = os.fork()
         if self.pid == 0:  # the sender: nothing of pytest's runs here, it only writes
-            rnd = random.Random(seed)
             try:
                 while True:
                     time.sleep(0.002)

@@ -106,3 +106,38 @@ def test_what_cannot_be_stitched_says_why(captures, tmp_path):
     cut_short = tmp_path / "killed.mcap"
     cut_short.write_bytes(path.read_bytes()[: plan.offsets[5]])
     assert plan_slices(str(cut_short)) is None
+
+
+@pytest.mark.parametrize("starts_with_answer", [False, True])
+def test_a_link_that_begins_inside_a_slice(tmp_path, starts_with_answer):
+    """The power link first appears late in slice 1 (past what slice 0 reads on into). From a
+    request, slice 1 owns it from its start; from an answer (which the whole-file replay calls
+    unsolicited) it cannot, since a slice drops what comes before a link's first request: the
+    stitch says so (and the cluster replays the file whole)."""
+    path = tmp_path / "late-link.mcap"
+    (dreq, dans), (preq, pans) = PAIRS["drive"][0], PAIRS["power"][0]
+    t = T0
+    with CaptureWriter(path, board="drive", profile=PROFILE.name, clock_ns=lambda: t,
+                       chunk_size=2048) as w:
+        for i in range(3000):
+            w.add("drive", "host_to_board", dreq, t)
+            t += 2_000_000
+            w.add("drive", "board_to_host", dans, t)
+            t += 1_000_000
+            if i == 2500 and starts_with_answer:
+                w.add("power", "board_to_host", pans, t)
+                t += 2_000_000
+            if i >= 2500:
+                w.add("power", "host_to_board", preq, t)
+                t += 2_000_000
+                w.add("power", "board_to_host", pans, t)
+                t += 1_000_000
+    plan = plan_slices(str(path), cuts=[0, 1])
+    cut = next(c for c in range(len(plan.starts)) if plan.starts[c] > T0 + 1400 * 3_000_000)
+    whole = replay_file(path, PROFILE)
+    assert bool(whole.by_rule.get("unsolicited-answer")) is starts_with_answer
+    if starts_with_answer:
+        with pytest.raises(NotStitched, match="power begins inside slice 1 with bytes before"):
+            sliced(path, [cut])
+    else:
+        assert as_json(sliced(path, [cut])) == as_json(whole)
