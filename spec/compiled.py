@@ -413,13 +413,15 @@ class GeneratedGrammar:
             "    if b1 >= 0x41:",
             "        t = _RQ.get(board)",
             "        if t is not None and raw[n - 2] == 3:",
+            # the LRC is the XOR of raw[1:n-1]: with STX (2) first, the whole frame XORs to 2
+            # exactly when it matches (one loop, no slice: the hottest line of a replay)
             "            if n < 48:",
             "                x = 0",
-            "                for b in raw[1:n - 1]:",
+            "                for b in raw:",
             "                    x ^= b",
             "            else:",
-            "                x = _lrc(raw[1:n - 1])",
-            "            if x == raw[n - 1]:",
+            "                x = _lrc(raw)",
+            "            if x == 2:",
             "                f = t.get(raw[1:3])",
             "                if f.__class__ is tuple:  # a 3-character code starts so",
             "                    f = f[0].get(raw[1:4], f[1])",

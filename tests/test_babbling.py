@@ -30,9 +30,6 @@ class Babbler:
         self._slave = slave          # held open: bytes wait in the pty while no one reads
         os.set_blocking(self.master, False)
         rnd = random.Random(seed)
-        # what a board that has babbled a while leaves waiting (the pty holds ~20 KB): more than
-        # a drain takes, however late the sender is scheduled on a loaded machine
-        os.write(self.master, bytes(rnd.getrandbits(8) for _ in range(8192)))
         self.pid = os.fork()
         if self.pid == 0:  # the sender: nothing of pytest's runs here, it only writes
             try:
@@ -69,7 +66,9 @@ def test_a_drain_is_bounded_by_bytes_and_time(babbler):
     try:
         t0 = time.monotonic()
         with pytest.raises(Babbling) as exc:
-            s.drain(quiet=0.05)
+            # a long quiet window: on a loaded machine the sender may not run for 50 ms, and a
+            # drain rightly ends on that much silence (opening the port flushed what waited)
+            s.drain(quiet=0.4)
         assert time.monotonic() - t0 < 2 and SAYS in str(exc.value)
     finally:
         s.close()
