@@ -87,16 +87,23 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
                 yield Stopped(offset, _reason(exc))
                 return
             seen_any = True
-            if isinstance(rec, Message):
-                item = _as_pieces(rec, channels, f)
-                if item is not None:
-                    yield item
-                    if isinstance(item, Stopped):
-                        return
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:
-                yield Meta(dict(rec.metadata))
+            item = _take(rec, channels, f)
+            if item is not None:
+                yield item
+                if isinstance(item, Stopped):
+                    return
+
+
+def _take(rec, channels: dict, f):
+    """What one record says: Pieces, Meta, Stopped (a message breaking the layout) or None;
+    a channel record is noted in `channels`."""
+    if isinstance(rec, Message):
+        return _as_pieces(rec, channels, f)
+    if isinstance(rec, Channel):
+        channels[rec.id] = rec
+    elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:
+        return Meta(dict(rec.metadata))
+    return None
 
 
 def _as_pieces(rec: Message, channels: dict, f):
@@ -145,18 +152,13 @@ def read_chunks(path, chunks, channels: dict, record_size_limit=64 * 1024 * 1024
                 yield Stopped(offset, _reason(exc) if not isinstance(exc, StopIteration)
                               else f"no record at byte {offset}")
                 return
-            n = 0
             for r in records:
-                if isinstance(r, Message):
-                    n += 1
-                    item = _as_pieces(r, channels, f)
-                    if item is not None:
-                        yield item
-                        if isinstance(item, Stopped):
-                            return
-                elif isinstance(r, Channel):
-                    channels[r.id] = r
-            yield ChunkEnd(index, n)
+                item = _take(r, channels, f)
+                if item is not None:
+                    yield item
+                    if isinstance(item, Stopped):
+                        return
+            yield ChunkEnd(index, sum(isinstance(r, Message) for r in records))
 
 
 def _chunk_start(f, chunk):
