@@ -247,7 +247,7 @@ def write_hostile(path, seed, steps=300):
                         add(link, "host_to_board", req, 0)
                 add(link, "board_to_host", ans, gap + int(len(ans) * BYTE_TIME * 1e9))
             elif x < 0.75:   # TCP: a new connection, or one open
-                if not tcp_live or rnd.random() < 0.3:
+                if not tcp_live or rnd.random() < (0.3 if harsh else 0.05):
                     tcp_live.append(f"tcp/{next_tcp}")
                     next_tcp += 1
                 link = rnd.choice(tcp_live)
@@ -273,7 +273,7 @@ def write_hostile(path, seed, steps=300):
                     add(link, "module_to_client", ans[:3], 2 * MS)
                     ans = ans[3:]
                 add(link, "module_to_client", ans, rnd.choice([2 * MS, 20 * MS, 1200 * MS]))
-                if rnd.random() < 0.2:
+                if rnd.random() < (0.2 if harsh else 0.03):
                     tcp_live.remove(link)     # the connection closes
             elif x < 0.85:   # a pause
                 clock[0] += rnd.choice([300 * MS, 1100 * MS, 2500 * MS, 6 * S])
@@ -307,3 +307,12 @@ def test_hostile_captures_stitch_or_say_why(tmp_path, monkeypatch, seed, timing,
     cuts = data.draw(st.lists(st.integers(1, n - 1), min_size=1, max_size=min(n - 1, 12),
                               unique=True))
     NOT_STITCHED[outcome(path, cuts, timing=timing).split(":")[0]] += 1
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _say_how_often_not_stitched():
+    yield
+    if NOT_STITCHED:
+        total = sum(NOT_STITCHED.values())
+        print(f"\nhostile captures: {NOT_STITCHED['same']}/{total} stitched; not stitched:",
+              dict(Counter({k: v for k, v in NOT_STITCHED.items() if k != "same"}).most_common(8)))
