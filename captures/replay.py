@@ -120,6 +120,10 @@ class SerialReplay:
         self.clean: dict[tuple[bytes, bytes], tuple[str, int]] = {}
         self._candidate = None       # (request raw, violations so far) while an exchange may be clean
         self._timeout_ns = int(timeout_s * 1e9)
+        # the latest answer a cached exchange is taken at without the exact test: the slow
+        # path's latency is float seconds, which near the timeout (plus the answer's wire time)
+        # may call late what integer ns would not; a cold cache (a time slice) would disagree
+        self._cache_ok_ns = self._timeout_ns - 10_000
         self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
         self._cache_hits = self._cache_misses = 0
         self._cache_rest = 0         # exchanges to judge before the cache is asked again
@@ -174,7 +178,7 @@ class SerialReplay:
     def _cached_run(self, items, i, n, append):
         """_clean_run, asking the cache of clean exchanges first; -> the index it stopped at.
         Gives the cache a rest when under 1 in 9 of CACHE_PROBE lookups hit."""
-        clean, judge, timeout_ns = self.clean, self._judge_clean, self._timeout_ns
+        clean, judge = self.clean, self._judge_clean
         hit_n = 0
         while i + 1 < n:
             t, is_answer, data = items[i]
@@ -192,7 +196,7 @@ class SerialReplay:
                 break
             if len(clean) >= CLEAN_CACHE_MAX:
                 clean.clear()
-            clean[(data, data2)] = (code, timeout_ns + int(len(data2) * BYTE_TIME * 1e9))
+            clean[(data, data2)] = (code, self._cache_ok_ns)
             append(code)
             i += 2
             self._cache_misses += 1
@@ -306,7 +310,7 @@ class SerialReplay:
             # unless later than this: the latest the answer's last piece may arrive
             if len(self.clean) >= CLEAN_CACHE_MAX:  # distinct traffic would grow it without end
                 self.clean.clear()
-            self.clean[(candidate[0], raw)] = (code, self._timeout_ns + int(len(raw) * BYTE_TIME * 1e9))
+            self.clean[(candidate[0], raw)] = (code, self._cache_ok_ns)
 
     def end(self, t):
         for e in self.requests.flush(t):

@@ -17,6 +17,10 @@ from __future__ import annotations
 from bisect import bisect_left
 from collections import Counter
 from dataclasses import dataclass, field
+from operator import itemgetter
+
+from mcap.records import Chunk, Message, Metadata
+from mcap.stream_reader import StreamReader
 
 from .reader import READ_ERRORS, CaptureError, ChunkEnd, Meta, Pieces, Stopped, read_capture, read_chunks
 from tetra_conformance.spec.stream import STX
@@ -120,9 +124,10 @@ class Snapshot:
     violations: int
     commands: Counter
     latencies: int
+    at: int = 0       # pieces this task had fed the link: orders a task's own checkpoints
 
 
-ZERO = Snapshot(0, Counter(), 0)
+ZERO = Snapshot(0, Counter(), 0, 0)
 
 
 @dataclass
@@ -166,12 +171,13 @@ class _Link:
         # (Only a head start: what is kept is decided by the checkpoints, whatever was dropped.)
         self.waiting_for_request = entry_bound is not None
         self.skipped = 0
+        self.fed = 0
         self.serial = isinstance(replay, SerialReplay)
 
     def _snap(self):
         r = self.r
         return Snapshot(len(r.ctx.violations), Counter(r.commands),
-                        len(r.latencies) if r.latencies is not None else 0)
+                        len(r.latencies) if r.latencies is not None else 0, self.fed)
 
     def _wants_entry(self, t):
         return (self.entry_bound is not None and t > self.entry_bound
@@ -194,24 +200,31 @@ class _Link:
             self.skipped += i
         while i < n and not self.done:
             if self._windowed(items[i][0]):
-                self._one(items[i])  # piece by piece: a checkpoint may sit before any of them
+                self._one(items, i)  # piece by piece: a checkpoint may sit before any of them
                 i += 1
                 continue
             j = i + 1
             while j < n and not self._windowed(items[j][0]):
                 j += 1
             self.r.feed_batch(items[i:j])  # no window here: the replay's own fast loop
+            self.fed += j - i
             i = j
 
-    def _one(self, piece):
+    def _one(self, items, i):
+        piece = items[i]
         t = piece[0]
         entry, exit_ = self._wants_entry(t), self._wants_exit(t)
         key = self.r.idle_key()
         if key is not None:
+            # Identical pieces at one time (a clock stepped back) with the same context would
+            # be one checkpoint: its place among the pieces of its time tells them apart. Every
+            # piece of a time comes in one feed() (process() holds back the time at its limit),
+            # and past the bound both tasks have all of them.
+            point = (piece, i - bisect_left(items, t, key=_time), key)
             if entry:
-                self.entry.append(((piece, key), self._snap()))
+                self.entry.append((point, self._snap()))
             if exit_:
-                self.exit.append(((piece, key), self._snap()))
+                self.exit.append((point, self._snap()))
         self.looked += entry
         if exit_:
             self.exit_looked += 1
@@ -219,6 +232,7 @@ class _Link:
                 self.done = True
                 return
         self.r.feed_batch([piece])
+        self.fed += 1
 
 
 def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) -> SliceResult:
@@ -272,9 +286,9 @@ def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) 
             newest_log[item.link] = item.log_time if seen is None else max(seen, item.log_time)
             if not item.pieces:
                 continue
-            if item.pieces[-1][0] - item.log_time > _LATE_NS:
-                res.problem = f"a message whose pieces span more than {REORDER_S} s"
-                return res
+            if max(map(_first, item.pieces)) - item.log_time > _LATE_NS:  # any piece: the layout
+                res.problem = f"a message whose pieces span more than {REORDER_S} s"  # does not
+                return res                                          # promise their order
             if own:
                 res.bytes += item.nbytes
             res.newest = max(res.newest, item.pieces[-1][0])
@@ -282,6 +296,10 @@ def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) 
         elif isinstance(item, ChunkEnd):
             if item.index < own_end:
                 res.all_messages += item.messages
+                gap = _gap_problem(plan, item.index)
+                if gap:
+                    res.problem = gap
+                    return res
             chunk = item.index + 1
             limit = later_start[chunk]
             process(limit)
@@ -376,13 +394,42 @@ def _segments(plan, results, name) -> list:
             ended = i   # its last piece is before the cut: slice i owns it to its end
             continue
         shared = dict(part.entry) if part is not None else {}
-        point = next((p for p, _ in prev.exit if p in shared), None)
-        if point is None:
+        # slice i's replay is the whole file's only from where it took the link over (start):
+        # a checkpoint before that (a short slice, its exit bound at its entry bound) hands over
+        # a state nobody vouched for, and would make a segment that runs backwards
+        stop = next((snap for p, snap in prev.exit if p in shared and snap.at >= start.at), None)
+        if stop is None:
             raise NotStitched(f"{name}: no checkpoint shared by slices {i} and {j}")
-        segments.append((i, start, dict(prev.exit)[point]))
+        point = next(p for p, snap in prev.exit if snap is stop)
+        segments.append((i, start, stop))
         owner = (j, shared[point])
     segments.append((owner[0], owner[1], None))
     return segments
+
+
+def _gap_problem(plan, c) -> str | None:
+    """What the whole-file reader would stop at, or take, in the records after chunk c (its
+    message indexes; after the last chunk, the summary and footer too), which a slice task
+    otherwise never reads: it seeks from chunk to chunk."""
+    start = plan.offsets[c] + plan.lengths[c]
+    stop = plan.offsets[c + 1] if c + 1 < len(plan.offsets) else None
+    try:
+        with open(plan.path, "rb") as f:
+            f.seek(start)
+            if stop is not None and start >= stop:
+                return None if start == stop else f"chunk {c} runs into the next one"
+            for rec in StreamReader(f, skip_magic=True, record_size_limit=64 * 1024 * 1024,
+                                    validate_crcs=True, emit_chunks=True).records:
+                if isinstance(rec, (Chunk, Message, Metadata)):
+                    return f"a {type(rec).__name__} record after chunk {c}, outside the index"
+                if stop is not None and f.tell() >= stop:
+                    return None if f.tell() == stop else f"a record after chunk {c} runs into the next"
+    except (OSError, *READ_ERRORS) as exc:
+        return f"the file breaks after chunk {c}: {exc}"
+    return None if stop is None else f"the file ends after chunk {c}"
+
+
+_first = itemgetter(0)
 
 
 def _time(item):
