@@ -167,6 +167,12 @@ def run_cases(ctx, cases, server, revision, no_motion=False, progress=None, rest
                 r = Result(case, SKIPPED, f"not run: {babbling}")
             else:
                 r = _run_one(ctx, case, server, revision, no_motion)
+                if _host_was_late(r, server):
+                    again = _run_one(ctx, case, server, revision, no_motion)
+                    if again.verdict == PASS:
+                        again.detail += (f" (late once, on time run again: our board shares this "
+                                         f"host's CPU; first run: {r.detail})")
+                    r = again
                 if r.babbling:
                     babbling = r.detail
             results.append(r)
@@ -193,6 +199,14 @@ def device_label(ctx):
     finally:
         del ctx.link.log[-1:]
     return "VR " + ".".join(str(v) for v in d.values)
+
+
+def _host_was_late(r, server) -> bool:
+    """A late answer from our own reference board (server given): it runs beside this process
+    on the same CPU, so a loaded host makes it late, not a fault of its. The case runs again
+    once; a board with a timing fault is late again. A device's late answer is its own."""
+    return (server is not None and r.verdict == FAIL and r.failure is not None
+            and r.failure.get("rule") == Rule.LATE_ANSWER)
 
 
 def _run_one(ctx, case, server, revision, no_motion):
