@@ -3,16 +3,16 @@ pause of 1e9 s (or NaN) in it would make the replay wait forever. One error name
 the place in it (`input.chunks[2].pause_s`)."""
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
+
+from tetra_conformance.spec import untrusted_json
 
 MAX_FILE_BYTES = 16 * 1024 * 1024
 MAX_CHUNKS = 10_000
 MAX_INPUT_BYTES = 1 << 20
 MAX_PAUSE_S = 60.0         # a board's longest timeout (parameter 30: 60000 ms)
 MAX_TOTAL_PAUSE_S = 300.0
-MAX_DIGITS = 40
 BOARDS = ("power", "drive", "tcp")
 
 
@@ -36,14 +36,10 @@ def load_finding(path) -> dict:
     except UnicodeDecodeError as exc:
         raise FindingFileError(f"{path}: not a finding file: byte {exc.start} is not UTF-8") from None
     try:
-        data = json.loads(text, parse_int=_bounded_int)  # (NaN reads as nan: refused below)
-    except json.JSONDecodeError as exc:
-        raise FindingFileError(f"{path}: not a finding file (JSON): line {exc.lineno} column "
-                               f"{exc.colno}: {exc.msg}") from None
-    except FindingFileError as exc:
-        raise FindingFileError(f"{path}: not a finding file: {exc}") from None
-    except RecursionError:
-        raise FindingFileError(f"{path}: not a finding file: nested too deep") from None
+        data = untrusted_json.loads(text)  # (NaN reads as nan: refused below)
+    except untrusted_json.JsonInputError as exc:
+        raise FindingFileError(f"{path}: not a finding file{' (JSON)' if exc.syntax else ''}: "
+                               f"{exc}") from None
     problem = check_finding(data)
     if problem:
         raise FindingFileError(f"{path}: not a finding file: {problem}")
@@ -101,12 +97,6 @@ def check_finding(data) -> str | None:
         if total > MAX_TOTAL_PAUSE_S:
             return f"{where}.pause_s: the pauses add up past {MAX_TOTAL_PAUSE_S:g} s"
     return None
-
-
-def _bounded_int(text):
-    if len(text) > MAX_DIGITS:
-        raise FindingFileError(f"a number of {len(text)} digits (at most {MAX_DIGITS})")
-    return int(text)
 
 
 def _what(v):

@@ -5,13 +5,13 @@ its own `spec/` is loaded there, in a subprocess."""
 from __future__ import annotations
 
 import io
-import json
 import subprocess
 import sys
 import tarfile
 import tempfile
 from pathlib import Path
 
+from . import untrusted_json
 from .revisions import NAMES
 from .snapshot import snapshot
 from .snapshot_schema import SchemaError, check_snapshot
@@ -36,26 +36,13 @@ def load_side(text: str, revision: str | None = None) -> tuple[dict, str]:
 
 
 MAX_FILE_BYTES = 16 * 1024 * 1024  # the whole grammar exports to about 60 KB
-MAX_DIGITS = 40                    # of a number in a grammar file (Python refuses past 4300)
-
-
-def _bounded_int(text):
-    if len(text) > MAX_DIGITS:
-        raise SourceError(f"a number of {len(text)} digits (at most {MAX_DIGITS})")
-    return int(text)
-
-
 def parse_snapshot(text: str, where: str) -> dict:
     """JSON text -> a snapshot checked against its schema, or SourceError naming the place."""
     try:
-        data = json.loads(text, parse_int=_bounded_int)
-    except json.JSONDecodeError as exc:
-        raise SourceError(f"{where}: not a grammar file (JSON from `spec export --format json`): "
-                          f"line {exc.lineno} column {exc.colno}: {exc.msg}") from None
-    except SourceError as exc:
-        raise SourceError(f"{where}: not a grammar file: {exc}") from None
-    except RecursionError:
-        raise SourceError(f"{where}: not a grammar file: nested too deep") from None
+        data = untrusted_json.loads(text)
+    except untrusted_json.JsonInputError as exc:
+        kind = " (JSON from `spec export --format json`)" if exc.syntax else ""
+        raise SourceError(f"{where}: not a grammar file{kind}: {exc}") from None
     try:
         return check_snapshot(data)
     except SchemaError as exc:

@@ -48,6 +48,18 @@ def not_determined(path, reason: str, evidence: str = "") -> Finding:
     return Finding(tuple(path), evidence=evidence, determined=False, reason=reason, confidence="-")
 
 
+def bisect_boundary(lo: int, hi: int, holds) -> tuple[int, int]:
+    """(largest n that holds, smallest that does not) between lo (holds) and hi (does not):
+    each probe is a try on the device, so a length is found in log2 tries."""
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if holds(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo, hi
+
+
 def hexs(data: bytes, limit: int = 24) -> str:
     """Bytes as hex for a comment: long answers are cut (the count says how long they were)."""
     if not data:

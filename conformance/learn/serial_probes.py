@@ -19,7 +19,7 @@ from tetra_conformance.spec.framing import ETX, STX, STX_B, frame_request_fast
 from tetra_conformance.spec.profile import ANSWERS
 from tetra_conformance.spec.settings import setting
 
-from .findings import HIGH, LOW, MEDIUM, Finding, LearnError, hexs, not_determined
+from .findings import HIGH, LOW, MEDIUM, Finding, LearnError, bisect_boundary, hexs, not_determined
 
 # The disputed settings of PROTOCOL.md §8 (spec/settings.py names them) that the probes learn.
 # A probe learns the value anyway; profile_file.py leaves it out when the base lacks the key.
@@ -286,13 +286,7 @@ class SerialProber:
         """(longest length not refused, shortest refused) in 2..FRAME_LEN_MAX, or None."""
         if not refused(FRAME_LEN_MAX):
             return None
-        lo, hi = 2, FRAME_LEN_MAX
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if refused(mid):
-                hi = mid
-            else:
-                lo = mid
+        lo, hi = bisect_boundary(2, FRAME_LEN_MAX, lambda n: not refused(n))
         self.pause(self.inter_byte + 0.01)
         return lo, hi
 

@@ -13,7 +13,7 @@ import time
 
 from tetra_conformance.spec.tcp_module import END_MARKER, NAK, START_MARKER
 
-from .findings import HIGH, MEDIUM, Finding, LearnError, not_determined
+from .findings import HIGH, MEDIUM, Finding, LearnError, bisect_boundary, not_determined
 
 READS = {"ODOM": ("1",), "AMCL": (), "STATUS": (), "MAPLIST": (), "LOCLIST": (), "DATA": (),
          "GPIO": ()}
@@ -192,12 +192,7 @@ class TcpProber:
         if not held(lo):
             self._reconnect()
             return not_determined(path, f"even {lo} bytes without ',XX' dropped the connection")
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if held(mid):
-                lo = mid
-            else:
-                hi = mid
+        lo, hi = bisect_boundary(lo, hi, held)
         self._reconnect()
         return Finding(path, lo, f"'DS,' + '9' x (n - 3) with no end marker on a fresh connection, "
                                  f"bisected: {lo} bytes held, {hi} dropped the connection",
