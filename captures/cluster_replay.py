@@ -68,18 +68,17 @@ def replay_on_cluster(client, paths, profile, revision=None, timing=False, progr
                                 key=f"replay-{i}-{os.path.basename(str(p))}-slice-{k}")
             futures[fut] = (i, k)
             ac.add(fut)
-    done, got = {}, 0
+    done, got = {}, {}   # got: bytes replayed so far, per capture
     stats = {} if stats is None else stats
     stats.update(sliced=0, slices=0, whole_again=[])
     for fut in ac:
         i, k = futures.pop(fut)
         result = fut.result()   # a task's own exception (a bug) is raised here
         if k is None:
-            done[i] = result
-            got += sizes[i] if i not in plans else 0
+            done[i], got[i] = result, sizes[i]
         else:
             slices_done[i][k] = result
-            got += plans[i].slice_bytes(k)
+            got[i] = sum(plans[i].slice_bytes(j) for j in slices_done[i])
             if len(slices_done[i]) == plans[i].slices:
                 try:
                     done[i] = stitch(plans[i], list(slices_done[i].values()), timing=timing)
@@ -87,11 +86,10 @@ def replay_on_cluster(client, paths, profile, revision=None, timing=False, progr
                     stats["slices"] += plans[i].slices
                 except NotStitched as exc:
                     stats["whole_again"].append((str(paths[i]), str(exc)))
-                    got -= sizes[i]
+                    got[i] = 0
                     whole(i)
-                    del plans[i]
         if progress:
-            progress(max(0, got), total, paths[i])
+            progress(sum(got.values()), total, paths[i])
     return merge(paths, done)
 
 

@@ -266,10 +266,6 @@ def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) 
                 link.feed(items[:cut])
                 held[name] = items[cut:]
 
-    def settled(limit):
-        # a link silent since before the bound may go on in a later chunk: read on for it
-        return all(link.done for link in links.values())
-
     chunk = plan.cuts[k]
     limit = float("-inf")
     past_bound = 0   # chunks read past the exit bound, looking for checkpoints
@@ -305,7 +301,9 @@ def replay_slice(plan: SlicePlan, k: int, profile, revision=None, timing=False) 
             process(limit)
             if not last and chunk >= own_end and limit > exit_bound:
                 past_bound += 1
-                if settled(limit) or past_bound > MAX_OVERRUN:
+                # every link's exit checkpoints noted; a link silent since before the bound may
+                # go on in a later chunk, so it is read on for (up to MAX_OVERRUN chunks)
+                if all(link.done for link in links.values()) or past_bound > MAX_OVERRUN:
                     break
         elif isinstance(item, Stopped):
             res.problem = f"the file breaks at byte {item.offset}: {item.reason}"

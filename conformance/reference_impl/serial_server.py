@@ -215,7 +215,7 @@ class SerialServer:
             write(piece)
 
 
-def _write_all(fd, data):
+def _write_all(fd, data):  # transport.write_all's twin: transport sits above this layer
     while data:
         try:
             n = os.write(fd, data)
