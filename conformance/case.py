@@ -14,9 +14,10 @@ class CaseFailed(AssertionError):
     """`rule`: the id of what broke (`late-answer`, `wrong-answer`, ...; None for a case's own
     check). Context.judge adds the exchange, command and step (setup/test/restore) it came from."""
 
-    def __init__(self, detail="", rule=None):
+    def __init__(self, detail="", rule=None, cause=None):
         super().__init__(detail)
         self.rule = rule
+        self.cause = cause   # the defect this failure shows, where the check knows (causes.py)
         self.exchange = None
         self.command = None
         self.step = None
@@ -36,9 +37,9 @@ def case_id(base: str, revisions_) -> str:
     return f"{base}@{given[0]}"
 
 
-def check(condition, detail: str, rule: str | None = None):
+def check(condition, detail: str, rule: str | None = None, cause: str | None = None):
     if not condition:
-        raise CaseFailed(detail, rule)
+        raise CaseFailed(detail, rule, cause)
 
 
 @dataclass
@@ -54,6 +55,9 @@ class Case:
     needs_reference: str = ""  # non-empty: only the reference target can do this (the reason)
     command: str | None = None
     setting: str | None = None  # the profile setting (spec/settings.py) its verdict depends on
+    # the defect a failure of this case shows, in a few words: failures of one defect are one
+    # cause in the reports however many cases show it (conformance/causes.py)
+    cause: str = ""
 
     def __post_init__(self):
         if self.revisions is None:
@@ -70,6 +74,7 @@ class Result:
     # where a failure came from: {rule, step, command, frame (index in exchanges) or None}
     failure: dict | None = None
     babbling: bool = False    # the target sent without being asked: the run stops asking
+    death: object = None      # transport.supervisor.Death: the target went away during it
 
     def to_json(self):
         c = self.case
@@ -77,5 +82,6 @@ class Result:
                 "board": c.board, "command": c.command, "motion": c.motion,
                 "revisions": list(c.revisions), "verdict": self.verdict, "detail": self.detail,
                 "failure": self.failure,
+                **({"death": self.death.site} if self.death is not None else {}),
                 **({"setting": c.setting} if c.setting else {}),
                 "seconds": round(self.seconds, 4), "frames": [e.to_json() for e in self.exchanges]}

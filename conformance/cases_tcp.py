@@ -27,6 +27,24 @@ SAFE_PARAMS = {  # values that are valid and harmless on a real robot
 SKIP_ON_HARDWARE = {"SLAM": "starts mapping on a real robot", "KILL": "ends mapping/navigation"}
 CHURN = 1200   # connections opened and closed one after another (the vendor's dies near 1000)
 
+# The defects the §8 hazards build in, as the reports name them: every case that shows one
+# (and the liveness probe of a new connection) says so, and the reports count it once.
+LEN_CAUSE = "LEN is not checked: a request whose LEN is wrong is answered, not refused with NAK"
+FEW_PARAMS_CAUSE = "a request with too few parameters is not refused with NAK"
+TOKEN_CAUSE = ("requests go into a table of 16 tokens of 16 bytes (§8): names past 15 "
+               "characters, or more than 16 tokens, break it")
+NEW_CONNECTION_CAUSE = ("a new connection is not answered within the request timeout (an accept "
+                        "loop that sleeps, or sockets never closed, §8)")
+
+
+class _Said(str):
+    """A liveness verdict that knows which defect it shows."""
+
+    def __new__(cls, text, cause):
+        self = super().__new__(cls, text)
+        self.cause = cause
+        return self
+
 
 class TcpContext:
     def __init__(self, link, grammar, profile, reference=None, no_motion=False):
@@ -59,7 +77,8 @@ class TcpContext:
         `params`, also the variant and the names they ask for)."""
         v = self.judge_.judge(expect or self.judge_.expect_code(code, params), ex.received,
                               Timing(ex.first_byte, ex.max_gap))
-        check(v.ok, f"{code}: " + "; ".join(map(str, v.errors)))
+        check(v.ok, f"{code}: " + "; ".join(map(str, v.errors)),
+              getattr(v.errors[0], "rule", None) if v.errors else None)
         return v.decoded
 
     def nak(self, ex, what):
@@ -101,8 +120,8 @@ class TcpContext:
             # alive on this connection, not for a new client: said once (an accept loop that
             # stalls would make every later probe wait out its timeout)
             self.probe_new = False
-            return (f"the module does not answer a new connection after this request: {fresh} "
-                    f"(later cases probe the open connection only)")
+            return _Said(f"the module does not answer a new connection after this request: {fresh} "
+                         f"(later cases probe the open connection only)", NEW_CONNECTION_CAUSE)
         if fresh:
             self.unreachable = f"stopped answering: {fresh}"
             try:
@@ -112,13 +131,13 @@ class TcpContext:
                 pass
             return f"the server stopped answering after this request: {same}; {fresh}"
         if same:
-            try:
-                self.link.reconnect()
-            except OSError:
-                pass
-            if not may_drop:
+            if not may_drop:   # (the runner's supervisor reconnects, and records how it went)
                 return (f"the module stopped answering on this connection after this request: "
                         f"{same} (a new connection is answered)")
+            try:
+                self.link.reconnect()   # a connection it may close: a new one, quietly
+            except OSError:
+                pass
         return None
 
     def _probe_link(self):
@@ -160,11 +179,14 @@ def _with_liveness(fn, may_drop=False):
             detail = fn(ctx)
         except CaseFailed as exc:
             dead = ctx.liveness(may_drop)
-            raise CaseFailed(f"{dead}; before that: {exc}" if dead else str(exc)) from None
+            if not dead:
+                raise
+            raise CaseFailed(f"{dead}; before that: {exc}", exc.rule,
+                             getattr(dead, "cause", None) or exc.cause) from None
         except CaseSkipped:
             raise
         dead = ctx.liveness(may_drop)
-        check(dead is None, dead or "")
+        check(dead is None, dead or "", cause=getattr(dead, "cause", None))
         return detail
     return run
 
@@ -173,13 +195,13 @@ def tcp_cases(grammar, profile) -> list[Case]:
     out = []
 
     def add(id_, title, section, fn, level="MUST", motion=False, command=None, revisions=None,
-            may_drop=False, live=True):
+            may_drop=False, live=True, cause=""):
         """live: the case expects silence, an error or NAK, or may hurt a server: the module
         must answer afterwards (a case that judges an answer has seen it alive already)."""
         revisions = tuple(revisions or spec_revisions.NAMES)  # every revision there is, read now
         out.append(Case(case_id(f"TCP-{id_}", revisions), title + (" [moves the robot]" if motion else ""),
                         section, level, "tcp", _with_liveness(fn, may_drop) if live else fn,
-                        motion=motion, command=command, revisions=revisions))
+                        motion=motion, command=command, revisions=revisions, cause=cause))
 
     for cmd in grammar.commands.values():
         params = SAFE_PARAMS.get(cmd.code, ())
@@ -210,7 +232,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
                 ctx.expect_nak(",".join(req), f"{cmd.code} with a wrong LEN")
                 return "NAK"
             add(f"{cmd.code}-002", f"{cmd.code}: a request whose LEN is wrong gets NAK", "§6", bad_len,
-                command=cmd.code, revisions=cmd.revisions)
+                command=cmd.code, revisions=cmd.revisions, cause=LEN_CAUSE)
 
             def too_few(ctx, cmd=cmd, params=params):
                 short = list(params[:-1])   # one parameter short, LEN counting what is there
@@ -218,7 +240,8 @@ def tcp_cases(grammar, profile) -> list[Case]:
                 ctx.expect_nak(req, f"{cmd.code} with {len(short)} of {len(cmd.params)} parameter(s)")
                 return "NAK, and the module answers on"
             add(f"{cmd.code}-003", f"{cmd.code}: a request with too few parameters gets NAK, and the "
-                f"module lives on", "§6, §8", too_few, command=cmd.code, revisions=cmd.revisions)
+                f"module lives on", "§6, §8", too_few, command=cmd.code, revisions=cmd.revisions,
+                cause=FEW_PARAMS_CAUSE)
 
     for cmd in COMMANDS:  # commands of another revision are unknown here: never a crash
         if cmd.code in grammar.commands:
@@ -266,9 +289,12 @@ def tcp_cases(grammar, profile) -> list[Case]:
                 ctx.expect_nak(f"DS,{n},1,STATUS,XX", f"STATUS with LEN {n} ({what})")
             return f"NAK for LEN {', '.join(map(str, deltas))}"
         return run
-    add("LEN-002", "a LEN larger than the fields gets NAK", "§6", len_rule((3, 7), "too large"))
-    add("LEN-003", "a LEN smaller than the fields gets NAK", "§6", len_rule((1, 0), "too small"))
-    add("LEN-004", "a negative or huge LEN gets NAK", "§6", len_rule((-2, 99999), "out of range"))
+    add("LEN-002", "a LEN larger than the fields gets NAK", "§6", len_rule((3, 7), "too large"),
+        cause=LEN_CAUSE)
+    add("LEN-003", "a LEN smaller than the fields gets NAK", "§6", len_rule((1, 0), "too small"),
+        cause=LEN_CAUSE)
+    add("LEN-004", "a negative or huge LEN gets NAK", "§6", len_rule((-2, 99999), "out of range"),
+        cause=LEN_CAUSE)
 
     def unknown(ctx):
         for code, mod in (("FOO", 1), ("ZZTOP", 2)):
@@ -290,7 +316,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
         ctx.expect_nak(f"DS,18,2,OUT,{zeros},XX", "OUT with 16 values (20 tokens)")
         return "NAK for a request of 20 tokens"
     add("TOK-001", "a request of more than 16 tokens gets NAK, and the module lives on", "§8",
-        many_tokens)
+        many_tokens, cause=TOKEN_CAUSE)
 
     def long_token(ctx):
         name = "tcloc_abcdefghijkl"   # 18 characters: past the vendor's 15-character slots
@@ -305,7 +331,7 @@ def tcp_cases(grammar, profile) -> list[Case]:
             ctx.ask(f"DS,3,2,LDL,{name},XX")
         return f"a {len(name)}-character name is saved and listed intact"
     add("TOK-002", "a name longer than 15 characters comes back intact or is refused, never cut",
-        "§8", long_token)
+        "§8", long_token, cause=TOKEN_CAUSE)
 
     def split_pause(ctx):
         for pause in (0.02, 0.3):
@@ -344,7 +370,8 @@ def tcp_cases(grammar, profile) -> list[Case]:
         check(fresh is None, f"after {CHURN} connections opened and closed: {fresh}")
         return f"{CHURN} connections opened and closed in {time.monotonic() - t0:.1f} s; the module answers on"
     add("CON-001", f"{CHURN} connections opened and closed one after another: the module still "
-        f"answers, and answers a new connection within the timeout", "§8", churn)
+        f"answers, and answers a new connection within the timeout", "§8", churn,
+        cause=NEW_CONNECTION_CAUSE)
 
     def split(ctx):
         req = ctx.probe

@@ -1,5 +1,10 @@
 """Failures grouped by cause: one fault that fails 72 cases is one line ("72 cases: answers arrive
-after ~150 ms, the profile allows 100 ms"), not 72 sentences. Reads check's JSON report."""
+after ~150 ms, the profile allows 100 ms"), not 72 sentences. Reads check's JSON report.
+
+Deaths of the target come first: a crash with a report is grouped by its crash site (the
+sanitizer's error and the program's own frame: one line of code, one defect); a failure whose
+case names the defect it shows (`Case.cause`) by that; another death by how the target went
+away; the rest by rule and what the detail says."""
 from __future__ import annotations
 
 import re
@@ -26,6 +31,12 @@ def _generic(detail: str) -> str:
 
 def cause_key(case) -> tuple:
     f = case.get("failure") or {}
+    if f.get("death") and f.get("crash_report"):
+        return ("death", f["death"])
+    if f.get("cause"):
+        return ("cause", f["cause"])
+    if f.get("death"):
+        return ("death", f["death"])
     rule = f.get("rule") or "case-check"
     if rule in ("late-answer", "answer-in-pieces", "no-answer", "bad-lrc", "stray-bytes"):
         return (rule,)
@@ -38,6 +49,11 @@ def _ms(values):
 
 def describe(key, cases, limits) -> str:
     rule = key[0]
+    if rule == "cause":
+        return key[1]
+    if rule == "death":
+        return next(((c.get("failure") or {}).get("death_text") for c in cases
+                     if (c.get("failure") or {}).get("death_text")), key[1])
     frames = [f for f in (_failing_frame(c) for c in cases) if f]
     timeout = limits.get("response_timeout_ms")
     if rule == "late-answer":
@@ -73,8 +89,12 @@ def group(run: dict) -> list[dict]:
             if f.get("command"):
                 commands[f["command"]] = commands.get(f["command"], 0) + 1
         n = len(cases)
-        out.append({"key": "|".join(key), "rule": key[0], "count": n,
+        deaths = sum(1 for c in cases if (c.get("failure") or {}).get("death"))
+        rule = key[0] if key[0] not in ("cause", "death") else \
+            (cases[0].get("failure") or {}).get("rule") or "case-check"
+        out.append({"key": "|".join(key), "rule": str(rule), "count": n, "deaths": deaths,
+                    "summary": describe(key, cases, limits),
                     "text": f"{n} case{'s' if n != 1 else ''}: {describe(key, cases, limits)}",
                     "cases": [c["id"] for c in cases], "steps": steps, "commands": commands})
-    out.sort(key=lambda g: (-g["count"], g["key"]))
+    out.sort(key=lambda g: (not g["deaths"], -g["count"], g["key"]))   # deaths first
     return out

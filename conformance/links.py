@@ -170,6 +170,15 @@ class SerialLink(Link):
     def reopen(self):
         self.stream.reopen()
 
+    def reattach(self, address):
+        """The target was started again at `address` (a new pty, a new port)."""
+        self.stream.close()
+        try:
+            self.stream = SerialStream(address.url)
+        except TransportError as exc:
+            raise LinkError(str(exc)) from None
+        self.url = address.url
+
 
 class _TcpCounter:
     """Counts whole answers as spec.tcp_stream cuts them (framed, NAK, KILL's text)."""
@@ -205,3 +214,15 @@ class TcpLink(Link):
 
     def reconnect(self):
         self.stream.reopen()
+
+    def reattach(self, address):
+        """The target was started again at `address` (a new port)."""
+        try:
+            self.stream.close()
+        except OSError:
+            pass
+        self.addr = (address.host, address.port)
+        try:
+            self.stream = TcpStream(*self.addr)
+        except TransportError as exc:
+            raise LinkError(str(exc)) from None

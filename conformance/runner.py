@@ -17,12 +17,15 @@ from tetra_conformance.spec.procedures import PARAM_TABLES, probe_request, saved
 from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_module import tcp_grammar
 from tetra_conformance.transport import AddressError, parse_target
+from tetra_conformance.transport.supervisor import Lifecycle, Probe, StartError, ask
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
 from .cases_serial import serial_cases
 from .cases_tcp import TcpContext, tcp_cases
 from .context import Context
 from .links import Babbling, LinkError, SerialLink, TcpLink
+from .reference_impl.command import reference_command
+from .reference_impl.faults import ending_the_process
 from .reference_impl.serial_server import start_pty_board
 from .reference_impl.tcp_server import start_tcp_thread
 
@@ -38,39 +41,60 @@ def cases_for(board, profile, revision):
 
 
 @contextmanager
-def open_target(board, target, profile, revision, faults=(), line_rate=False, served_profile=None):
-    """Yields (context, reference server or None). `served_profile`: the profile our reference
-    board is served with, where it is not the one the cases judge by (`--reference-profile`)."""
-    is_ref = target in (None, "reference")
+def open_target(board, target, profile, revision, faults=(), line_rate=False, served_profile=None,
+                lifecycle=None):
+    """Yields (context, reference server or None); the context's `supervisor` watches the
+    target (and restarts it where it can). `served_profile`: the profile our reference board is
+    served with, where it is not the one the cases judge by (`--reference-profile`)."""
+    life = lifecycle or Lifecycle()
+    is_ref = life.target_cmd is None and target in (None, "reference")
     if faults and not is_ref:
         raise TargetError("--fault applies to the reference target only")
     if served_profile is not None and not is_ref:
         raise TargetError("--reference-profile applies to the reference target only")
+    probe = Probe.for_board(board, revision, profile)
     with tempfile.TemporaryDirectory(prefix="tetra-ref-") as state:
-        server = stop = None
+        server = stop = sup = None
         try:
-            if board == "tcp":
+            target_cmd = life.target_cmd
+            served_rev = served_profile.revision_for(board) if served_profile else revision
+            if is_ref and board == "tcp" and ending_the_process(faults):
+                # a fault that ends the module's process: served as a program of its own, which
+                # the supervisor starts, watches and starts again like any vendor build
+                target_cmd = reference_command("tcp", served_profile or profile, served_rev, faults,
+                                               state)
+            if target_cmd is not None:
+                sup = life.supervisor(board, probe, target_cmd=target_cmd)
+                address = sup.start()
                 if is_ref:
-                    served_rev = served_profile.revision_for("tcp") if served_profile else revision
-                    server, (host, port), stop = start_tcp_thread(
-                        revision=served_rev, state_dir=state, faults=faults, quiet=True)
-                else:
-                    addr = parse_target(target, board)
-                    host, port = addr.host, addr.port
-                link = TcpLink(host, int(port))
+                    server = sup   # our own module: a reference for the cases (late answers
+                                   # from a shared CPU are run again; SLAM and KILL are safe)
+            elif board == "tcp" and is_ref:
+                server, (host, port), stop = start_tcp_thread(
+                    revision=served_rev, state_dir=state, faults=faults, quiet=True)
+                address = parse_target(f"{host}:{port}", board)
+            elif is_ref:
+                server = start_pty_board(board, profile=served_profile or profile, faults=faults,
+                                         state_dir=state, revision=revision, line_rate=line_rate)
+                address = parse_target(server.path, board)
+            else:
+                address = parse_target(target, board)
+            if sup is None:
+                sup = life.supervisor(board, probe, target=address.text)
+                sup.start()
+            if board == "tcp":
+                link = TcpLink(address.host, int(address.port))
                 ctx = TcpContext(link, tcp_grammar(revision), profile, server)
             else:
-                if is_ref:
-                    server = start_pty_board(board, profile=served_profile or profile, faults=faults,
-                                             state_dir=state,
-                                             revision=revision, line_rate=line_rate)
-                    url = server.path
-                else:
-                    url = target
-                link = SerialLink(url)
+                link = SerialLink(address.url)
                 ctx = Context(board, link, serial_grammar(revision, profile), profile, server)
-        except (LinkError, AddressError) as exc:
+        except (LinkError, AddressError, StartError) as exc:
+            if sup is not None:
+                sup.close()
+            if stop:
+                stop()
             raise TargetError(str(exc)) from None
+        ctx.supervisor = sup
         if is_ref:
             # The reference device shares this process: keep the collector's full sweeps over
             # everything already loaded out of its response times.
@@ -80,11 +104,14 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False, se
         try:
             yield ctx, server
         finally:
-            link.close()
-            if stop:
-                stop()
-            elif server is not None and hasattr(server, "shutdown"):
-                server.shutdown()
+            try:
+                link.close()
+            finally:
+                sup.close()
+                if stop:
+                    stop()
+                elif server is not None and hasattr(server, "shutdown"):
+                    server.shutdown()
 
 
 def _warm_up(ctx):
@@ -160,15 +187,21 @@ def _restore(ctx, snap, warnings=None):
 
 
 def run_cases(ctx, cases, server, revision, no_motion=False, progress=None, restore_log=None):
-    """restore_log: a dict that receives the run's final restore (`warnings`, `frames`)."""
+    """restore_log: a dict that receives the run's final restore (`warnings`, `frames`).
+    After each case the supervisor asks whether the target is still there: a case during which
+    it died fails with the death as its cause (`Result.death`); the target is restarted where
+    that can be done, else every later case is skipped with the reason."""
     results = []
     snap = _snapshot(ctx) if ctx.__class__ is Context else {}
-    babbling = None
+    sup = getattr(ctx, "supervisor", None)
+    babbling = gone = None
     try:
         for case in cases:
             if progress:
                 progress(case, None)
-            if babbling is not None:  # every case would wait out the drain bound: say so, go on
+            if gone is not None:
+                r = Result(case, SKIPPED, gone)
+            elif babbling is not None:  # every case would wait out the drain bound: say so, go on
                 r = Result(case, SKIPPED, f"not run: {babbling}")
             else:
                 r = _run_one(ctx, case, server, revision, no_motion)
@@ -180,16 +213,80 @@ def run_cases(ctx, cases, server, revision, no_motion=False, progress=None, rest
                     r = again
                 if r.babbling:
                     babbling = r.detail
+                elif sup is not None and (r.exchanges or r.verdict in (FAIL, NONSTRICT)):
+                    death = _watch(ctx, sup, r)
+                    if death is not None:
+                        r = _died(r, death)
+                        gone = _after_death(ctx, sup, death)
             results.append(r)
             if progress:
                 progress(case, r)
     finally:
         mark, warnings = ctx.link.mark(), []
-        restore_notes = _restore(ctx, snap, warnings) if ctx.__class__ is Context else (ctx.stop_motion() or [])
+        if gone is None:
+            restore_notes = _restore(ctx, snap, warnings) if ctx.__class__ is Context else (ctx.stop_motion() or [])
+        else:
+            restore_notes = []
+            warnings.append(f"nothing restored: {gone.removeprefix('not run: ')}")
         if restore_log is not None:
             restore_log["warnings"] = warnings
             restore_log["frames"] = ctx.link.log[mark:]
     return results, restore_notes
+
+
+def _watch(ctx, sup, r):
+    """Is the target still there after this case? -> its Death, or None."""
+    failed = r.verdict in (FAIL, NONSTRICT)
+    stream = ctx.link.stream
+    if not failed and stream.closed and not sup.exited():
+        try:   # a case that passed may have been answered by a closed connection (BIG-001)
+            ctx.link.reconnect()
+        except OSError:
+            pass
+        stream = ctx.link.stream
+    death = sup.diagnose(stream)
+    if death is None and getattr(ctx, "unreachable", None):
+        ctx.unreachable = None   # it answers on its link: the next case may ask it
+    return death
+
+
+def _died(r, death):
+    """The case during which the target died fails with the death as its cause."""
+    death.case = r.case.id
+    saw = r.detail if r.detail and r.detail != "ok" else ""
+    log = r.exchanges
+    index = max((i for i, e in enumerate(log) if e.step != "restore"), default=len(log) - 1) if log else None
+    failure = {"rule": Rule.TARGET_STOPPED, "step": (r.failure or {}).get("step") or "test",
+               "command": (r.failure or {}).get("command") or (log[index].command if log else None),
+               "frame": index, "expected": None, "death": death.site, "death_text": death.text,
+               "crash_report": death.report is not None,
+               **({"cause": r.failure["cause"]} if (r.failure or {}).get("cause") else {})}
+    return Result(r.case, FAIL, death.text + (f" (the case saw: {saw})" if saw else ""), log,
+                  r.seconds, failure, death=death)
+
+
+def _after_death(ctx, sup, death):
+    """Restart a target that did not come back; -> why later cases cannot run, or None."""
+    if death.recovered:
+        if hasattr(ctx, "unreachable"):
+            ctx.unreachable = None
+        return None
+    what = sup.what
+    how = {"crashed": "crashed", "hung": "hung", "refused": "refused connections"}.get(death.how, death.how)
+    if not sup.restartable:
+        return (f"not run: {what} {how} at {death.case} and cannot be restarted: "
+                f"{sup.cannot_restart()}")
+    try:
+        address = sup.restart()
+        ctx.link.reattach(address)
+        # its first answer may take long (a slow accept, a warming cache): not a case's
+        ask(ctx.link.stream, sup.probe.request, sup.start_timeout, sup.probe.answered)
+    except (StartError, LinkError) as exc:
+        return f"not run: {what} {how} at {death.case} and could not be restarted: {exc}"
+    death.restarted = True
+    if hasattr(ctx, "unreachable"):
+        ctx.unreachable = None
+    return None
 
 
 def device_label(ctx):
@@ -244,8 +341,13 @@ def _run_one(ctx, case, server, revision, no_motion):
         if case.motion:
             ctx.stop_motion()
     log = ctx.link.log[mark:]
-    return Result(case, verdict, detail, log, time.monotonic() - t0,
-                  _where(failed, log) if failed is not None else None)
+    failure = None
+    if failed is not None:
+        failure = _where(failed, log)
+        cause = getattr(failed, "cause", None) or case.cause
+        if cause:   # what the failure means, as the case (or its check) names it
+            failure["cause"] = cause
+    return Result(case, verdict, detail, log, time.monotonic() - t0, failure)
 
 
 def _where(exc, log):

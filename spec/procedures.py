@@ -29,6 +29,11 @@ SAFE_STOP = {
     "tcp": (("GOCXL", ()),),                                     # cancel the move
 }
 
+# What a board reads right after power on, where the sources say (§5, §8: X = 0, Y = 0; theta's
+# unit is a setting, so it is left out): a board that went silent and reads so again was reset
+# (a watchdog reset), not merely slow. The power board's boot state is its parameters' (22, 23).
+POWER_ON = {"drive": ("AC1", {"x": 0, "y": 0})}
+
 # The power board's parameters: PR reads them all, PW writes one, PF saves them (§4).
 PARAM_TABLES = {"power": ("PR", "PW", "PF")}
 

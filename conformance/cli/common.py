@@ -58,6 +58,52 @@ def revision_option(f):
                              "newest, `--profile manual` pins 'manual').")(f)
 
 
+def lifecycle_options(f, restart=True):
+    """--target-cmd, --restart-cmd, --start-timeout, --restart-wait (transport.supervisor)."""
+    opts = [
+        click.option("--target-cmd", default=None, metavar="'CMD ... {port}'",
+                     help="Start the target yourself: a host build, simulator or emulator. {port} "
+                          "becomes a free port on 127.0.0.1 (serial: served as socket://); "
+                          "without it, the program's first line of output is its address (pty "
+                          "path, HOST:PORT or pyserial URL). Run without a shell."),
+        click.option("--start-timeout", type=click.FloatRange(0, min_open=True), default=10.0,
+                     show_default=True, help="Seconds a started target has to answer its probe."),
+    ]
+    if restart:
+        opts += [
+            click.option("--restart-cmd", default=None, metavar="'CMD'",
+                         help="Restart a target the harness does not start, e.g. "
+                              "'labgrid-client -p PLACE power cycle' or a relay; then wait for it."),
+            click.option("--restart-wait", type=click.FloatRange(0, min_open=True), default=10.0,
+                         show_default=True,
+                         help="Seconds a restarted target (or one resetting by itself) has to answer."),
+        ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def lifecycle_from(target, faults=(), target_cmd=None, restart_cmd=None, start_timeout=10.0,
+                   restart_wait=10.0):
+    """The options as one transport.supervisor.Lifecycle, checked against --target and --fault."""
+    from tetra_conformance.transport.supervisor import Lifecycle
+    if target_cmd is not None:
+        if target not in (None, "reference"):
+            raise CliError(f"--target {target} and --target-cmd: give one (--target-cmd starts "
+                           f"the target, --target names one that runs)")
+        if faults:
+            raise CliError("--fault applies to the reference target only, not to --target-cmd")
+        if restart_cmd is not None:
+            raise CliError("--restart-cmd restarts a target the harness does not start; with "
+                           "--target-cmd the harness starts the program again itself")
+        if not target_cmd.strip():
+            raise CliError("--target-cmd is empty")
+    if restart_cmd is not None and target in (None, "reference", "model"):
+        raise CliError("--restart-cmd is for a target someone else serves (--target DEVICE or "
+                       "HOST:PORT); our reference is restarted by the harness")
+    return Lifecycle(target_cmd, restart_cmd, start_timeout, restart_wait)
+
+
 def open_profile(path):
     try:
         return load_profile(path)

@@ -30,6 +30,7 @@ STATE_FILE = Obj({t: Map(Int(-2**31, 2**31 - 1), key=Str(6, printable=True), max
                   for t in ("parameters", "conveyor_parameters")}, plain_extra=False)
 
 OK, ERR, FAIL = Flag.OK, Flag.PROTOCOL_ERROR, Flag.PROCESSING_FAIL
+REBOOT_SILENCE_S = 1.5   # reboot-after-garbage: a watchdog reset takes this long
 
 
 class Flagged(tuple):
@@ -57,20 +58,27 @@ class BoardModel:
         self._outbox: list[tuple[float, bytes]] = []
         self._enabled = {c.code for c in self.grammar.enabled(self.board)}
         self.hung = False
+        self._reboot_at = None   # reboot-after-garbage: when the reset is over
         self.last_command_at = now
         self.now = now
 
     # --- the sans-I/O surface ------------------------------------------------------------------
 
     def receive(self, data: bytes, now: float) -> None:
+        if self._rebooting(now):
+            return   # nobody listens during a reset
         self.advance(now)
         for ev in self._decoder.feed(data, now):
             if isinstance(ev, FramingError):
                 self._on_framing_error(ev, now)
             else:
                 self._on_frame(ev.raw, now)
+            if self._reboot_at is not None:
+                return
 
     def poll(self, now: float) -> bytes:
+        if self._rebooting(now):
+            return b""
         self.advance(now)
         due = [b for t, b in self._outbox if t <= now]
         self._outbox = [(t, b) for t, b in self._outbox if t > now]
@@ -89,11 +97,24 @@ class BoardModel:
         """Let time pass: subclasses integrate motion, fill logs, fire watchdogs."""
         self.now = max(self.now, now)
 
+    def _rebooting(self, now: float) -> bool:
+        """reboot-after-garbage: silent until the reset is over, then as at power on."""
+        if self._reboot_at is None:
+            return False
+        if now < self._reboot_at:
+            return True
+        self.__init__(now=self._reboot_at, **self._init_args)   # power on: what was saved stays
+        return False
+
     # --- verdicts --------------------------------------------------------------------------------
 
     def _on_framing_error(self, ev: FramingError, now):
         if "hang-after-garbage" in self.faults:
             self.hung = True
+            return
+        if "reboot-after-garbage" in self.faults:   # the firmware's watchdog resets the board
+            self._reboot_at = now + REBOOT_SILENCE_S
+            self._outbox.clear()
             return
         e = self.judge.expected_answer(ev)
         answer = e.flag if e.what == "flag" else None

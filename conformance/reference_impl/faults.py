@@ -14,6 +14,9 @@ class Fault:
     name: str
     boards: tuple
     description: str
+    # it ends the server's process, as a crash does: our reference runs as a child process
+    # of the harness then (a thread would take the harness down with it)
+    ends_process: bool = False
 
 
 SERIAL = ("power", "drive")
@@ -33,6 +36,10 @@ FAULTS = (
     Fault("stray-prefix", SERIAL, "two stray bytes (0xFF 0x00) are written before every reply"),
     Fault("hang-after-garbage", SERIAL,
           "after a garbage or over-long frame the board stops answering until the port is reopened"),
+    Fault("reboot-after-garbage", SERIAL,
+          "after a garbage or over-long frame the board resets, as firmware does on a watchdog "
+          "reset: silent for 1.5 s, then back in its power-on state (servo off, position mode, "
+          "odometry zero, parameters as saved)"),
     Fault("watchdog-never-fires", ("drive",),
           "the communication watchdog (parameter 30) never stops the wheels"),
     Fault("len-off-by-one", ("tcp",), "responses carry a LEN one larger than their field count"),
@@ -52,8 +59,10 @@ FAULTS = (
     Fault("leak-connections", ("tcp",),
           "client sockets are never closed: after 1000 connections no new one is served"),
     Fault("null-param-crash", ("tcp",),
-          "a request with too few parameters (a NULL read) kills the server process"),
-    Fault("overflow-4096", ("tcp",), "a request of more than 4096 bytes kills the server process"),
+          "a request with too few parameters (a NULL read) kills the server process (SIGSEGV)",
+          ends_process=True),
+    Fault("overflow-4096", ("tcp",),
+          "a request of more than 4096 bytes kills the server process (SIGSEGV)", ends_process=True),
     Fault("odom-variants-swapped", ("tcp",),
           "ODOM,1 is answered with the velocities and ODOM,2 with the odometry"),
 )
@@ -74,6 +83,11 @@ def check_faults(names, board: str) -> frozenset:
             raise FaultError(f"fault {n!r} applies to {', '.join(f.boards)}, not {board}")
         out.add(n)
     return frozenset(out)
+
+
+def ending_the_process(names) -> frozenset:
+    """The faults among `names` that end the server's process."""
+    return frozenset(n for n in names or () if n in BY_NAME and BY_NAME[n].ends_process)
 
 
 def faults_for(board: str) -> list[Fault]:

@@ -13,7 +13,8 @@ the rest live in the robot.
 from __future__ import annotations
 
 import asyncio
-import os
+import ctypes
+import faulthandler
 import signal
 import sys
 import time
@@ -22,6 +23,7 @@ from tetra_conformance.spec import default_profile
 from tetra_conformance.spec.tcp_module import NAK
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
+from .faults import ending_the_process
 from .tcp_robot import TcpRobot
 
 VENDOR_TOKENS, VENDOR_TOKEN_LEN = 16, 15  # the vendor's table: 16 tokens of 16 bytes (§8)
@@ -31,7 +33,7 @@ VENDOR_READ = 4096   # the vendor's read buffer
 
 class TcpServer:
     def __init__(self, robot: TcpRobot, max_request_len=4096, idle_timeout=300.0,
-                 clock=time.monotonic, observer=None, partial_timeout=0.5, on_crash=None):
+                 clock=time.monotonic, observer=None, partial_timeout=0.5, real_crashes=False):
         self.robot = robot
         self.max_request_len = max_request_len
         self.idle_timeout = idle_timeout
@@ -42,7 +44,9 @@ class TcpServer:
         self.clients = 0
         self.accepted = 0
         self.dead = False
-        self._on_crash = on_crash   # what "the process dies" means here (serve: it exits)
+        # serve (a process of its own): a crash fault crashes it for real, by SIGSEGV; in a
+        # thread of someone else's process it closes every socket instead
+        self.real_crashes = real_crashes
         self._writers: set = set()
         self._leaked: list = []
         self._sleepers: set = set()
@@ -95,8 +99,7 @@ class TcpServer:
                 if self.observer:
                     self.observer(self.clock(), "rx", data, peer)
                 if "overflow-4096" in self.faults and len(framer.pending) + len(data) > VENDOR_READ:
-                    self._crash(f"{peer}: {len(framer.pending) + len(data)} bytes overflow the "
-                                f"4096-byte buffer")
+                    self._buffer_overflow(peer, len(framer.pending) + len(data))
                     return
                 if "one-read-one-request" in self.faults:
                     messages = [data]
@@ -139,7 +142,7 @@ class TcpServer:
                 return False
             msg = b",".join(t[:VENDOR_TOKEN_LEN] for t in tokens)  # each slot keeps 15 characters
         if "null-param-crash" in self.faults and self._too_few_params(msg):
-            self._crash(f"{peer}: {msg[:60]!r} has too few parameters: NULL read")
+            self._null_param_read(peer, msg)
             return False
         answer = self.robot.handle(msg, self.clock())
         for r in self.robot.rejections:
@@ -159,14 +162,27 @@ class TcpServer:
         required = sum(1 for f in cmd.params if not f.optional and not f.repeat)
         return len(parts) - 5 < required
 
-    def _crash(self, why):
-        """The server process dies: every connection and the listening socket go at once."""
-        self._log(f"crash (fault): {why}")
+    # Each crash fault crashes at a line of its own, so a crash report (faulthandler's, read by
+    # transport.crash_report) names where, and two faults are two crash sites.
+    def _null_param_read(self, peer, msg):
+        """null-param-crash: the vendor's handler reads a parameter that is not there."""
+        self._log(f"crash (fault): {peer}: {msg[:60]!r} has too few parameters: NULL read")
+        if self.real_crashes:
+            ctypes.string_at(0)   # the NULL read itself: SIGSEGV
+        self._crash()
+
+    def _buffer_overflow(self, peer, n):
+        """overflow-4096: the vendor's read buffer is written past its end."""
+        self._log(f"crash (fault): {peer}: {n} bytes overflow the {VENDOR_READ}-byte buffer")
+        if self.real_crashes:
+            ctypes.string_at(0)   # the write past the buffer hits what it should not: SIGSEGV
+        self._crash()
+
+    def _crash(self):
+        """In a thread: as if the process died, every connection and the listening socket go."""
         self.dead = True
         self.close()
         self.drop_clients()
-        if self._on_crash:
-            self._on_crash()
 
     async def _write(self, writer, answer, peer):
         if self.observer:
@@ -210,7 +226,10 @@ def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faul
     server = TcpServer(robot, tcp.get("max_request_len", 4096), tcp.get("idle_timeout_s", 300),
                        observer=checker.observe if checker else None,
                        partial_timeout=tcp.get("partial_request_ms", 500) / 1000,
-                       on_crash=lambda: os._exit(139))  # as a segfault ends the vendor's server
+                       real_crashes=True)  # as a segfault ends the vendor's server
+    if ending_the_process(server.faults):
+        faulthandler.enable()   # the crash's report on stderr: the error and the line
+        _no_core_files()
 
     async def main():
         try:
@@ -238,6 +257,14 @@ def run_tcp_server(host, port, profile=None, revision=None, state_dir=None, faul
         if checker.failed():
             return 1
     return rc
+
+
+def _no_core_files():
+    try:
+        import resource
+        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+    except (ImportError, ValueError, OSError):
+        pass
 
 
 def _stdin_event(robot):
