@@ -93,8 +93,10 @@ def group(run: dict) -> list[dict]:
         rule = key[0] if key[0] not in ("cause", "death") else \
             (cases[0].get("failure") or {}).get("rule") or "case-check"
         out.append({"key": "|".join(key), "rule": str(rule), "count": n, "deaths": deaths,
+                    "death": key[0] == "death",
                     "summary": describe(key, cases, limits),
                     "text": f"{n} case{'s' if n != 1 else ''}: {describe(key, cases, limits)}",
                     "cases": [c["id"] for c in cases], "steps": steps, "commands": commands})
-    out.sort(key=lambda g: (not g["deaths"], -g["count"], g["key"]))   # deaths first
+    # deaths first, then causes some case died of, then the rest; larger first
+    out.sort(key=lambda g: (not g["death"], not g["deaths"], -g["count"], g["key"]))
     return out

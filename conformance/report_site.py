@@ -149,6 +149,37 @@ def _causes_html(run, link=lambda cid: None, limit=12):
     return "".join(out)
 
 
+def _deaths_html(run, link=lambda cid: None, tails=True):
+    """The target's deaths: which case, how, the crash site (the sanitizer's error, file:line,
+    function), whether it was restarted, and the end of what it wrote on stderr."""
+    deaths = run.get("deaths") or []
+    if not deaths:
+        return ""
+    out = [f"<h2>Deaths of the target ({len(deaths)})</h2>"]
+    for d in deaths:
+        if not isinstance(d, dict):
+            continue
+        cid = str(d.get("case") or "?")
+        href = link(cid)
+        case = f"<a href='{E(href)}'>{E(cid)}</a>" if href else E(cid)
+        rep = d.get("report") if isinstance(d.get("report"), dict) else None
+        site = ""
+        if rep:
+            where = f"{rep.get('file')}:{rep.get('line')}" if rep.get("file") else "no source line"
+            site = (f"<div><b>{E(str(rep.get('kind')))}</b>: {E(str(rep.get('error')))}<br>at "
+                    f"<code>{E(where)}</code>" + (f" in <code>{E(str(rep.get('function')))}</code>"
+                                                  if rep.get("function") else "") + "</div>")
+        after = ("restarted" if d.get("restarted") else "came back by itself" if d.get("recovered")
+                 else "not restarted")
+        tail = str(d.get("stderr_tail") or "")
+        out.append(f"<div class=cause data-death='{E(str(d.get('how')))}' data-site='{E(str(d.get('site')))}'>"
+                   f"<span class=n>{case}: {E(str(d.get('text')))}</span>{site}"
+                   f"<div class=small>how: {E(str(d.get('how')))} · {after}</div>"
+                   + (f"<details><summary class=small>its stderr, last lines</summary><pre>{E(tail)}</pre>"
+                      f"</details>" if tails and tail else "") + "</div>")
+    return "".join(out)
+
+
 def _restore_warnings(run):
     return "".join(f"<div class=warn><b>Restore warning:</b> {E(w)}</div>"
                    for w in run.get("restore_warnings") or [])
@@ -224,6 +255,11 @@ def case_page(run, case, run_href, index_href, mark=None):
                     f"<code>{E(f.get('rule') or 'case-check')}</code></div>"
                     + (f"<div class=small>Cause shared by {E(group['text'])}</div>" if group else "")
                     + "</div>")
+        death = next((d for d in run.get("deaths") or [] if isinstance(d, dict)
+                      and d.get("case") == case["id"]), None)
+        if death:
+            body.append(_deaths_html({"deaths": [death]}).replace("<h2>Deaths of the target (1)</h2>",
+                                                                  "<h2>The target went away</h2>"))
     elif verdict == "skipped":
         body.append(f"<div class=warn>Skipped: {E(case.get('detail', ''))}</div>")
     else:
@@ -287,7 +323,8 @@ def run_page(run, n, case_href, index_href, marks):
     body = (f"<h1>Run {n}: {E(run_name(run))}</h1><table class=meta>{_run_meta_rows(run)}</table>"
             f"<p><b>{s.get('pass', 0)}</b> passed, <b>{s.get('fail', 0)}</b> failed, "
             f"<b>{s.get('non-strict', 0)}</b> non-strict, <b>{s.get('skipped', 0)}</b> skipped</p>"
-            f"{_restore_warnings(run)}<h2>Causes of failure</h2>{_causes_html(run, case_href)}"
+            f"{_restore_warnings(run)}{_deaths_html(run, case_href)}"
+            f"<h2>Causes of failure</h2>{_causes_html(run, case_href)}"
             f"<h2>Response times against the profile's limit</h2>{svg or '<p>no timed answers</p>'}"
             f"<h2>Cases (failures first)</h2><table><tr><th>id</th><th>verdict</th><th>case</th></tr>{rows}</table>")
     if run.get("restore_frames"):
@@ -337,6 +374,7 @@ def index_page(runs, marks, run_href, case_href, baseline=None):
     cause_blocks = "".join(
         f"<h3>run {i + 1}: {E(run_name(r))}</h3>{_restore_warnings(r)}"
         f"{_causes_html(r, lambda cid, i=i: case_href(i, cid), 6)}"
+        f"{_deaths_html(r, lambda cid, i=i: case_href(i, cid), tails=False)}"
         for i, r in enumerate(runs) if any(c['verdict'] in FAILED for c in r.get('cases', []))
         or r.get("restore_warnings"))
     body = (f"<h1>Conformance: {len(runs)} run{'s' if len(runs) != 1 else ''} of "

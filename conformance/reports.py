@@ -43,12 +43,27 @@ def write_junit(path, results, meta):
     for r in results:
         tc = ET.SubElement(suite, "testcase", classname=f"{meta['board']}.{r.case.section}",
                            name=f"{r.case.id} {r.case.title}", time=f"{r.seconds:.4f}")
-        if r.verdict == FAIL:
+        if r.verdict == FAIL and r.death is not None:   # the target went away during this case
+            d = r.death
+            ET.SubElement(tc, "failure", type=f"target-{d.how}", message=r.detail).text = \
+                "\n".join(x for x in (d.text, f"crash site: {d.site}",
+                                      "restarted" if d.restarted else "", _frames_text(r)) if x)
+            if d.stderr_tail:
+                ET.SubElement(tc, "system-err").text = d.stderr_tail
+        elif r.verdict == FAIL:
             ET.SubElement(tc, "failure", message=r.detail).text = _frames_text(r)
         elif r.verdict == SKIPPED:
             ET.SubElement(tc, "skipped", message=r.detail)
         elif r.verdict == NONSTRICT:
             ET.SubElement(tc, "system-out").text = f"non-strict (SHOULD failed): {r.detail}"
+    deaths = meta.get("deaths") or []
+    if deaths:   # CI's summary line sees them without opening a case
+        props = ET.Element("properties")
+        ET.SubElement(props, "property", name="deaths", value=str(len(deaths)))
+        for i, d in enumerate(deaths, 1):
+            ET.SubElement(props, "property", name=f"death.{i}",
+                          value=f"{d['case']}: {d['text']}" + (" (restarted)" if d["restarted"] else ""))
+        suite.insert(0, props)
     root = ET.Element("testsuites")
     root.append(suite)
     write_xml(root, path)

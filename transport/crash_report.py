@@ -60,9 +60,11 @@ class CrashReport:
 
     @property
     def site(self) -> str:
-        """One defect, one site: the error's kind and first words, and the program's own frame."""
-        where = self.where
-        return f"{self.kind}: {self.error_kind}" + (f" at {where}" if where else "")
+        """One defect, one site: the program's own frame (two errors a sanitizer names at one
+        line are one bug), or where no frame names a line, the kind of error."""
+        if self.file is not None:
+            return f"{self.kind} at {self.where}"
+        return f"{self.kind}: {self.error_kind}"
 
     @property
     def error_kind(self) -> str:
@@ -70,7 +72,8 @@ class CrashReport:
         if self.kind == "UndefinedBehaviorSanitizer" or self.kind == "Python traceback":
             return self.error.split(":")[0].strip()
         if self.kind.endswith("Sanitizer"):
-            return re.split(r" on (?:unknown )?address| on 0x| of size| at pc|: \d+ byte", self.error)[0].strip()
+            head = re.split(r":| on (?:unknown )?address| on 0x| of size| at pc| \(", self.error)[0]
+            return re.sub(r"0x[0-9a-f]+|\d+", "N", head).strip()
         return re.sub(r"\d+", "N", self.error)
 
     def __str__(self):

@@ -41,6 +41,7 @@ import shlex
 import signal
 import socket
 import subprocess
+import tempfile
 import threading
 import time
 from collections import deque
@@ -584,17 +585,23 @@ class Supervisor:
         if self.restart_cmd is None:
             raise StartError(f"{self.what} cannot be restarted: {self.cannot_restart()}")
         words = command_words(self.restart_cmd)
-        try:
-            done = subprocess.run(words, stdin=subprocess.DEVNULL, capture_output=True,
-                                  timeout=self.restart_wait, start_new_session=True)
-        except subprocess.TimeoutExpired:
-            raise StartError(f"--restart-cmd `{shlex.join(words)}` did not end within "
-                             f"{self.restart_wait:g} s") from None
-        except OSError as exc:
-            raise StartError(f"cannot run --restart-cmd `{shlex.join(words)}`: {exc.strerror or exc}") from None
+        # its output to a file, not a pipe: what it starts in the background (a server) would
+        # hold a pipe open, and reading to its end would wait for that to end
+        with tempfile.TemporaryFile() as err:
+            try:
+                done = subprocess.run(words, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=err, timeout=self.restart_wait, start_new_session=True)
+            except subprocess.TimeoutExpired:
+                raise StartError(f"--restart-cmd `{shlex.join(words)}` did not end within "
+                                 f"{self.restart_wait:g} s") from None
+            except OSError as exc:
+                raise StartError(f"cannot run --restart-cmd `{shlex.join(words)}`: "
+                                 f"{exc.strerror or exc}") from None
+            err.seek(0)
+            said = err.read(TAIL_BYTES).decode("utf-8", "replace")
         if done.returncode != 0:
             raise StartError(f"--restart-cmd `{shlex.join(words)}` failed (exit status "
-                             f"{done.returncode})" + _last_words(done.stderr.decode("utf-8", "replace")))
+                             f"{done.returncode})" + _last_words(said))
         self.starts += 1
         deadline = time.monotonic() + self.restart_wait
         while time.monotonic() < deadline:

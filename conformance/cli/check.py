@@ -182,7 +182,9 @@ def _print_causes(out, run):
         for g in groups:
             restarted = sum(1 for d in run.get("deaths", []) if d["case"] in g["cases"] and d["restarted"])
             tail = f" (restarted {restarted})" if restarted else ""
-            mark = "[red]died[/] " if g["deaths"] else ""
+            if g["deaths"] and not g["death"]:
+                tail += f" ({g['deaths']} of them a death)"
+            mark = "[red]died[/] " if g["death"] else ""
             out.print(f"  {mark}x{g['count']}: {escape(g['summary'])}{tail}", highlight=False)
     skipped: dict = {}
     for c in run.get("cases", []):
