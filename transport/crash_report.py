@@ -89,10 +89,25 @@ class CrashReport:
 
 def read_crash_report(text: str) -> CrashReport | None:
     """The first crash report in `text` (a program's stderr), or None when it holds none."""
-    lines = text.splitlines()
+    found = _first(text.splitlines())
+    return found[1] if found else None
+
+
+def report_excerpt(text: str, lines: int = 60) -> str:
+    """What a person reads of a dying program's output: from just before its crash report
+    (a sanitizer's shadow-byte legend after it can be longer than the report), else its end."""
+    all_lines = text.splitlines()
+    found = _first(all_lines)
+    if found is None:
+        return "\n".join(all_lines[-lines:])
+    start = max(0, found[0] - 3)
+    return "\n".join(all_lines[start:start + lines])
+
+
+def _first(lines):
     found = [r for r in (reader(lines) for reader in
                          (_sanitizer, _ubsan, _rust, _python_fatal, _python_traceback)) if r]
-    return min(found, key=lambda r: r[0])[1] if found else None   # the one said first
+    return min(found, key=lambda r: r[0]) if found else None   # the one said first
 
 
 def _own_c(func, path) -> bool:

@@ -21,7 +21,7 @@ relay, `labgrid-client -p PLACE power cycle`, `uhubctl`). The program runs witho
 (its words split as a shell would), in a session of its own, and ends with the harness: on
 close, on exit, on SIGTERM, and by the kernel (PR_SET_PDEATHSIG) if the harness is killed.
 Every wait is bounded: `start_timeout` for a start, `restart_wait` for a restart or a target
-that may come back by itself.
+that may come back by itself (one that can be restarted gets SELF_RESET_S of it first).
 
 How a target went away (`Death.how`), each decided from what was seen:
   crashed                 the program exited: its exit status or signal, and what it said as it
@@ -48,15 +48,18 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .address import Address, AddressError, parse_target
-from .crash_report import CrashReport, read_crash_report
+from .crash_report import CrashReport, read_crash_report, report_excerpt
 from .streams import Babbling, SerialStream, TcpStream, TransportError
 
 HOWS = ("crashed", "hung", "refused", "stopped-until-reopened", "rebooted")
 START_TIMEOUT_S = 10.0    # a program's start until its probe is answered
 RESTART_WAIT_S = 10.0     # a restart (or a target's own reset) until its probe is answered
 EXIT_GRACE_S = 1.0        # a dying program finishing its report (a sanitizer symbolizing)
+# A target the harness can restart gets this long to come back by itself (a watchdog reset
+# takes a second or two) before it is restarted; one it cannot restart gets all of restart_wait.
+SELF_RESET_S = 3.0
 TAIL_BYTES = 64 * 1024    # what is kept of each of a program's stdout and stderr
-TAIL_LINES = 40           # what a report shows of it
+TAIL_LINES = 60           # what a report shows of it
 POLL_S = 0.1
 
 
@@ -301,7 +304,7 @@ class _Program:
         how = sig or f"exit status {rc}"
         text = f"crashed: {how}" + (f"; {report}" if report else _last_words(err))
         return Death("crashed", text, exit_status=None if sig else rc, signal=sig, report=report,
-                     stderr_tail=self.err.text(TAIL_LINES), stdout_tail=self.out.text(TAIL_LINES))
+                     stderr_tail=report_excerpt(err, TAIL_LINES), stdout_tail=self.out.text(TAIL_LINES))
 
 
 def _last_words(err: str) -> str:
@@ -535,7 +538,8 @@ class Supervisor:
                              f"stopped answering until {until}: {self.probe.code} got no answer "
                              f"on {link}; {again} is answered", recovered=True)
         # silent everywhere: it died, it is coming back by itself, or it hangs
-        deadline = time.monotonic() + self.restart_wait
+        patience = min(self.restart_wait, SELF_RESET_S) if self.restartable else self.restart_wait
+        deadline = time.monotonic() + patience
         while time.monotonic() < deadline:
             if prog is not None and prog.exited() is not None:
                 return prog.death()
@@ -554,11 +558,11 @@ class Supervisor:
         tails = dict(stderr_tail=prog.err.text(TAIL_LINES), stdout_tail=prog.out.text(TAIL_LINES)) \
             if prog is not None else {}
         if refused is not None:
-            return Death("refused", f"refused: {refused} (for {self.restart_wait:g} s)"
+            return Death("refused", f"refused: {refused} (for {patience:g} s)"
                          + (" while its program still runs" if prog is not None else ""), **tails)
         alive = "its program is alive but " if prog is not None else ""
         return Death("hung", f"hung: {alive}{self.probe.code} gets no answer on {link} nor on "
-                     f"{again} for {self.restart_wait:g} s", silent_s=time.monotonic() - t0, **tails)
+                     f"{again} for {patience:g} s", silent_s=time.monotonic() - t0, **tails)
 
     def _came_back(self, stream, silent) -> Death:
         """Silent on every link, then answering by itself: reset, or only stalled?"""
