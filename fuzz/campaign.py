@@ -45,6 +45,7 @@ class Finding:
     before: list = field(default_factory=list)  # the inputs sent just before (crash findings)
     recent: list = field(default_factory=list)  # with defer_shrink: the inputs before it, to shrink later
     deferred: bool = False   # found, not yet shrunk nor confirmed (Campaign.settle does both)
+    death: dict | None = None  # target-stopped: how the target went away (Death.to_json())
 
     @property
     def signature(self):
@@ -162,46 +163,40 @@ class Campaign:
         """execute(), then, where nothing came back, ask whether the target is still there:
         -> (problems, written, expectations, pieces, target). A target that answers only after
         its port is reopened is one cause ("stopped answering until reopened") whatever input
-        showed it; one that answers nobody has died (TARGET_STOPPED)."""
+        showed it; one that went away (crashed, hung, refused, rebooted: transport.supervisor)
+        is a TARGET_STOPPED finding keyed by its crash site or how it went."""
         problems, full, exps, pieces = self.execute(target, inp, thorough)
         if not (any(p.rule in GONE for p in problems) or getattr(target, "closed", False)):
             return problems, full, exps, pieces, target
-        state = self._liveness(target)
-        if state == "dead":
-            problems = [_problem(Rule.TARGET_STOPPED, "the target stopped answering after this input: "
-                                 "the probe gets no answer on its link and none after reopening it",
-                                 "stopped")] + problems
-        elif state in ("hung", "dropped"):
-            how = "the module closed the connection" if state == "dropped" else \
-                "the target stopped answering"
+        if target.simulated:
+            return self._model_gone(target, problems), full, exps, pieces, target
+        death = self.opener.diagnose(target)
+        if death is None:
+            return problems, full, exps, pieces, target
+        if death.how == "stopped-until-reopened":
+            dropped = getattr(target, "closed", False)
+            how = "the module closed the connection" if dropped else "the target stopped answering"
             problems = [_problem(problems[0].rule if problems else Rule.CONNECTION_CLOSED,
                                  f"{how} after this input (it answers again once "
                                  f"{'reconnected' if self.board == 'tcp' else 'its port is reopened'})",
-                                 state)] + problems
+                                 "dropped" if dropped else "hung")] + problems
+        else:
+            problems = [Problem(Rule.TARGET_STOPPED, f"after this input the target {death.text}",
+                                death.site, death)] + problems
         return problems, full, exps, pieces, target
 
-    def _alive(self, target) -> bool:
-        o = self.oracle
-        probe = FuzzInput("probe", ((o.probe, 0.0),), None)
-        try:
-            problems, *_ = self.execute(target, probe, thorough=True)
-        except OSError:
-            return False
-        return not problems and not getattr(target, "closed", False)
-
-    def _liveness(self, target) -> str:
-        """alive (on the same link) | hung (after reopening it) | dropped (TCP: after
-        reconnecting) | dead (not even then)."""
-        if not getattr(target, "closed", False) and self._alive(target):
-            return "alive"
-        closed = getattr(target, "closed", False)
-        try:
-            target.recover()
-        except OSError:
-            return "dead"
-        if self._alive(target):
-            return "dropped" if closed else "hung"
-        return "dead"
+    def _model_gone(self, target, problems):
+        """Our board model in-process (simulated time): alive, hung until reopened, or dead."""
+        state = self._liveness(target)
+        if state == "dead":
+            return [_problem(Rule.TARGET_STOPPED, "the target stopped answering after this input: "
+                             "the probe gets no answer on its link and none after reopening it",
+                             "stopped")] + problems
+        if state == "hung":
+            return [_problem(problems[0].rule if problems else Rule.CONNECTION_CLOSED,
+                             "the target stopped answering after this input (it answers again "
+                             "once its port is reopened)", state)] + problems
+        return problems
 
     def fails_with(self, rule, inp, key=None):
         """The input fails from a fresh target with the same rule and, when given, the same
@@ -245,6 +240,8 @@ class Campaign:
                     for p in problems[:1]:  # the first problem of a case is its finding
                         self._count_cause(s, p)
                         self._found(s, seen, recent, i, inp, p, exps, pieces, target)
+                        if p.rule is not Rule.TARGET_STOPPED:
+                            target = self.opener.ready(target)   # shrinking may have killed it
                 except Babbling as exc:  # one finding, and stop: every input would wait it out
                     self._found(s, seen, [], i, inp, _problem(Rule.BABBLING, str(exc)), [],
                                 [(0.0, exc.sample)], target, shrinkable=False)
@@ -256,13 +253,20 @@ class Campaign:
                 i += 1
                 s.cases = i
                 if problems and problems[0].rule is Rule.TARGET_STOPPED:
-                    if self.opener.kind == "device":
-                        s.stopped = (f"the target stopped answering after input {i - 1}: a device "
-                                     f"cannot be restarted, so the campaign ends here")
+                    death = problems[0].death
+                    if death is not None and death.recovered:   # rebooted: back by itself
+                        target = self.opener.ready(target)
+                        recent.clear()
+                    elif not self.opener.restartable:
+                        how = death.text if death is not None else "stopped answering"
+                        s.stopped = (f"the target {how} after input {i - 1}: it cannot be "
+                                     f"restarted (give --target-cmd or --restart-cmd), so the "
+                                     f"campaign ends here")
                         died = True
                         break
-                    target = self._restart(target, s)
-                    recent.clear()
+                    else:
+                        target = self._restart(target, s)
+                        recent.clear()
                 elif problems:
                     try:
                         target = self._recover(target, problems)
@@ -300,13 +304,9 @@ class Campaign:
         return s
 
     def _restart(self, target, s):
-        """A reference target that died is started again, so the campaign goes on."""
-        try:
-            self.opener.close(target)
-        except OSError:
-            pass
+        """A target that died is started again (transport.supervisor), so the campaign goes on."""
         s.restarts += 1
-        return self.opener.open()
+        return self.opener.restart(target)
 
     def _count_cause(self, s, p):
         key = (str(p.rule), p.key)
@@ -321,7 +321,7 @@ class Campaign:
         if p.rule is Rule.LATE_ANSWER:
             return f"answers arrive later than the {o.timeout * 1e3:.0f} ms the profile allows"
         if p.rule is Rule.TARGET_STOPPED:
-            return "the target stopped answering"
+            return p.death.text if p.death is not None else "the target stopped answering"
         return f"{p.rule}" + (f" (expected: {p.key})" if p.key else "")
 
     def _recover(self, target, problems):
@@ -342,7 +342,10 @@ class Campaign:
         seen[f.signature] = f
         if problem.rule is Rule.TARGET_STOPPED:
             f.before = [x.to_json() for x in recent]
-            shrinkable = shrinkable and self.opener.kind != "device"  # it cannot be restarted
+            f.death = problem.death.to_json() if problem.death is not None else None
+            back = problem.death is not None and problem.death.recovered
+            # shrinking needs it started again after every try that kills it
+            shrinkable = shrinkable and (self.opener.restartable or back)
         if shrinkable and inp.kind == "connections":
             shrinkable = False   # not bytes: nothing to cut
         if shrinkable and self.defer_shrink:
@@ -442,17 +445,30 @@ def write_finding(directory: Path, f: Finding, meta: dict, prefix: str = "") -> 
         "expected": f.expected,
         "got": [{"t_ms": t, "hex": h} for t, h in f.got],
         "before": f.before,
+        **({"death": f.death} if f.death else {}),
+        **{k: meta[k] for k in ("target_cmd", "restart_cmd") if meta.get(k)},
         # the path as the user named the findings folder: the command works from where they ran
-        "replay": replay_command(meta.get("board"), path),
+        "replay": replay_command(meta.get("board"), path, meta),
         "tool": meta.get("tool"),
     }
     path.write_text(json.dumps(data, indent=1) + "\n")
     return path
 
 
-def replay_command(board, path) -> str:
+def replay_command(board, path, meta=None) -> str:
+    """The command that replays a finding as it was found: against the same --target-cmd
+    (started afresh), or the same device (with its --restart-cmd); our reference and model
+    targets (and their faults) are read from the file."""
     import shlex
-    return f"tetra-conform fuzz {board} --replay {shlex.quote(str(path))}"
+    meta = meta or {}
+    words = ["tetra-conform", "fuzz", str(board), "--replay", str(path)]
+    if meta.get("target_cmd"):
+        words += ["--target-cmd", meta["target_cmd"]]
+    elif meta.get("target") not in (None, "reference", "model"):
+        words += ["--target", str(meta["target"])]
+        if meta.get("restart_cmd"):
+            words += ["--restart-cmd", meta["restart_cmd"]]
+    return shlex.join(words)
 
 
 def read_finding(path):

@@ -31,6 +31,7 @@ class Problem:
                  # extra-answer, stray-bytes, malformed-answer, connection-closed, state
     detail: str
     key: str = ""  # what was expected, where that tells findings of one rule apart
+    death: object = None  # target-stopped: transport.supervisor.Death, how the target went away
 
 
 class SerialOracle:

@@ -217,6 +217,18 @@ class SerialTarget(_RealTarget):
         except TransportError as exc:
             raise TargetError(str(exc)) from None
 
+    def reattach(self, address):
+        """The target was started again at `address` (a new pty or port)."""
+        try:
+            self.stream.close()
+        except (OSError, serial.SerialException):
+            pass
+        try:
+            self.stream = SerialStream(address.url)
+        except TransportError as exc:
+            raise TargetError(str(exc)) from None
+        self.url = address.url
+
 
 class TcpTarget(_RealTarget):
     request_mark = END_MARKER
@@ -237,6 +249,18 @@ class TcpTarget(_RealTarget):
     def recover(self):
         try:
             self.stream.reopen()
+        except TransportError as exc:
+            raise TargetError(str(exc)) from None
+
+    def reattach(self, address):
+        """The target was started again at `address` (a new port)."""
+        try:
+            self.stream.close()
+        except OSError:
+            pass
+        self.addr = (address.host, address.port)
+        try:
+            self.stream = TcpStream(*self.addr)
         except TransportError as exc:
             raise TargetError(str(exc)) from None
 

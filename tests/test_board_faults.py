@@ -67,6 +67,18 @@ def _hang(s, board, read):
     return hung and s.send(read) is not None
 
 
+def _reboot(s, board, read):
+    """Silent for 1.5 s after garbage (no reopen needed), then as at power on."""
+    if board == "drive":
+        s.send("DB", 1, 1)
+    s.raw(b"\x02" + b"A" * 100, wait=0.1)
+    s.tick(1.0)
+    silent = s.send(read) is None
+    s.tick(0.5)
+    back = s.send(read) is not None
+    return silent and back and (board != "drive" or s.model.servo == [False, False])
+
+
 def _watchdog(s, board, read):
     s.send("CZ", 1, 1), s.send("DB", 1, 1), s.send("BE", 100, 100)
     s.tick(5)
@@ -75,7 +87,8 @@ def _watchdog(s, board, read):
 
 PROBES = {"no-range-checks": _range, "malformed-0x30": _malformed, "unknown-silent": _unknown,
           "late-answer": _late, "split-answer": _split, "num-mismatch": _num,
-          "stray-prefix": _stray, "hang-after-garbage": _hang, "watchdog-never-fires": _watchdog}
+          "stray-prefix": _stray, "hang-after-garbage": _hang, "reboot-after-garbage": _reboot,
+          "watchdog-never-fires": _watchdog}
 
 
 @pytest.mark.parametrize("fault", SERIAL_FAULTS)

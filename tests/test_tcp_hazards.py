@@ -21,9 +21,10 @@ HAZARDS = {
     "lenient-len": (["TCP-LEN-002", "TCP-LEN-003", "TCP-LEN-004"], ["expected NAK"] * 3),
     "accept-sleep": (["TCP-CON-001"], ["new connection"]),
     "leak-connections": (["TCP-CON-001"], ["new connection"]),
-    "null-param-crash": (["TCP-DOC-003@manual", "TCP-LEN-002"], ["the server stopped answering after this request",
-                                                                   "unreachable"]),
-    "overflow-4096": (["TCP-BIG-001"], ["the server stopped answering after this request"]),
+    "null-param-crash": (["TCP-DOC-003@manual"], ["crashed: SIGSEGV; Fatal Python error: Segmentation "
+                                                  "fault at tcp_server.py"]),
+    "overflow-4096": (["TCP-BIG-001"], ["crashed: SIGSEGV; Fatal Python error: Segmentation fault at "
+                                        "tcp_server.py"]),
     "odom-variants-swapped": (["TCP-ODOM-VAR"], ["variant"]),
     "unknown-silent": (["TCP-UNK-001", "TCP-JOG-UNK@manual"], ["expected NAK", "expected NAK"]),
     "one-read-one-request": (["TCP-SPL-003"], ["each segment was read as a request of its own"]),
@@ -49,13 +50,16 @@ def test_each_hazard_case_passes_clean_and_fails_on_its_fault(fault):
         assert w in bad[i].detail, (i, bad[i].detail)
 
 
-def test_a_short_doc_request_that_kills_the_server_fails_its_case_and_the_rest_say_unreachable():
-    # the old suite sent DOC with one parameter, got silence from a dead server, and passed it
+def test_a_short_doc_request_that_kills_the_server_fails_its_case_and_the_rest_are_judged():
+    # the old suite sent DOC with one parameter, got silence from a dead server, and passed it;
+    # later, the cases after it failed as "unreachable": now the module is started again
     r = run(["TCP-DOC-001@manual", "TCP-DOC-003@manual", "TCP-NAK-001"], ["null-param-crash"])
     assert r["TCP-DOC-001@manual"].verdict == PASS   # two parameters: DOC answers nothing, alive
-    assert r["TCP-DOC-003@manual"].verdict == FAIL
-    assert "the server stopped answering after this request" in r["TCP-DOC-003@manual"].detail
-    assert r["TCP-NAK-001"].verdict == FAIL and "unreachable" in r["TCP-NAK-001"].detail
+    died = r["TCP-DOC-003@manual"]
+    assert died.verdict == FAIL and died.death.how == "crashed" and died.death.restarted
+    assert died.death.report.function == "_null_param_read"
+    assert "the server stopped answering after this request" in died.detail   # what the case saw
+    assert r["TCP-NAK-001"].verdict == PASS and r["TCP-NAK-001"].death is None
 
 
 def test_commands_a_revision_lacks_are_unknown_commands_not_silent_passes():

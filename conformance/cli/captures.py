@@ -16,7 +16,8 @@ from tetra_conformance.captures.importers import FORMATS
 
 from . import cli
 from .cluster_opts import cluster_options, expand_captures, replay_on_cluster_for_cli, slice_option
-from .common import CliError, OutputPath, open_profile, profile_option, revision_option
+from .common import (CliError, OutputPath, lifecycle_from, open_profile, profile_option, revision_option,
+                     start_options)
 
 
 def _new_output(path, force):
@@ -86,18 +87,52 @@ class _Stop:
 @click.option("--live", "live", default=None, is_flag=False, flag_value="127.0.0.1:8765", metavar="[HOST:PORT]",
               help="Also serve every channel as it happens over the Foxglove WebSocket protocol "
                    "(default 127.0.0.1:8765); implies --decoded.")
+@start_options
 @profile_option
 @revision_option
-def record(board, device, use_pty, upstream, listen, output, force, decoded, live, profile_path, revision):
+def record(board, device, use_pty, upstream, listen, output, force, decoded, live, target_cmd,
+           start_timeout, profile_path, revision):
     """Record the traffic between host software and a board (or TCP module), forwarding it
-    unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file.
+    unchanged. Stops on Ctrl-C or SIGTERM and closes a valid file. With --target-cmd the board
+    (or module) is a program started here, and stopped when the recording ends.
 
     Exit 0 recorded, 2 bad arguments, an output that exists or a target that cannot be opened."""
+    profile = open_profile(profile_path)
+    revision = revision or profile.revision_for(board)
+    sup = None
+    if target_cmd is not None:
+        if device or upstream:
+            raise CliError("give --target (or --upstream) or --target-cmd, not both")
+        _new_output(output, force)   # (before the program is started, not after)
+        sup = _start_target(board, lifecycle_from(None, (), target_cmd, None, start_timeout),
+                            profile, revision)
+        device = sup.address.text
+    try:
+        return _record(board, device, use_pty, upstream, listen, output, force, decoded, live,
+                       profile, revision)
+    finally:
+        if sup is not None:
+            if sup.exited():
+                click.echo(f"the target program {sup.program.death().text}", err=True)
+            sup.close()
+
+
+def _start_target(board, life, profile, revision):
+    """The --target-cmd program started (transport.supervisor), answering its probe."""
+    from tetra_conformance.transport.supervisor import Probe, StartError
+    sup = life.supervisor(board, Probe.for_board(board, revision, profile))
+    try:
+        sup.start()
+    except StartError as exc:
+        sup.close()
+        raise CliError(f"--target-cmd: {exc}") from None
+    return sup
+
+
+def _record(board, device, use_pty, upstream, listen, output, force, decoded, live, profile, revision):
     from tetra_conformance.captures.recorder import RecorderError, SerialRecorder, TcpRecorder
     from tetra_conformance.captures.writer import CaptureWriter
 
-    profile = open_profile(profile_path)
-    revision = revision or profile.revision_for(board)
     if board == "tcp":
         upstream = upstream or device  # --target names the device here too: the module
         if not upstream:

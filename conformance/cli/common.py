@@ -83,6 +83,11 @@ def lifecycle_options(f, restart=True):
     return f
 
 
+def start_options(f):
+    """--target-cmd and --start-timeout only: for commands that never restart a target."""
+    return lifecycle_options(f, restart=False)
+
+
 def lifecycle_from(target, faults=(), target_cmd=None, restart_cmd=None, start_timeout=10.0,
                    restart_wait=10.0):
     """The options as one transport.supervisor.Lifecycle, checked against --target and --fault."""

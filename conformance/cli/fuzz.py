@@ -11,11 +11,13 @@ from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
 from . import cli
 from .cluster_opts import cluster_options
-from .common import CliError, OutputPath, grammar_errors, open_profile, profile_option, revision_option
+from .common import (CliError, OutputPath, grammar_errors, lifecycle_from, lifecycle_options, open_profile,
+                     profile_option, revision_option)
 from .serve import fault_option
 
 
-def _parts(board, target, profile, revision, faults, allow_motion, allow_writes, line_rate):
+def _parts(board, target, profile, revision, faults, allow_motion, allow_writes, line_rate,
+           lifecycle=None):
     from tetra_conformance.fuzz.endchecks import end_checks
     from tetra_conformance.fuzz.generate import SerialGenerator, TcpGenerator
     from tetra_conformance.fuzz.openers import opener_for
@@ -24,12 +26,12 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
     from tetra_conformance.spec import serial_grammar
     from tetra_conformance.spec.tcp_module import tcp_grammar
 
-    ours = target in ("reference", "model")
+    ours = target in ("reference", "model") and (lifecycle is None or lifecycle.target_cmd is None)
     # our own boards may be moved and rewritten; a real one only when told
     motion = allow_motion or ours
     writes = allow_writes or ours
     try:
-        opener = opener_for(board, target, profile, revision, faults, line_rate)
+        opener = opener_for(board, target, profile, revision, faults, line_rate, lifecycle)
     except TargetError as exc:
         raise CliError(str(exc)) from None
     if board == "tcp":
@@ -69,15 +71,19 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @click.option("--line-rate", is_flag=True, help="Reference target: pace it at 115200 baud.")
 @click.option("--stop-on-saturation", is_flag=True,
               help="Stop once most cases (80 %, after 30) fail the same way: fix that first.")
+@lifecycle_options
 @fault_option
 @profile_option
 @revision_option
 @grammar_errors
 @cluster_options
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
-         show_coverage, replay_path, allow_motion, allow_writes, line_rate, stop_on_saturation, faults,
-         profile_path, revision, workers=None, scheduler=None, dashboard=False):
+         show_coverage, replay_path, allow_motion, allow_writes, line_rate, stop_on_saturation,
+         target_cmd, start_timeout, restart_cmd, restart_wait, faults, profile_path, revision,
+         workers=None, scheduler=None, dashboard=False):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
+    A target that dies is a finding (one per crash site, or per way it went away); with
+    --target-cmd or --restart-cmd it is restarted and the campaign goes on.
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
     from tetra_conformance.fuzz.campaign import Campaign, read_finding, replay_command
@@ -96,13 +102,18 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
             raise CliError(str(exc)) from None
         if recorded.get("board") != board:
             raise CliError(f"{replay_path} is a finding on the {recorded.get('board')} board, not {board}")
-        if not faults and target in ("reference", "model"):
+        if not faults and target in ("reference", "model") and not target_cmd:
             faults = tuple(recorded.get("faults") or ())
         revision = recorded.get("revision") or revision
     try:
         check_faults(faults, board)
     except FaultError as exc:
         raise CliError(str(exc)) from None
+    life = lifecycle_from(target, faults, target_cmd, restart_cmd,
+                          start_timeout, restart_wait)
+    if (workers or scheduler) and (target_cmd or restart_cmd):
+        raise CliError("--target-cmd and --restart-cmd do not shard yet: run without "
+                       "--workers/--scheduler")
     if (workers or scheduler) and recorded is None:  # sharded over a Dask cluster
         from .fuzz_cluster import run_on_cluster
         return run_on_cluster(
@@ -114,7 +125,7 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
             meta={"board": board, "target": target, "faults": list(faults), "profile": profile.name,
                   "revision": revision, "tool": "tetra-conform fuzz"})
     opener, oracle, gen, ends = _parts(board, target, profile, revision, faults, allow_motion,
-                                       allow_writes, line_rate)
+                                       allow_writes, line_rate, life)
     cov = None
     if html_path or show_coverage:  # count what was tried (the page's heatmap, the coverage)
         from tetra_conformance.conformance.coverage import Coverage
@@ -125,7 +136,9 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         gen = Tally(gen, cov)
         oracle = AnswerTally(oracle, gen)
     meta = {"board": board, "target": target, "faults": list(faults), "profile": profile.name,
-            "revision": revision, "tool": "tetra-conform fuzz"}
+            "revision": revision, "tool": "tetra-conform fuzz",
+            **({"target_cmd": target_cmd} if target_cmd else {}),
+            **({"restart_cmd": restart_cmd} if restart_cmd else {})}
     console = Console(stderr=True)
     out = Console()
     if recorded is not None:
@@ -149,7 +162,7 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
             s = campaign.run()
         except TargetError as exc:  # only its first connection: later losses are findings
             raise CliError(f"target {target}: {exc}") from None
-    _print_summary(out, s, seed, board)
+    _print_summary(out, s, seed, board, meta)
     if show_coverage:
         from .report import print_coverage
         print_coverage(cov.to_json(), out)
@@ -166,7 +179,8 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
             "findings": [{"rule": f.rule, "detail": f.detail, "count": f.count, "case": f.case,
                           "input_hex": f.input.data.hex(" "), "length": len(f.input),
                           "original_length": f.original_length, "file": f.path,
-                          "replay": replay_command(board, f.path) if f.path else None}
+                          **({"death": f.death} if f.death else {}),
+                          "replay": replay_command(board, f.path, meta) if f.path else None}
                          for f in s.findings]}, indent=1))
     if html_path:
         from tetra_conformance.conformance.fuzz_report import write_html
@@ -189,7 +203,7 @@ def _saturation_json(s):
     return {"share": round(sat[0], 3), "cause": sat[1]} if sat else None
 
 
-def _print_summary(out, s, seed, board):
+def _print_summary(out, s, seed, board, meta=None):
     from tetra_conformance.fuzz.campaign import replay_command
     p = lambda text: out.print(text, highlight=False, soft_wrap=True)  # noqa: E731 (never wrapped: copied as is)
     p(f"{s.cases} cases in {s.seconds:.1f} s ({s.exec_per_s:,.0f} exec/s), seed {seed}: "
@@ -210,7 +224,7 @@ def _print_summary(out, s, seed, board):
         for i, before in enumerate(f.before[-3:]):
             p(f"    before it: {_show_json(before)}")
         if f.path:
-            p(f"    file: {f.path}\n    replay: {replay_command(board, f.path)}")
+            p(f"    file: {f.path}\n    replay: {replay_command(board, f.path, meta)}")
     if s.withheld:
         total = sum(n for n, _ in s.withheld.values())
         by_flag = {}
@@ -263,10 +277,13 @@ def _replay(recorded, inp, opener, oracle, ends, board, out):
         raise CliError(f"target: {exc}") from None
     finally:
         opener.close(target)
-    same = [p for p in problems if p.rule == rule]
+    site = (recorded.get("death") or {}).get("site") if isinstance(recorded.get("death"), dict) else None
+    same = [p for p in problems if p.rule == rule and (site is None or p.key == site)]
     if same:
         out.print(f"reproduced: {rule}: {same[0].detail}", highlight=False, soft_wrap=True)
         return 1
+    if site is not None:
+        rule = f"{rule} at {site}"
     out.print(f"not reproduced: expected {rule}, got "
               f"{'; '.join(f'{p.rule}: {p.detail}' for p in problems) or 'no problem'}", highlight=False,
               soft_wrap=True)

@@ -12,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
 
 from . import cli
-from .common import CliError, OutputPath, open_profile
+from .common import CliError, OutputPath, lifecycle_from, open_profile, start_options
 
 
 @cli.group("profile")
@@ -24,9 +24,9 @@ def profile_group():
 
 @profile_group.command("learn")
 @click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
-@click.option("--target", required=True,
+@click.option("--target", default=None,
               help="A serial device or pyserial URL, HOST:PORT (tcp), or `reference` (our board, "
-                   "served here with --reference-profile).")
+                   "served here with --reference-profile). Or start one with --target-cmd.")
 @click.option("-o", "--output", type=OutputPath(), help="Write the profile here (default: stdout).")
 @click.option("--force", is_flag=True, help="Overwrite an existing --output file.")
 @click.option("--json", "json_path", type=OutputPath(), help="Every finding with its evidence, as JSON.")
@@ -34,7 +34,9 @@ def profile_group():
               help="Send nothing flagged as motion (BV 0;0, JOG 0;0): those settings stay undetermined.")
 @click.option("--reference-profile", default=None, metavar="NAME|FILE",
               help="With --target reference: the profile our board is served with.")
-def learn(board, target, output, force, json_path, no_motion, reference_profile):
+@start_options
+def learn(board, target, output, force, json_path, no_motion, reference_profile, target_cmd,
+          start_timeout):
     """Probe BOARD at --target, changing nothing it stores, and write the profile it follows:
     the closest named profile as `base` plus only what differs, each with its evidence.
 
@@ -47,15 +49,20 @@ def learn(board, target, output, force, json_path, no_motion, reference_profile)
 
     if output and os.path.exists(output) and not force:
         raise CliError(f"{output}: exists; give --force to overwrite it")
+    if target is None and target_cmd is None:
+        raise CliError("give --target (a device, HOST:PORT or reference) or --target-cmd")
     if reference_profile and target != "reference":
         raise CliError("--reference-profile applies to --target reference only")
+    life = lifecycle_from(target, (), target_cmd, None, start_timeout)
+    shown = f"--target-cmd {target_cmd}" if target_cmd else target
     served = open_profile(reference_profile) if reference_profile else default_profile()
     base = default_profile()
     revision = served.revision_for(board)
     console = Console(stderr=True)
     t0 = time.monotonic()
+    died = ""
     try:
-        with open_target(board, target, served, revision) as (ctx, server), \
+        with open_target(board, target, served, revision, lifecycle=life) as (ctx, server), \
                 Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                          console=console, transient=True) as bar:
             task = bar.add_task("", total=None)
@@ -64,21 +71,27 @@ def learn(board, target, output, force, json_path, no_motion, reference_profile)
                 bar.update(task, description=f"probing: {name:22}", completed=i, total=total)
                 if not console.is_terminal and name != "done":  # a log, a CI job: one line a step
                     console.print(f"probing {i + 1}/{total}: {name}", highlight=False)
-            if board == "tcp":
-                # the newest revision's grammar: it knows every command a module may answer
-                findings = learn_tcp(ctx.link, tcp_grammar("2024-01-25"), base, no_motion, progress)
-            else:
-                findings = learn_serial(board, ctx.link, serial_grammar(base.revision, base), base,
-                                        no_motion=no_motion, progress=progress)
+            died = ""
+            try:
+                if board == "tcp":
+                    # the newest revision's grammar: it knows every command a module may answer
+                    findings = learn_tcp(ctx.link, tcp_grammar("2024-01-25"), base, no_motion, progress)
+                else:
+                    findings = learn_serial(board, ctx.link, serial_grammar(base.revision, base), base,
+                                            no_motion=no_motion, progress=progress)
+            finally:
+                died = _death(ctx)   # (asked before the program is stopped)
     except TargetError as exc:
-        raise CliError(f"target {target}: {exc}") from None
+        raise CliError(f"target {shown}: {exc}") from None
     except LearnError as exc:
-        raise CliError(f"target {target}: {exc}") from None
+        raise CliError(f"target {shown}: {exc}{died}") from None
     except OSError as exc:
-        raise CliError(f"target {target}: the link failed while probing: {exc}") from None
+        raise CliError(f"target {shown}: the link failed while probing: {exc}{died}") from None
+    if died:   # what it learned before is not its dialect, but a crash's: nothing is written
+        raise CliError(f"target {shown}: {died.removeprefix('; ')} while probing; nothing written")
     took = time.monotonic() - t0
     text, base_name, comps, rows = render_profile(
-        board, findings, target, command=f"{took:.1f} s" + (", --no-motion" if no_motion else ""))
+        board, findings, shown, command=f"{took:.1f} s" + (", --no-motion" if no_motion else ""))
     if output:
         tmp = output + ".tmp"
         with open(tmp, "w") as fh:
@@ -88,17 +101,25 @@ def learn(board, target, output, force, json_path, no_motion, reference_profile)
         click.echo(text, nl=False)
     if json_path:
         with open(json_path, "w") as fh:
-            json.dump({"board": board, "target": target, "base": base_name,
+            json.dump({"board": board, "target": shown, "base": base_name,
                        "costs": {n: c.cost for n, c in comps.items()},
                        "findings": [f.to_json() for f in findings]}, fh, indent=1, default=str)
     _summary(rows, Console(stderr=not output))
     comp = comps[base_name]
     out = Console(stderr=not output)
-    out.print(f"{board} at {target}: base {base_name!r}, {comp.cost} setting line(s) differ, "
+    out.print(f"{board} at {shown}: base {base_name!r}, {comp.cost} setting line(s) differ, "
               f"{sum(1 for f in findings if f.setting and not f.determined) + len(comp.unsupported)} "
               f"not determined; {took:.1f} s" + (f"; written to {output}" if output else ""),
               highlight=False)
     return 0
+
+
+def _death(ctx) -> str:
+    """The program we started died: how, and what it said (else "")."""
+    sup = getattr(ctx, "supervisor", None)
+    if sup is None or not sup.exited():
+        return ""
+    return f"; the target program {sup.program.death().text}"
 
 
 def _summary(rows, console):
