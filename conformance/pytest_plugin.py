@@ -47,9 +47,9 @@ class CaseItem(pytest.Item):
         self.target = target
 
     def runtest(self):
-        from tetra_conformance.conformance.runner import _run_one
+        from tetra_conformance.conformance.runner import run_case
         t = self.target.open()
-        r = _run_one(t.ctx, self.case, t.server, t.revision, t.no_motion)
+        r = run_case(t.ctx, self.case, t.server, t.revision, t.no_motion)
         if r.verdict == "skipped":
             pytest.skip(r.detail)
         if r.verdict in ("fail", "non-strict"):

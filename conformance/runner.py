@@ -187,51 +187,55 @@ def _restore(ctx, snap, warnings=None):
 
 
 def run_cases(ctx, cases, server, revision, no_motion=False, progress=None, restore_log=None):
-    """restore_log: a dict that receives the run's final restore (`warnings`, `frames`).
-    After each case the supervisor asks whether the target is still there: a case during which
-    it died fails with the death as its cause (`Result.death`); the target is restarted where
-    that can be done, else every later case is skipped with the reason."""
+    """restore_log: a dict that receives the run's final restore (`warnings`, `frames`)."""
     results = []
     snap = _snapshot(ctx) if ctx.__class__ is Context else {}
-    sup = getattr(ctx, "supervisor", None)
-    babbling = gone = None
+    ctx.gone = ctx.babbling = None
     try:
         for case in cases:
             if progress:
                 progress(case, None)
-            if gone is not None:
-                r = Result(case, SKIPPED, gone)
-            elif babbling is not None:  # every case would wait out the drain bound: say so, go on
-                r = Result(case, SKIPPED, f"not run: {babbling}")
-            else:
-                r = _run_one(ctx, case, server, revision, no_motion)
-                if _host_was_late(r, server):
-                    again = _run_one(ctx, case, server, revision, no_motion)
-                    if again.verdict == PASS:
-                        again.detail += (f" (late once, on time run again: our board shares this "
-                                         f"host's CPU; first run: {r.detail})")
-                    r = again
-                if r.babbling:
-                    babbling = r.detail
-                elif sup is not None and (r.exchanges or r.verdict in (FAIL, NONSTRICT)):
-                    death = _watch(ctx, sup, r)
-                    if death is not None:
-                        r = _died(r, death)
-                        gone = _after_death(ctx, sup, death)
+            r = run_case(ctx, case, server, revision, no_motion)
             results.append(r)
             if progress:
                 progress(case, r)
     finally:
         mark, warnings = ctx.link.mark(), []
-        if gone is None:
+        if ctx.gone is None:
             restore_notes = _restore(ctx, snap, warnings) if ctx.__class__ is Context else (ctx.stop_motion() or [])
         else:
             restore_notes = []
-            warnings.append(f"nothing restored: {gone.removeprefix('not run: ')}")
+            warnings.append(f"nothing restored: {ctx.gone.removeprefix('not run: ')}")
         if restore_log is not None:
             restore_log["warnings"] = warnings
             restore_log["frames"] = ctx.link.log[mark:]
     return results, restore_notes
+
+
+def run_case(ctx, case, server, revision, no_motion=False):
+    """One case, as every runner runs it (run_cases, the pytest plugin). Afterwards the
+    supervisor asks whether the target is still there: a case during which it died fails with
+    the death as its cause (`Result.death`); the target is restarted where that can be done,
+    else `ctx.gone` says why no later case can run (they are skipped with it)."""
+    gone = getattr(ctx, "gone", None) or getattr(ctx, "babbling", None)
+    if gone:   # (a babbling target: every case would wait out the drain bound)
+        return Result(case, SKIPPED, gone)
+    r = _run_one(ctx, case, server, revision, no_motion)
+    if _host_was_late(r, server):
+        again = _run_one(ctx, case, server, revision, no_motion)
+        if again.verdict == PASS:
+            again.detail += (f" (late once, on time run again: our board shares this "
+                             f"host's CPU; first run: {r.detail})")
+        r = again
+    sup = getattr(ctx, "supervisor", None)
+    if r.babbling:
+        ctx.babbling = f"not run: {r.detail}"
+    elif sup is not None and (r.exchanges or r.verdict in (FAIL, NONSTRICT)):
+        death = _watch(ctx, sup, r)
+        if death is not None:
+            r = _died(r, death)
+            ctx.gone = _after_death(ctx, sup, death)
+    return r
 
 
 def _watch(ctx, sup, r):

@@ -387,7 +387,9 @@ class Campaign:
             else:
                 f.reproduced_alone = False
                 return
-        budget = 150 if self.opener.kind == "model" else 40  # a real link pays for every try
+        # a real link pays for every try; a try that kills the target pays a restart (or its
+        # reset) too
+        budget = 150 if self.opener.kind == "model" else 12 if rule is Rule.TARGET_STOPPED else 40
         original = f.input
         # a smaller input counts only if it fails the same way: same rule, same cause class
         f.input, f.shrink_tries = shrink(f.input, lambda x: self.fails_with(rule, x, key), budget)

@@ -558,7 +558,9 @@ class Supervisor:
         tails = dict(stderr_tail=prog.err.text(TAIL_LINES), stdout_tail=prog.out.text(TAIL_LINES)) \
             if prog is not None else {}
         if refused is not None:
-            return Death("refused", f"refused: {refused} (for {patience:g} s)"
+            why = refused.rsplit(": ", 1)[-1]   # the system's words: Connection refused, ...
+            what = "new connections are refused" if self.board == "tcp" else "its port cannot be opened"
+            return Death("refused", f"refused: {what} ({why}) for {patience:g} s"
                          + (" while its program still runs" if prog is not None else ""), **tails)
         alive = "its program is alive but " if prog is not None else ""
         return Death("hung", f"hung: {alive}{self.probe.code} gets no answer on {link} nor on "
