@@ -181,8 +181,8 @@ def _with_liveness(fn, may_drop=False):
             dead = ctx.liveness(may_drop)
             if not dead:
                 raise
-            raise CaseFailed(f"{dead}; before that: {exc}", exc.rule,
-                             getattr(dead, "cause", None) or exc.cause) from None
+            # (the case's own failure names its defect; what liveness saw is said, not counted)
+            raise CaseFailed(f"{dead}; before that: {exc}", exc.rule, exc.cause) from None
         except CaseSkipped:
             raise
         dead = ctx.liveness(may_drop)

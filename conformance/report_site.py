@@ -149,35 +149,50 @@ def _causes_html(run, link=lambda cid: None, limit=12):
     return "".join(out)
 
 
-def _deaths_html(run, link=lambda cid: None, tails=True):
-    """The target's deaths: which case, how, the crash site (the sanitizer's error, file:line,
-    function), whether it was restarted, and the end of what it wrote on stderr."""
-    deaths = run.get("deaths") or []
+def _deaths_html(run, link=lambda cid: None, tails=True, title=None):
+    """The target's deaths grouped by crash site (one defect, one block): how, the report (the
+    sanitizer's error, file:line, function), the cases it died in, restarted or not, and the
+    end of what it wrote on stderr the first time."""
+    deaths = [d for d in run.get("deaths") or [] if isinstance(d, dict)]
     if not deaths:
         return ""
-    out = [f"<h2>Deaths of the target ({len(deaths)})</h2>"]
+    sites: dict = {}
     for d in deaths:
-        if not isinstance(d, dict):
-            continue
-        cid = str(d.get("case") or "?")
-        href = link(cid)
-        case = f"<a href='{E(href)}'>{E(cid)}</a>" if href else E(cid)
+        sites.setdefault(str(d.get("site")), []).append(d)
+    out = [f"<h2>{E(title or f'Deaths of the target ({len(deaths)}), by crash site')}</h2>"]
+    for site, ds in sites.items():
+        d = ds[0]
         rep = d.get("report") if isinstance(d.get("report"), dict) else None
-        site = ""
+        where = ""
         if rep:
-            where = f"{rep.get('file')}:{rep.get('line')}" if rep.get("file") else "no source line"
-            site = (f"<div><b>{E(str(rep.get('kind')))}</b>: {E(str(rep.get('error')))}<br>at "
-                    f"<code>{E(where)}</code>" + (f" in <code>{E(str(rep.get('function')))}</code>"
-                                                  if rep.get("function") else "") + "</div>")
-        after = ("restarted" if d.get("restarted") else "came back by itself" if d.get("recovered")
-                 else "not restarted")
+            at = f"{rep.get('file')}:{rep.get('line')}" if rep.get("file") else "no source line"
+            where = (f"<div><b>{E(str(rep.get('kind')))}</b>: {E(str(rep.get('error')))}<br>at "
+                     f"<code>{E(at)}</code>" + (f" in <code>{E(str(rep.get('function')))}</code>"
+                                                if rep.get("function") else "") + "</div>")
+        cases = []
+        for x in ds:
+            cid = str(x.get("case") or "?")
+            href = link(cid)
+            cases.append(f"<a href='{E(href)}'>{E(cid)}</a>" if href else E(cid))
+        restarted = sum(1 for x in ds if x.get("restarted"))
+        back = sum(1 for x in ds if x.get("recovered"))
+        after = ", ".join(t for t in (f"restarted {restarted}" if restarted else "",
+                                      f"came back by itself {back}" if back else "",
+                                      f"not restarted {len(ds) - restarted - back}"
+                                      if len(ds) - restarted - back else "") if t)
         tail = str(d.get("stderr_tail") or "")
-        out.append(f"<div class=cause data-death='{E(str(d.get('how')))}' data-site='{E(str(d.get('site')))}'>"
-                   f"<span class=n>{case}: {E(str(d.get('text')))}</span>{site}"
-                   f"<div class=small>how: {E(str(d.get('how')))} · {after}</div>"
-                   + (f"<details><summary class=small>its stderr, last lines</summary><pre>{E(tail)}</pre>"
-                      f"</details>" if tails and tail else "") + "</div>")
+        n = len(ds)
+        out.append(f"<div class=cause data-death='{E(str(d.get('how')))}' data-site='{E(site)}'>"
+                   f"<span class=n>{n} death{'s' if n != 1 else ''}: {E(str(d.get('text')))}</span>{where}"
+                   f"<div class=small>how: {E(str(d.get('how')))} · {E(after)} · in "
+                   f"{' '.join(cases)}</div>"
+                   + (f"<details><summary class=small>its stderr the first time ({E(cid_of(d))})"
+                      f"</summary><pre>{E(tail)}</pre></details>" if tails and tail else "") + "</div>")
     return "".join(out)
+
+
+def cid_of(d):
+    return str(d.get("case") or "?")
 
 
 def _restore_warnings(run):
@@ -258,8 +273,7 @@ def case_page(run, case, run_href, index_href, mark=None):
         death = next((d for d in run.get("deaths") or [] if isinstance(d, dict)
                       and d.get("case") == case["id"]), None)
         if death:
-            body.append(_deaths_html({"deaths": [death]}).replace("<h2>Deaths of the target (1)</h2>",
-                                                                  "<h2>The target went away</h2>"))
+            body.append(_deaths_html({"deaths": [death]}, title="The target went away"))
     elif verdict == "skipped":
         body.append(f"<div class=warn>Skipped: {E(case.get('detail', ''))}</div>")
     else:
@@ -323,8 +337,8 @@ def run_page(run, n, case_href, index_href, marks):
     body = (f"<h1>Run {n}: {E(run_name(run))}</h1><table class=meta>{_run_meta_rows(run)}</table>"
             f"<p><b>{s.get('pass', 0)}</b> passed, <b>{s.get('fail', 0)}</b> failed, "
             f"<b>{s.get('non-strict', 0)}</b> non-strict, <b>{s.get('skipped', 0)}</b> skipped</p>"
-            f"{_restore_warnings(run)}{_deaths_html(run, case_href)}"
-            f"<h2>Causes of failure</h2>{_causes_html(run, case_href)}"
+            f"{_restore_warnings(run)}<h2>Causes of failure</h2>{_causes_html(run, case_href)}"
+            f"{_deaths_html(run, case_href)}"
             f"<h2>Response times against the profile's limit</h2>{svg or '<p>no timed answers</p>'}"
             f"<h2>Cases (failures first)</h2><table><tr><th>id</th><th>verdict</th><th>case</th></tr>{rows}</table>")
     if run.get("restore_frames"):

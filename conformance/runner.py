@@ -228,13 +228,18 @@ def run_case(ctx, case, server, revision, no_motion=False):
                              f"host's CPU; first run: {r.detail})")
         r = again
     sup = getattr(ctx, "supervisor", None)
-    if r.babbling:
-        ctx.babbling = f"not run: {r.detail}"
-    elif sup is not None and (r.exchanges or r.verdict in (FAIL, NONSTRICT)):
+    # Asked after a case that failed, or that met silence somewhere (a case that expects none
+    # passes while a board resets), or whose program exited: a target that answered every
+    # request of a case that passed was there at its end.
+    if not r.babbling and sup is not None and (
+            r.verdict in (FAIL, NONSTRICT) or any(not e.received for e in r.exchanges)
+            or sup.exited()):
         death = _watch(ctx, sup, r)
         if death is not None:
             r = _died(r, death)
             ctx.gone = _after_death(ctx, sup, death)
+    if r.babbling:
+        ctx.babbling = f"not run: {r.detail}"
     return r
 
 
@@ -248,7 +253,12 @@ def _watch(ctx, sup, r):
         except OSError:
             pass
         stream = ctx.link.stream
-    death = sup.diagnose(stream)
+    try:
+        death = sup.diagnose(stream)
+    except Babbling as exc:   # no death: it sends without being asked (a MUST of §1)
+        r.babbling, r.verdict, r.detail = True, FAIL, str(exc)
+        r.failure = _where(CaseFailed(str(exc), Rule.BABBLING), r.exchanges)
+        return None
     if death is None and getattr(ctx, "unreachable", None):
         ctx.unreachable = None   # it answers on its link: the next case may ask it
     return death
@@ -284,7 +294,9 @@ def _after_death(ctx, sup, death):
         address = sup.restart()
         ctx.link.reattach(address)
         # its first answer may take long (a slow accept, a warming cache): not a case's
-        ask(ctx.link.stream, sup.probe.request, sup.start_timeout, sup.probe.answered)
+        ask(ctx.link.stream, sup.probe.request, sup.start_timeout, sup.probe.complete)
+    except Babbling:
+        pass   # (the next case says so)
     except (StartError, LinkError) as exc:
         return f"not run: {what} {how} at {death.case} and could not be restarted: {exc}"
     death.restarted = True

@@ -61,6 +61,8 @@ SELF_RESET_S = 3.0
 TAIL_BYTES = 64 * 1024    # what is kept of each of a program's stdout and stderr
 TAIL_LINES = 60           # what a report shows of it
 POLL_S = 0.1
+QUIET_S = 0.15            # silence that ends an answer that never completes (gaps inside one
+                          # answer are shorter: 80 ms of split-answer, the 50 ms inter-byte limit)
 
 
 class StartError(TransportError):
@@ -89,12 +91,20 @@ class Probe:
         code, request = probe_request(grammar, board)
         return cls(board, request, max(0.3, 2 * profile.timeout_s(board)), grammar, code)
 
-    def answered(self, data: bytes) -> bool:
+    def complete(self, data: bytes) -> bool:
+        """A whole answer came back (a frame of any shape: what it says is for the cases)."""
         from tetra_conformance.spec import FramingError, StreamDecoder
         from tetra_conformance.spec.tcp_stream import split_messages
         if self.board == "tcp":
             return bool(split_messages(data, "response"))
         return any(not isinstance(e, FramingError) for e in StreamDecoder("reply").feed(data))
+
+    @staticmethod
+    def answered(data: bytes) -> bool:
+        """It is there: something came back to the probe (silence is how a target that
+        crashed, hung or resets looks; a wrong answer is a live target's, for the cases to
+        judge, and one that never stops sending raises Babbling)."""
+        return bool(data)
 
     def power_on(self, stream) -> tuple[bool | None, str]:
         """(True: reads as at power on | False: it does not | None: nothing to read, text)."""
@@ -106,7 +116,7 @@ class Probe:
         code, expected = sign
         cmd = self.grammar.lookup(code, self.board)
         raw = ask(stream, self.grammar.encode_request(code, (), self.board), self.timeout,
-                  lambda d: self.answered(d))
+                  self.complete)
         frames = [e for e in StreamDecoder("reply").feed(raw) if not isinstance(e, FramingError)]
         if not frames:
             return None, f"{code} got no answer"
@@ -123,24 +133,33 @@ def _close(value, expected) -> bool:
         return False
 
 
-def ask(stream, request: bytes, timeout: float, complete) -> bytes:
-    """Write `request` and read until `complete(bytes)` or `timeout`; what came back. A link
-    that fails reads as silence (b""); a babbling target as what it sent."""
+def ask(stream, request: bytes, timeout: float, complete, quiet: float = QUIET_S) -> bytes:
+    """Write `request` and read until `complete(bytes)`, or `quiet` seconds of silence after
+    something came (an answer whose framing is broken never completes), or `timeout`; what
+    came back. A link that fails reads as silence (b""). Raises Babbling: the target sends
+    without being asked (that is no death: the caller says so as it does for any case)."""
     try:
         stream.drain()
         stream.write(request)
-    except Babbling as exc:
-        return exc.sample or b"?"
-    except (OSError, ValueError, TransportError):
+    except (OSError, ValueError) as exc:
+        if isinstance(exc, Babbling):
+            raise
         return b""
     got = b""
-    deadline = time.monotonic() + timeout
+    t0 = last = time.monotonic()
+    deadline = t0 + timeout
     try:
         while not complete(got):
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            left = min(deadline, last + quiet) - now if got else deadline - now
             if left <= 0 or stream.closed:
                 break
-            got += stream.read(min(left, 0.05))
+            piece = stream.read(min(left, 0.05))
+            if piece:
+                got, last = got + piece, time.monotonic()
+                stream.count_answer(len(got), last - t0, got)
+    except Babbling:
+        raise
     except (OSError, ValueError):
         pass
     return got
@@ -489,13 +508,16 @@ class Supervisor:
         return SerialStream(address.url)
 
     def _answers_at(self, address, deadline) -> bool:
-        """One try: open the address, probe, close."""
+        """One try: open the address, probe, close. (A target that babbles is there: the
+        caller's first exchange says it babbles.)"""
         try:
             stream = self._open(address, max(0.2, min(3.0, deadline - time.monotonic())))
         except TransportError:
             return False
         try:
             return self._answers(stream)
+        except Babbling:
+            return True
         finally:
             try:
                 stream.close()
@@ -504,7 +526,7 @@ class Supervisor:
 
     def _answers(self, stream) -> bool:
         return self.probe.answered(ask(stream, self.probe.request, self.probe.timeout,
-                                       self.probe.answered))
+                                       self.probe.complete))
 
     # --- watching ------------------------------------------------------------------------------
 
@@ -515,7 +537,8 @@ class Supervisor:
     def diagnose(self, stream) -> Death | None:
         """Is the target still there? Probe it on `stream` (the caller's link); if nothing
         answers, find out how it went away. `stream` is reopened where that is what brings it
-        back (then `recovered`). None: it answers on its link."""
+        back (then `recovered`). None: it answers on its link. Raises Babbling where the
+        target sends without being asked."""
         prog = self.program
         if prog is not None and prog.exited() is not None:
             return prog.death()
