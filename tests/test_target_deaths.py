@@ -398,3 +398,19 @@ def test_check_records_a_reboot_as_a_reboot_and_the_cases_after_it_pass(tmp_path
     rest = [c for c in run["cases"] if c["id"] != "DRV-FRM-001"]
     assert rest and all(c["verdict"] == "pass" for c in rest), [(c["id"], c["detail"]) for c in rest]
     assert "died x1: rebooted" in r.stdout
+
+
+def test_the_start_and_restart_options_refuse_what_cannot_work(capsys):
+    from tetra_conformance.conformance.cli import main
+    wrong = [
+        (["check", "tcp", "--target", "127.0.0.1:5100", "--target-cmd", "x {port}"], "give one"),
+        (["check", "tcp", "--target-cmd", "x {port}", "--fault", "lenient-len"], "reference target only"),
+        (["check", "drive", "--restart-cmd", "relay off-on"], "someone else serves"),
+        (["check", "tcp", "--target-cmd", "x {port}", "--restart-cmd", "y"], "starts the program again"),
+        (["fuzz", "tcp", "--target-cmd", "x {port}", "--workers", "2"], "do not shard yet"),
+        (["check", "tcp", "--target-cmd", "/nonexistent/module {port}"], "cannot run /nonexistent/module"),
+    ]
+    for argv, says in wrong:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert says in err and "Traceback" not in err, (argv, err)

@@ -596,7 +596,9 @@ class Supervisor:
         if reset is False:
             return Death("hung", f"hung: {back}, not reset ({evidence})", recovered=True,
                          silent_s=silent)
-        state = f"in its power-on state ({evidence})" if reset else "(it has no power-on state to read)"
+        state = (f"in its power-on state ({evidence})" if reset else
+                 f"({evidence}: its state was not read)" if evidence else
+                 "(this board has no power-on state to read)")
         return Death("rebooted", f"rebooted: {back} {state}", recovered=True, silent_s=silent)
 
     # --- restarting ----------------------------------------------------------------------------
