@@ -103,8 +103,13 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
             def progress(case, result):
                 if result is None:
                     bar.update(task, description=f"{case.id:14}")
-                else:
-                    bar.advance(task)
+                    return
+                bar.advance(task)
+                d = result.death
+                if d is not None:   # said as it happens (on stderr): a restart takes a while
+                    after = "restarted" if d.restarted else "back" if d.recovered else "not restarted"
+                    console.print(f"{case.id}: {escape(d.text)} ({after})", highlight=False,
+                                  style="red", soft_wrap=True)
             results, restored = run_cases(ctx, cases, server, revision, no_motion, progress,
                                           restore_log)
             meta["bytes"] = {"sent": ctx.link.bytes_sent, "received": ctx.link.bytes_received}
