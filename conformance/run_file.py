@@ -38,14 +38,25 @@ FRAME = Obj({"sent": Hex(MAX_FRAME_BYTES), "received": Hex(MAX_FRAME_BYTES),
              "step": Str(choices=STEPS), "command": Opt(NAME),
              "pieces": List(Int(0, MAX_FRAME_BYTES), 10_000), "t": Opt(Num(-MAX_MS, MAX_MS)),
              "first_byte_ms": MS, "last_byte_ms": MS, "max_gap_ms": MS})
+SITE = Str(1000, printable=True)          # a crash site: one line (transport.supervisor)
 FAILURE = Obj({"rule": Opt(NAME), "step": Opt(Str(choices=STEPS)), "command": Opt(NAME),
-               "frame": Opt(Int(0, MAX_FRAMES_PER_CASE)), "expected": Opt(TEXT)})
+               "frame": Opt(Int(0, MAX_FRAMES_PER_CASE)), "expected": Opt(TEXT),
+               "cause": Opt(TEXT), "death": Opt(SITE), "death_text": Opt(TEXT),
+               "crash_report": Bool()})
 CASE = Obj({"id": NAME, "title": TEXT, "section": NAME, "level": NAME, "board": Opt(NAME),
             "command": Opt(NAME), "motion": Bool(), "revisions": List(NAME, 100),
             "verdict": Str(choices=VERDICTS), "detail": TEXT, "failure": Opt(FAILURE),
-            "setting": NAME, "seconds": Num(0, MAX_MS),
+            "setting": NAME, "seconds": Num(0, MAX_MS), "death": Opt(SITE),
             "frames": List(FRAME, MAX_FRAMES_PER_CASE)}, required=("id", "verdict"))
 COUNT = Int(0, MAX_CASES)
+# how the target went away during a case (transport.supervisor.Death.to_json)
+REPORT = Obj({"kind": NAME, "error": TEXT, "file": Opt(Str(4096, printable=True)),
+              "line": Opt(Int(0)), "function": Opt(Str(1000, printable=True)), "site": SITE,
+              "text": TEXT})
+DEATH = Obj({"case": Opt(NAME), "how": NAME, "text": TEXT, "site": SITE, "report": Opt(REPORT),
+             "exit_status": Opt(Int()), "signal": Opt(NAME), "recovered": Bool(),
+             "restarted": Bool(), "silent_s": Opt(Num(0, MAX_MS)), "stderr_tail": TEXT,
+             "stdout_tail": TEXT}, required=("how", "text", "site"))
 RUN = Obj({"tool": NAME, "created": NAME, "started": NAME, "board": Str(choices=BOARDS),
            "target": Str(1000, printable=True), "revision": Str(choices=REVISIONS),
            "profile": Str(1000, printable=True), "faults": List(NAME, 100), "label": Opt(TEXT),
@@ -54,7 +65,8 @@ RUN = Obj({"tool": NAME, "created": NAME, "started": NAME, "board": Str(choices=
                           "inter_byte_timeout_ms": Opt(Num(0, MAX_MS))}),
            "bytes": Obj({"sent": Int(0), "received": Int(0)}), "restored": Plain(),
            "restore_warnings": List(TEXT), "restore_frames": List(FRAME, MAX_FRAMES_PER_CASE),
-           "duration_s": Opt(Num(0, MAX_MS)),
+           "duration_s": Opt(Num(0, MAX_MS)), "deaths": List(DEATH, MAX_CASES),
+           "target_cmd": Str(10_000), "restart_cmd": Str(10_000),
            "summary": Obj({v: COUNT for v in VERDICTS}),
            "cases": List(CASE, MAX_CASES)}, required=("cases",))
 

@@ -36,8 +36,11 @@ CHUNK = Obj({"hex": Hex(MAX_INPUT_BYTES), "pause_s": _Seconds()}, required=("hex
 # an empty chunk list: an end-of-campaign check (the watchdog) that needs no input
 INPUT = Obj({"kind": NAME, "base": Opt(Str(1000)), "notes": List(Str()),
              "chunks": List(CHUNK, MAX_CHUNKS)}, required=("kind", "chunks"), extra=EXTRA)
+# how the target went away (a target-stopped finding): the replay compares its crash site
+DEATH = Obj({"site": Str(1000, printable=True), "how": NAME}, extra=EXTRA)
 FINDING = Obj({"board": Str(choices=BOARDS), "rule": NAME, "revision": Opt(NAME),
-               "faults": Opt(List(NAME, 100)), "input": INPUT},
+               "faults": Opt(List(NAME, 100)), "input": INPUT, "death": Opt(DEATH),
+               "target_cmd": Opt(Str(10_000)), "restart_cmd": Opt(Str(10_000))},
               required=("board", "rule", "input"), extra=EXTRA)
 
 
