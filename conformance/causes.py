@@ -23,7 +23,9 @@ def _failing_frame(case):
 def _generic(detail: str) -> str:
     """A case's detail without what differs from case to case: the command it names first,
     numbers, frame bytes."""
-    text = re.sub(r"^[A-Za-z0-9]{2,3}: ", "", detail)
+    text = re.sub(r"^[A-Za-z0-9]{2,8}: ", "", detail)
+    text = re.sub(r"expected an? [A-Z][A-Z0-9]+ response", "expected the command's response", text)
+    text = re.sub(r"b'[^']*'", "b'…'", text)   # the bytes that came back differ case to case
     text = re.sub(r"\(([0-9a-f]{2} ?)+\)", "(…)", text)
     text = re.sub(r"([0-9a-f]{2} ){2,}[0-9a-f]{2}", "…", text)
     return re.sub(r"\d+(\.\d+)?", "N", text)
