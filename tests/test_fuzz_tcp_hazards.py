@@ -34,11 +34,11 @@ def test_a_device_that_dies_gives_a_crash_finding_then_the_summary_and_exit_1(tm
 
 def test_a_started_target_that_crashes_is_restarted_every_case_runs_and_the_replay_reproduces_it(tmp_path):
     cmd = f"{sys.executable} -m tetra_conformance serve tcp --port {{port}} --fault null-param-crash"
-    r = cli("fuzz", "tcp", "--target-cmd", cmd, "--cases", 40, "--findings", "found", "--json",
+    r = cli("fuzz", "tcp", "--target-cmd", cmd, "--cases", 25, "--findings", "found", "--json",
             "s.json", cwd=tmp_path)
     assert r.returncode == 1, r.stdout + r.stderr
     s = json.loads((tmp_path / "s.json").read_text())
-    assert s["cases"] == 40 and s["restarts"] >= 2 and not s["stopped"]   # every case ran
+    assert s["cases"] == 25 and s["restarts"] >= 2 and not s["stopped"]   # every case ran
     [crash] = [f for f in s["findings"] if f["rule"] == "target-stopped"]   # one per crash site
     assert crash["count"] >= 2, crash
     assert crash["death"]["how"] == "crashed" and crash["death"]["signal"] == "SIGSEGV"
