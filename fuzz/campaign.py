@@ -12,6 +12,7 @@ from pathlib import Path
 from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_stream import split_messages
 from tetra_conformance.transport import Babbling
+from tetra_conformance.transport.supervisor import SELF_RESET_S, Death
 
 from .inputs import FuzzInput
 from .oracle import Problem
@@ -185,6 +186,26 @@ class Campaign:
                                 death.site, death)] + problems
         return problems, full, exps, pieces, target
 
+    def _alive(self, target) -> bool:
+        o = self.oracle
+        probe = FuzzInput("probe", ((o.probe, 0.0),), None)
+        try:
+            problems, *_ = self.execute(target, probe, thorough=True)
+        except OSError:
+            return False
+        return not problems and not getattr(target, "closed", False)
+
+    def _liveness(self, target) -> str:
+        """Our model (simulated time): alive (on the same link) | hung (after reopening it) |
+        dead (not even then)."""
+        if self._alive(target):
+            return "alive"
+        target.recover()
+        if self._alive(target):
+            return "hung"
+        target.wait(SELF_RESET_S)   # (simulated: a watchdog reset costs nothing to wait for)
+        return "rebooted" if self._alive(target) else "dead"
+
     def _model_gone(self, target, problems):
         """Our board model in-process (simulated time): alive, hung until reopened, or dead."""
         state = self._liveness(target)
@@ -196,6 +217,11 @@ class Campaign:
             return [_problem(problems[0].rule if problems else Rule.CONNECTION_CLOSED,
                              "the target stopped answering after this input (it answers again "
                              "once its port is reopened)", state)] + problems
+        if state == "rebooted":
+            death = Death("rebooted", f"rebooted: silent, then answered again by itself within "
+                          f"{SELF_RESET_S:g} s", recovered=True)
+            return [Problem(Rule.TARGET_STOPPED, f"after this input the target {death.text}",
+                            death.site, death)] + problems
         return problems
 
     def fails_with(self, rule, inp, key=None):
