@@ -6,13 +6,12 @@ grammar already decoded, with what the client sent before, and say why it will n
 client wanted. A finding may explain a frame the grammar rejects (a mask sent as one byte, an
 unknown command): then it `explains` it and clientcheck reports it once, under this rule.
 
-Sans-I/O: whether a reply still sits unread comes from a probe the transport hands in
-(`unread_probe`, None where the link cannot show it).
+Sans-I/O. Whether a reply was left unread, or a request sent before its answer came, is not
+read from the frames but from what the link showed: conformance/link_evidence.py.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 from tetra_conformance.spec.fields import Digit, OffsetByte
 from tetra_conformance.spec.rules import Rule
@@ -30,10 +29,8 @@ SERVO_ON = UseRule(Rule.SERVO_ON_COMMAND, "MUST",
                    "a command that needs the servo off (CX, XD) sent while the servo is on", "§5, §8")
 MASK_BYTE = UseRule(Rule.MASK_ENCODING, "MUST",
                     "a PO / PE mask in the other encoding than the profile parses", "§8")
-UNREAD = UseRule(Rule.REPLY_LEFT_UNREAD, "MUST",
-                 "a request sent while bytes of the previous answer are still unread", "§1, §8")
 UNKNOWN = UseRule(Rule.UNKNOWN_COMMAND, "MUST", "a command this board does not answer", "§3, §8")
-RULES = (SERVO_ON, MASK_BYTE, UNREAD, UNKNOWN)
+RULES = (SERVO_ON, MASK_BYTE, UNKNOWN)
 
 
 @dataclass(frozen=True)
@@ -46,25 +43,14 @@ class Finding:
 class UseRules:
     """Feed every request the client sent (`request(t, raw, decoded)`), in order."""
 
-    def __init__(self, board: str, grammar, unread_probe: Callable[[], int | None] | None = None):
+    def __init__(self, board: str, grammar):
         self.board = board
         self.grammar = grammar
-        self.unread_probe = unread_probe
         self.profile = grammar.profile
         self.servo_on_by: str | None = None     # the DB frame that turned the servo on
-        self.last_code: str | None = None
-        self.unread_checked = False
-
-    def notes(self) -> list[str]:
-        """What could not be checked, said once at the end."""
-        if self.unread_probe is None or not self.unread_checked:
-            return [f"{UNREAD.id}: not checked: this link cannot show whether the client read "
-                    f"each answer (a pty served by clientcheck can)"]
-        return []
 
     def request(self, t: float, raw: bytes, d) -> list[Finding]:
         out = []
-        self._unread(out)
         cmd = self.grammar.match_code(raw[1:-2], self.board) if len(raw) > 3 else None
         if cmd is None or not self.grammar.answers(cmd):
             out.append(self._unknown(raw, d, cmd))
@@ -74,24 +60,9 @@ class UseRules:
             found = self._mask(cmd, d)
             if found:
                 out.append(found)
-        self.last_code = d.command
         return out
 
     # --- the rules ------------------------------------------------------------------------------
-
-    def _unread(self, out):
-        if self.unread_probe is None or self.last_code is None:
-            return
-        n = self.unread_probe()
-        if n is None:
-            return
-        self.unread_checked = True
-        if n > 0:
-            what = ("it probably stopped at the ETX and never read the LRC byte"
-                    if n == 1 else "it did not read the whole answer")
-            out.append(Finding(UNREAD, f"{n} byte(s) of the answer to {self.last_code} were still "
-                                       f"unread when the client sent this: {what}; they arrive "
-                                       f"in front of the next answer and garble it (§8)"))
 
     def _state(self, d, cmd, out):
         if d.command == "DB":

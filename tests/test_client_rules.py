@@ -1,8 +1,5 @@
 """clientcheck's rules of use (conformance/client_rules.py, PROTOCOL.md §8): each fires on a
 client that makes the mistake and stays silent on one that does not."""
-import time
-
-import pytest
 import serial
 
 from tetra_conformance.conformance.clientcheck import ClientChecker
@@ -74,41 +71,55 @@ def test_a_command_the_profile_does_not_answer_names_the_setting():
     assert run("drive", [frame_request_fast(b"PE255")]).violations == []
 
 
-def test_without_a_probe_the_unread_rule_says_it_was_not_checked():
+def test_without_a_link_the_unread_rule_says_it_was_not_checked():
     c = run("drive", [req("drive", "AA"), req("drive", "AA")])
-    assert c.violations == [] and any("reply-left-unread: not checked" in n for n in c.notes())
+    assert c.violations == []
+    assert any("reply-left-unread: not checked on this link" in n for n in c.notes())
+    assert c.to_json()["not_checked"] and c.to_json()["checks"][1]["status"] == "not checked"
 
 
-def _pty_client(reads_lrc):
+def test_one_request_on_a_pty_has_nothing_to_check_and_says_so_rightly():
+    """The old note claimed the link could not show it; a pty can, there was just no request
+    after an answer."""
     p = load_profile("default")
-    checker = ClientChecker("drive", serial_grammar(p.revision, p))
-    server = start_pty_board("drive", profile=p, observer=checker.observe)
-    assert server.watch_unread()
-    checker.rules.unread_probe = server.unread_by_host
+    checker = ClientChecker("drive", serial_grammar(p.revision, p), link_name="this pty")
+    server = start_pty_board("drive", profile=p, observer=checker.observe, watch_link=True)
     port = serial.Serial(server.path, 115200, timeout=2)
     try:
-        g = serial_grammar(p.revision, p)
-        for code, vals in (("CZ", (1, 1)), ("DB", (1, 1))):
-            port.write(g.encode_request(code, vals, "drive"))
-            assert port.read(4) == b"\x02\x30\x03\x33"
-        for _ in range(2):
-            port.write(g.encode_request("BV", (0, 0), "drive"))
-            got = port.read(16 if reads_lrc else 15)  # the vendor's reader stops at the ETX
-            assert len(got) >= 15
-            time.sleep(0.06)  # the vendor's loop runs on; its next request comes a while later
-        port.write(g.encode_request("AA", (), "drive"))
-        port.read(64)
+        port.write(req("drive", "AA"))
+        assert len(port.read(12)) == 12
     finally:
         port.close()
         server.shutdown()
+        server.thread.join(2)
     checker.finish()
-    return checker
+    assert checker.violations == [] and checker.to_json()["not_checked"] == []
+    assert checker.notes() == ["reply-left-unread: nothing to check: no request followed an answer"]
 
 
-def test_a_reply_left_unread_on_a_pty():
-    bad = _pty_client(reads_lrc=False)
-    unread = [v for v in bad.violations if v.rule == "reply-left-unread"]
-    assert unread and "1 byte(s) of the answer to BV were still unread" in unread[0].detail
-    assert "never read the LRC" in unread[0].detail
-    good = _pty_client(reads_lrc=True)
-    assert good.violations == [] and good.notes() == []
+def test_watching_the_pty_still_lets_the_board_see_the_client_reopen_it():
+    """The counts take a fresh descriptor of the slave each time: a descriptor held open would
+    hide the client's close, and `hang-after-garbage` would never end."""
+    p = load_profile("default")
+    checker = ClientChecker("drive", serial_grammar(p.revision, p), link_name="this pty")
+    server = start_pty_board("drive", profile=p, observer=checker.observe, watch_link=True,
+                             faults=["hang-after-garbage"])
+    probe = req("drive", "AA")
+    try:
+        port = serial.Serial(server.path, 115200, timeout=0.3)
+        port.write(probe[:1] + b"A" * 100)  # garbage: the board hangs
+        port.write(probe)
+        assert port.read(12) == b"" and server.model.hung
+        port.close()
+        for _ in range(500):  # the board sees the close (EIO on its master) within a loop or two
+            if not server.model.hung:
+                break
+            server.stop.wait(0.01)
+        assert not server.model.hung, "the board never saw the client close the port"
+        port = serial.Serial(server.path, 115200, timeout=5)
+        port.write(probe)
+        assert len(port.read(12)) == 12
+        port.close()
+    finally:
+        server.shutdown()
+        server.thread.join(2)

@@ -2,7 +2,6 @@
 it got wrong."""
 from __future__ import annotations
 
-import json
 import subprocess
 
 import click
@@ -40,10 +39,9 @@ def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, c
     else:
         from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
         from tetra_conformance.spec import serial_grammar
-        checker = ClientChecker(board, serial_grammar(profile.revision, profile))
-        server = start_pty_board(board, profile=profile, faults=faults, observer=checker.observe)
-        if server.watch_unread():  # a pty shows answer bytes the client left unread
-            checker.rules.unread_probe = server.unread_by_host
+        checker = ClientChecker(board, serial_grammar(profile.revision, profile), link_name="this pty")
+        server = start_pty_board(board, profile=profile, faults=faults, observer=checker.observe,
+                                 watch_link=True)  # a pty shows what the client left unread
         stop = server.shutdown
         where = server.path
     argv = [a.replace("{port}", where) for a in command]
@@ -67,20 +65,37 @@ def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, c
         stop()
     checker.finish(report_path, client)
     failures = client_failures(checker, client)
-    for v in checker.violations:
-        click.echo(f"{v.time:9.3f}s  {v.level:4} {v.rule:22} {v.frame}  {v.detail}")
-        if v.fix:
-            click.echo(f"{'':11}  fix: {v.fix}")
-    for note in checker.notes():
-        click.echo(f"note: {note}")
+    echo_findings(checker)
     if junit_path:
         _write_junit(junit_path, board, checker, failures)
-    counts = f"{checker.frames} frame(s), {len(checker.violations)} violation(s)"
+    click.echo(verdict_line(checker, client, failures))
+    return 1 if failures or checker.failed() else 0
+
+
+def echo_findings(checker, err=False):
+    """Each violation with its fix, then what was not checked."""
+    for v in checker.violations:
+        click.echo(f"{v.time:9.3f}s  {v.level:4} {v.rule:22} {v.frame}  {v.detail}", err=err)
+        if v.fix:
+            click.echo(f"{'':11}  fix: {v.fix}", err=err)
+    for note in checker.notes():
+        click.echo(f"note: {note}", err=err)
+
+
+def verdict_line(checker, client, failures) -> str:
+    """The last line: what failed first (the client's own run, then the rules it broke), so
+    `FAIL` is never followed by something that reads as a pass."""
+    counts = f"{len(checker.violations)} violation(s) in {checker.frames} frame(s)"
+    by_rule = {}
+    for v in checker.violations:
+        by_rule[v.rule] = by_rule.get(v.rule, 0) + 1
+    broke = ", ".join(f"{r} x{n}" for r, n in by_rule.items())
+    exited = f"; the client exited {client['exit']}" if client else ""
     if failures:
-        click.echo(f"FAIL: {'; '.join(d for _, d in failures)}; {counts}")
-        return 1
-    click.echo(f"{'FAIL' if checker.failed() else 'ok'}: client exited {client['exit']}; {counts}")
-    return 1 if checker.failed() else 0
+        return f"FAIL: {'; '.join(d for _, d in failures)}; {counts}" + (f": {broke}" if broke else "")
+    if by_rule:
+        return f"FAIL: the client broke {len(by_rule)} rule(s): {broke}; {counts}{exited}"
+    return f"ok: {counts}{exited}"
 
 
 def _write_junit(path, board, checker, failures):

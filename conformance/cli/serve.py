@@ -90,10 +90,17 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
         except ValueError:
             raise CliError(f"--port {port!r}: a TCP port is a number") from None
         from tetra_conformance.conformance.clientcheck import TcpClientChecker
-        return run_tcp_server(host, tcp_port, profile=profile, revision=revision,
-                              state_dir=state_dir, faults=faults,
-                              make_checker=TcpClientChecker if strict else None,
-                              report_path=report_path)
+        made = []
+
+        def make_checker(grammar):
+            made.append(TcpClientChecker(grammar))
+            return made[-1]
+        rc = run_tcp_server(host, tcp_port, profile=profile, revision=revision,
+                            state_dir=state_dir, faults=faults,
+                            make_checker=make_checker if strict else None, report_path=report_path)
+        for checker in made:
+            _strict_summary(checker)
+        return rc
     from tetra_conformance.conformance.reference_impl.serial_server import SerialServer, make_board
     try:
         model = make_board(board, profile=profile, faults=faults, state_dir=state_dir,
@@ -103,7 +110,8 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
     checker = None
     if strict:
         from tetra_conformance.conformance.clientcheck import ClientChecker
-        checker = ClientChecker(board, model.grammar)
+        checker = ClientChecker(board, model.grammar,
+                                link_name=f"{port} (the board's end of a serial line)" if port else "this pty")
     server = SerialServer(model, line_rate=line_rate,
                           observer=checker.observe if checker else None)
     _stop_on_sigterm(server.shutdown)
@@ -112,11 +120,13 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
         if port:
             click.echo(f"serving {board} board on {port}", err=True)
             _read_events(server, report, stop_at_eof)
+            if checker:
+                server.watch_link()
             server.serve_port(port, report)
         else:
             path = server.open_pty()
-            if checker and server.watch_unread():  # a pty shows what the client left unread
-                checker.rules.unread_probe = server.unread_by_host
+            if checker:
+                server.watch_link()  # a pty shows what the client left unread
             click.echo(path)
             sys.stdout.flush()
             _read_events(server, report, stop_at_eof)
@@ -128,6 +138,7 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
     finally:
         if checker:
             checker.finish(report_path)
+            _strict_summary(checker)
     if checker and checker.failed():
         rules = sorted({str(v.rule) for v in checker.violations})
         where = f"; every frame in {report_path}" if report_path else "; --report FILE keeps every frame"
@@ -135,3 +146,10 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
                    f"({', '.join(rules)}){where}", err=True)
         return 1
     return 0
+
+
+def _strict_summary(checker):
+    """What --strict found, on stderr when the board stops (stdout carries the port)."""
+    from .clientcheck import echo_findings, verdict_line
+    echo_findings(checker, err=True)
+    click.echo(f"strict {verdict_line(checker, None, [])}", err=True)

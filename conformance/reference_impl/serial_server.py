@@ -8,10 +8,7 @@ there, as a real board is reset by its host reopening the port and toggling DTR)
 from __future__ import annotations
 
 import errno
-import fcntl
 import os
-import struct
-import termios
 import queue
 import select
 import threading
@@ -24,10 +21,10 @@ from tetra_conformance.spec.framing import BAUD, BYTE_TIME
 
 from .drive_board import DriveBoard
 from .power_board import PowerBoard
+from .pty_queues import LinkSample, PtyQueues
 
 PACE_CHUNK = 12  # bytes per paced write, about 1 ms at 115200 baud
-UNREAD_SAMPLE = 0.005  # s between looks at what the host left unread, while watching
-UNREAD_STALE = 0.02    # s bytes must sit unread before a request to count as left unread
+LOOK_EVERY = 0.02  # s: while watching the link, the longest wait between looks at the input
 
 
 def make_board(board: str, **kw):
@@ -47,9 +44,9 @@ class SerialServer:
         self._events: queue.Queue = queue.Queue()
         self._wake_r, self._wake_w = os.pipe()
         self.path: str | None = None
-        self._probe_fd: int | None = None  # see watch_unread
-        self._unread = (0, 0.0)             # (bytes unread, since when)
-        self._stale_unread = 0
+        self._watching = False                 # see watch_link
+        self._queues: PtyQueues | None = None  # on a pty that can be counted
+        self._quiet_since = clock()  # before the last look that found the input empty
         self.bytes_in = self.bytes_out = 0
 
     # --- control from outside -------------------------------------------------------------------
@@ -76,43 +73,42 @@ class SerialServer:
             if report:
                 report(msg)
 
-    # --- what the host left unread (clientcheck's reply-left-unread rule) ----------------------
+    # --- what the link shows of the client's reads (clientcheck's rules of use) -----------------
 
-    def watch_unread(self) -> bool:
-        """Start watching how many written bytes the host leaves unread; False where the link
-        cannot show it. A pty can: its slave side's input queue is one per terminal, so a second
-        descriptor of the slave sees what the host left there (FIONREAD). A host that reads
-        through a userspace buffer looks like one that read everything.
-
-        The queue is sampled while the line is quiet (every UNREAD_SAMPLE s), never when a
-        request arrives: a host that writes its next request and then reads at once takes the
-        stale bytes before the server wakes up. The descriptor stays open until the server
-        stops: closing a second descriptor of the slave makes the kernel tell the master that
-        the other side closed (pty_close), which would look like the host reopening the port."""
+    def watch_link(self) -> bool:
+        """Hand the observer what the link shows at every read and write from now on
+        (`observer(t, direction, data, link=LinkSample)`): on a pty the counts of both queues,
+        on any link when the board last found its input empty. True where the client's input
+        queue is counted (a pty that can be), else False. pty_queues.py says what the kernel
+        shows and what it does not."""
+        self._watching = True
         if self.path is None:
             return False
-        try:
-            self._probe_fd = os.open(self.path, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
-        except OSError:
+        queues = PtyQueues(self._master, self.path)
+        if not queues.usable():
             return False
+        self._queues = queues
         return True
 
-    def unread_by_host(self) -> int | None:
-        """Bytes that sat unread, unchanged, for UNREAD_STALE s right before the host's latest
-        request (0: none), or None when not watching."""
-        return self._stale_unread if self._probe_fd is not None else None
+    def _read_sample(self) -> LinkSample | None:
+        if not self._watching:
+            return None
+        if self._queues is None:
+            return LinkSample(quiet_since=self._quiet_since)
+        n = self._queues.client_unread()
+        return LinkSample(client_unread=n, quiet_since=self._quiet_since,
+                          why_not=self._queues.why_not if n is None else None)
 
-    def _sample_unread(self):
-        try:
-            n = struct.unpack("i", fcntl.ioctl(self._probe_fd, termios.FIONREAD, b"\0\0\0\0"))[0]
-        except OSError:
-            return
-        if n != self._unread[0]:
-            self._unread = (n, time.monotonic())  # real time: this is about the kernel's queue
-
-    def _note_request(self):
-        n, since = self._unread
-        self._stale_unread = n if n and time.monotonic() - since >= UNREAD_STALE else 0
+    def _write_sample(self) -> LinkSample | None:
+        if not self._watching:
+            return None
+        if self._queues is None:
+            return LinkSample(quiet_since=self._quiet_since)
+        before = self.clock()
+        n = self._queues.board_unread()
+        if n == 0:
+            self._quiet_since = before  # a look that found the input empty
+        return LinkSample(board_unread=n, quiet_since=self._quiet_since)
 
     # --- pty ------------------------------------------------------------------------------------
 
@@ -123,6 +119,7 @@ class SerialServer:
         os.close(slave)  # hold only the master: the host's close shows up as EIO
         os.set_blocking(master, False)  # a write that cannot go on must not outlast a shutdown
         self._master = master
+        self._quiet_since = self.clock()  # nothing can have been sent before the pty existed
         return self.path
 
     def serve_pty(self, report=None):
@@ -131,18 +128,20 @@ class SerialServer:
         try:
             while not self.stop.is_set():
                 timeout = self._timeout()
-                if self._probe_fd is not None:
-                    timeout = min(timeout, UNREAD_SAMPLE)
+                if self._watching:
+                    timeout = min(timeout, LOOK_EVERY)  # keeps quiet_since close to an arrival
+                look = self.clock()
                 try:
                     r, _, _ = select.select([fd, self._wake_r], [], [], timeout)
                 except InterruptedError:
                     continue
-                if self._probe_fd is not None and not r:
-                    self._sample_unread()
+                if fd not in r:
+                    self._quiet_since = look
                 if self._wake_r in r:
                     os.read(self._wake_r, 64)
                     self._apply_events(report)
                 if fd in r:
+                    look = self.clock()
                     try:
                         data = os.read(fd, 4096)
                     except BlockingIOError:
@@ -150,19 +149,21 @@ class SerialServer:
                     except OSError as exc:
                         if exc.errno != errno.EIO:
                             raise
+                        self._quiet_since = look  # no client has the port open: nothing waits
                         if connected:
                             self.model.reopen(self.clock())
                             connected = False
                         self.stop.wait(0.005)  # no host has the port open
                         continue
                     connected = True
-                    self._received(data)
+                    sample = self._read_sample()  # before anything is written after this read
+                    if len(data) < 4096:
+                        self._quiet_since = look  # this read emptied the input
+                    self._received(data, sample)
                 self._flush(lambda b: self._write_master(fd, b))
         finally:
             os.close(fd)
-            if self._probe_fd is not None:
-                os.close(self._probe_fd)
-                self._probe_fd = None
+            self._queues = None
 
     def _write_master(self, fd, data):
         """All of `data` to the pty, unless the server is shut down first: a host that stopped
@@ -187,9 +188,12 @@ class SerialServer:
             while not self.stop.is_set():
                 self._apply_events(report)
                 port.timeout = min(0.005, self._timeout())
+                look = self.clock()
                 data = port.read(max(1, port.in_waiting))
                 if data:
-                    self._received(data)
+                    self._received(data, self._read_sample())
+                else:
+                    self._quiet_since = look  # the read found nothing for its whole timeout
                 self._flush(port.write)
         finally:
             port.close()
@@ -202,14 +206,18 @@ class SerialServer:
             return 0.05
         return max(0.0, min(0.05, deadline - self.clock()))
 
-    def _received(self, data):
+    def _received(self, data, sample=None):
         now = self.clock()
-        if self._probe_fd is not None:
-            self._note_request()
         self.bytes_in += len(data)
         if self.observer:
-            self.observer(now, "rx", data)
+            self._observe(now, "rx", data, sample)
         self.model.receive(data, now)
+
+    def _observe(self, now, direction, data, sample):
+        if sample is None:
+            self.observer(now, direction, data)
+        else:  # only an observer that asked for them (watch_link) gets the link's counts
+            self.observer(now, direction, data, link=sample)
 
     def _flush(self, write):
         out = self.model.poll(self.clock())
@@ -217,7 +225,8 @@ class SerialServer:
             return
         self.bytes_out += len(out)
         if self.observer:
-            self.observer(self.clock(), "tx", out)
+            sample = self._write_sample()  # before the write: what had arrived unread
+            self._observe(self.clock(), "tx", out, sample)
         if not self.line_rate:
             write(out)
             return
@@ -234,13 +243,16 @@ class SerialServer:
 
 
 def start_pty_board(board: str, *, line_rate=False, observer=None, clock=time.monotonic,
-                    **model_kw) -> SerialServer:
+                    watch_link=False, **model_kw) -> SerialServer:
     """Start a reference board on a new pty in a background thread; returns the server
-    (its `.path` is the port to open). Call `.shutdown()` when done."""
+    (its `.path` is the port to open). Call `.shutdown()` when done. watch_link: hand the
+    observer what the pty shows (SerialServer.watch_link)."""
     model_kw.setdefault("now", clock())
     server = SerialServer(make_board(board, **model_kw), line_rate=line_rate, observer=observer,
                           clock=clock)
     server.open_pty()
+    if watch_link:
+        server.watch_link()
     server.thread = threading.Thread(target=server.serve_pty, daemon=True, name=f"{board}-board")
     server.thread.start()
     return server
