@@ -99,7 +99,7 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
                             state_dir=state_dir, faults=faults,
                             make_checker=make_checker if strict else None, report_path=report_path)
         for checker in made:
-            _strict_summary(checker)
+            _strict_summary(checker, report_path)
         return rc
     from tetra_conformance.conformance.reference_impl.serial_server import SerialServer, make_board
     try:
@@ -138,18 +138,18 @@ def serve(board, use_pty, port, host, state_dir, line_rate, strict, report_path,
     finally:
         if checker:
             checker.finish(report_path)
-            _strict_summary(checker)
+            _strict_summary(checker, report_path)
     if checker and checker.failed():
-        rules = sorted({str(v.rule) for v in checker.violations})
-        where = f"; every frame in {report_path}" if report_path else "; --report FILE keeps every frame"
-        click.echo(f"FAIL: the client broke {len(checker.violations)} rule(s) of the protocol "
-                   f"({', '.join(rules)}){where}", err=True)
         return 1
     return 0
 
 
-def _strict_summary(checker):
-    """What --strict found, on stderr when the board stops (stdout carries the port)."""
+def _strict_summary(checker, report_path=None):
+    """What --strict found, on stderr when the board stops (stdout carries the port): each
+    violation, what was not checked, and one line saying why it exits 1 (or that it is ok)."""
     from .clientcheck import echo_findings, verdict_line
     echo_findings(checker, err=True)
-    click.echo(f"strict {verdict_line(checker, None, [])}", err=True)
+    where = ""
+    if checker.failed():
+        where = f"; every frame in {report_path}" if report_path else "; --report FILE keeps every frame"
+    click.echo(verdict_line(checker, None, []) + where, err=True)
