@@ -30,7 +30,10 @@ def main():
     ap.add_argument("--load", type=int, default=2, help="CPU-bound processes beside the runs")
     ap.add_argument("--only", nargs="*", help="styles or hosts to run (default: all)")
     args = ap.parse_args()
-    run = serve_strict if args.serve else clientcheck
+    def run(host, board, tmp):
+        r = (serve_strict if args.serve else clientcheck)(host, board, tmp)
+        print("." if r.rc in (0, 1) else "!", end="", file=sys.stderr, flush=True)  # progress
+        return r
     mode = "serve --strict --report" if args.serve else "clientcheck"
     wanted = lambda name: not args.only or name.split()[0] in args.only  # noqa: E731
     if c_host() is None:
@@ -51,7 +54,7 @@ def main():
                     bad += bool(r.rules)
                     rc += r.rc != 0 and not r.rules  # the host itself failed
                 false_alarms += bad
-                print(f"  {style:20} {board:6} {bad:3} of {args.runs}"
+                print(f"\r  {style:20} {board:6} {bad:3} of {args.runs}"
                       + (f"   ({rc} run(s) where the host did not get its answers)" if rc else ""))
         print("\nbuggy hosts: runs that named the rule broken (aim all)")
         missed = 0
@@ -60,7 +63,7 @@ def main():
                 continue
             hit = sum(rule in run(host, board, tmp).rules for _ in range(args.runs))
             missed += args.runs - hit
-            print(f"  {host:20} {board:6} {hit:3} of {args.runs}  {rule}")
+            print(f"\r  {host:20} {board:6} {hit:3} of {args.runs}  {rule}")
         print("\nthe same mistakes made at once after sending (a pty cannot show these reliably)")
         for host, (board, rule) in RACY.items():
             if not wanted(host):
@@ -72,7 +75,7 @@ def main():
                 runs_hit += n > 0
                 requests_hit += n
                 requests += max(0, r.report.get("frames", 0) - 1)
-            print(f"  {host:28} {board:6} runs {runs_hit:3} of {args.runs}, requests "
+            print(f"\r  {host:28} {board:6} runs {runs_hit:3} of {args.runs}, requests "
                   f"{requests_hit} of {requests} ({100 * requests_hit / max(1, requests):.0f}%)")
     print(f"\nfalse alarms {false_alarms}, missed buggy runs {missed}; "
           f"{time.monotonic() - start:.0f} s")
