@@ -13,6 +13,7 @@ no cache, no warm state carries from one run to the next.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import tempfile
 import time
@@ -30,6 +31,7 @@ def main():
     ap.add_argument("--load", type=int, default=2, help="CPU-bound processes beside the runs")
     ap.add_argument("--only", nargs="*", help="styles or hosts to run (default: all)")
     args = ap.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # stop the CPU-bound processes too
     def run(host, board, tmp):
         r = (serve_strict if args.serve else clientcheck)(host, board, tmp)
         print("." if r.rc in (0, 1) else "!", end="", file=sys.stderr, flush=True)  # progress

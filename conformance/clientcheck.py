@@ -136,9 +136,7 @@ class ClientChecker:
         early, unread = self.evidence.request(ev.offset, ev.offset + len(raw), d.command or "?",
                                               self.judge.expected_for(d).answers)
         if early:
-            self._add(t, Rule.ONE_REQUEST_AT_A_TIME, raw,
-                      f"sent before the answer to the request before it arrived (§1): {early.detail}",
-                      observed=early)
+            self._add(t, Rule.ONE_REQUEST_AT_A_TIME, raw, early.detail, observed=early)
         if unread:
             self._add(t, Rule.REPLY_LEFT_UNREAD, raw, unread.detail, observed=unread)
         found = self.rules.request(t, raw, d)

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+KEEP_WRITTEN = 1 << 16  # bytes of the board's writes kept: more than a pty's queues can hold
+
 # how a violation was observed: the JSON's `observed.how`, with what it means
 HOW = {
     "same-read": "the request's first byte came in the same read as the end of the request "
@@ -78,16 +80,18 @@ class _Request:
     end: int
     code: str
     owed: bool            # the board must answer it (spec.exchange)
-    end_piece: int
+    end_piece: _Piece     # the read that held its last byte
     answer: _Write | None = None
 
 
 @dataclass
 class LinkEvidence:
+    """Only what a later request can need is kept (the reads since the last request's end, the
+    writes a pty's queues can still hold), so a board left serving for days stays small."""
     response_timeout: float
     pieces: list = field(default_factory=list)
     writes: list = field(default_factory=list)
-    requests: list = field(default_factory=list)
+    last: _Request | None = None
     rx_total: int = 0
     tx_total: int = 0
     awaiting: list = field(default_factory=list)
@@ -109,9 +113,9 @@ class LinkEvidence:
         rx_seen = self.rx_total + (getattr(link, "board_unread", None) or 0)
         if self.awaiting:
             codes = tuple(r.code for r in self.awaiting)
-            piece = self.pieces[self.awaiting[0].end_piece]
+            piece = self.awaiting[0].end_piece
         else:  # more of an answer, or the answer to bytes that made no request
-            codes = (self.requests[-1].code,) if self.requests else ("?",)
+            codes = (self.last.code,) if self.last else ("?",)
             piece = self.pieces[-1] if self.pieces else None
         prompt = piece is not None and piece.quiet_since is not None \
             and t - piece.quiet_since < self.response_timeout
@@ -121,6 +125,8 @@ class LinkEvidence:
         self.awaiting = []
         self.writes.append(w)
         self.tx_total += len(data)
+        while self.writes and self.writes[0].end < self.tx_total - KEEP_WRITTEN:
+            self.writes.pop(0)
 
     # --- a request the client sent ---------------------------------------------------------------
 
@@ -128,48 +134,49 @@ class LinkEvidence:
         """-> (early, unread): the Evidence for one-request-at-a-time and for
         reply-left-unread on this request, each None where the link showed none."""
         first = self._piece_at(start)
-        prev = self.requests[-1] if self.requests else None
+        prev = self.last
         r = _Request(start, end, code, owed, self._piece_at(end - 1))
-        self.requests.append(r)
         early = self._early(prev, r, first) if prev is not None and prev.owed else None
         unread = None if early else self._unread(r, first)
         if owed:
             self.awaiting.append(r)
+        self.last = r
+        while self.pieces[0] is not r.end_piece:  # the next request starts after this one ends
+            self.pieces.pop(0)
         return early, unread
 
-    def _piece_at(self, offset: int) -> int:
-        for i in range(len(self.pieces) - 1, -1, -1):
-            if self.pieces[i].start <= offset:
-                return i
-        return 0
+    def _piece_at(self, offset: int) -> _Piece:
+        for p in reversed(self.pieces):
+            if p.start <= offset:
+                return p
+        return self.pieces[0]
 
-    def _early(self, prev: _Request, r: _Request, first: int) -> Evidence | None:
+    def _early(self, prev: _Request, r: _Request, first: _Piece) -> Evidence | None:
         ans = prev.answer
         if ans is None:
-            known_by = self.pieces[first].t
-            how = "same-read" if first == prev.end_piece else "no-answer-yet"
+            known_by = first.t
+            how = "same-read" if first is prev.end_piece else "no-answer-yet"
         elif r.start < ans.rx_seen:
             known_by = ans.t
-            how = "same-read" if first == prev.end_piece else "board-input-queue"
+            how = "same-read" if first is prev.end_piece else "board-input-queue"
         else:
             return None
-        quiet = self.pieces[prev.end_piece].quiet_since
+        quiet = prev.end_piece.quiet_since
         waited = None if quiet is None else known_by - quiet
         if waited is not None and waited >= self.response_timeout:
             return None  # the board may have kept the client waiting: it may give up
-        detail = {
-            "same-read": f"its first byte came in the same read as the end of {prev.code}, "
-                         f"before the board had answered {prev.code}",
+        detail = f"sent before the answer to {prev.code} had come (§1): " + {
+            "same-read": f"its first byte reached the board in the same read as the end of "
+                         f"{prev.code}",
             "board-input-queue": f"its first byte was already in the board's input queue when "
                                  f"the board wrote the answer to {prev.code}",
-            "no-answer-yet": f"it came before the board had answered {prev.code}, at most "
-                             f"{waited or 0:.3f} s after {prev.code} (response timeout "
+            "no-answer-yet": f"it came {waited or 0:.3f} s at most after {prev.code}, before the "
+                             f"board had answered it (response timeout "
                              f"{self.response_timeout:g} s)",
         }[how]
         return Evidence(how, detail)
 
-    def _unread(self, r: _Request, first: int) -> Evidence | None:
-        p = self.pieces[first]
+    def _unread(self, r: _Request, p: _Piece) -> Evidence | None:
         if p.tx_total == 0:
             return None  # nothing written before it: nothing to check
         if p.client_unread is None:

@@ -105,6 +105,24 @@ def test_a_request_the_board_does_not_answer_is_no_reason_to_wait():
     assert Rule.ONE_REQUEST_AT_A_TIME not in rules(c)
 
 
+def test_a_queue_that_could_not_be_counted_is_reported_not_checked_with_why(tmp_path):
+    import os
+    from tetra_conformance.conformance.reference_impl.pty_queues import PtyQueues
+    master, slave = os.openpty()
+    try:
+        q = PtyQueues(master, str(tmp_path / "gone"))  # a slave that cannot be opened
+        assert q.client_unread() is None and "could not be opened" in q.why_not
+        assert q.board_unread() == 0
+    finally:
+        os.close(master), os.close(slave)
+    c = checker()
+    for i in range(2):
+        c.observe(i, "rx", req("CG"), link=LinkSample(None, quiet_since=i - 0.001, why_not=q.why_not))
+        c.observe(i + 0.001, "tx", ANSWER, link=LinkSample(board_unread=0))
+    assert c.violations == []
+    assert c.to_json()["not_checked"] == [f"reply-left-unread: not checked on this link: {q.why_not}"]
+
+
 # --- a simulated pty: every interleaving, any reading speed -------------------------------------
 
 class Pty:
