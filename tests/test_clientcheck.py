@@ -100,8 +100,8 @@ def test_violations_carry_level_and_fix(tmp_path):
     assert r.returncode == 1
     assert "fix: send CZ11 before BE" in r.stdout
     last = r.stdout.strip().splitlines()[-1]  # what failed, not "FAIL: client exited 0"
-    assert last.startswith("FAIL: the client broke 1 rule(s): velocity-before-mode x1;"), last
-    assert last.endswith("; the client exited 0"), last
+    assert last.startswith("FAIL: the client's frames broke 1 rule(s): velocity-before-mode x1 ("), last
+    assert "; the client process itself exited 0," in last, last
     v = json.loads(report.read_text())["violations"][0]
     assert (v["rule"], v["level"], v["fix"]) == ("velocity-before-mode", "MUST", "send CZ11 before BE or BV")
     assert {"t", "frame", "detail"} <= set(v)

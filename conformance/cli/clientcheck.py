@@ -83,19 +83,21 @@ def echo_findings(checker, err=False):
 
 
 def verdict_line(checker, client, failures) -> str:
-    """The last line: what failed first (the client's own run, then the rules it broke), so
-    `FAIL` is never followed by something that reads as a pass."""
+    """The last line: what failed first (the client's own run, then its frames), so `FAIL` is
+    never followed by something that reads as a pass: a client process that exited 0 while
+    its frames broke rules is said apart from the failure, as a fact about the process."""
     counts = f"{len(checker.violations)} violation(s) in {checker.frames} frame(s)"
     by_rule = {}
     for v in checker.violations:
         by_rule[v.rule] = by_rule.get(v.rule, 0) + 1
     broke = ", ".join(f"{r} x{n}" for r, n in by_rule.items())
-    exited = f"; the client exited {client['exit']}" if client else ""
     if failures:
         return f"FAIL: {'; '.join(d for _, d in failures)}; {counts}" + (f": {broke}" if broke else "")
     if by_rule:
-        return f"FAIL: the client broke {len(by_rule)} rule(s): {broke}; {counts}{exited}"
-    return f"ok: {counts}{exited}"
+        exited = (f"; the client process itself exited {client['exit']}, which does not "
+                  f"make its frames right") if client else ""
+        return f"FAIL: the client's frames broke {len(by_rule)} rule(s): {broke} ({counts}){exited}"
+    return f"ok: {counts}; the client exited {client['exit']}" if client else f"ok: {counts}"
 
 
 def _write_junit(path, board, checker, failures):
