@@ -85,9 +85,11 @@ def main():
         false_alarms += bad
         print(f"  {style:20} {board:6} {bad:3} of {len(rs)}"
               + (f"   ({rc} run(s) where the host did not get its answers)" if rc else ""))
-        for r in rs:
+        for r in rs:  # a false alarm is shown whole: each violation, how it was observed
+            for v in r.report.get("violations", []):
+                print(f"      {v['rule']} {v['frame']} [{v['observed']['how']}] {v['detail']}")
             if r.rules:
-                print(f"      {r.output.strip().splitlines()[-1][:200]}")
+                print(f"      client: {r.report.get('client')}; {r.output.strip().splitlines()[-1][:200]}")
     print("\nbuggy hosts: runs that named the rule broken (aim all)")
     missed = 0
     for host, board, rule in buggy:
