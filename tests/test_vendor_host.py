@@ -27,7 +27,8 @@ def test_the_vendor_host_gets_success_and_only_its_mistake_is_reported(board, mi
     r, report = clientcheck(board, tmp_path)
     lines = r.stdout.splitlines()
     assert not [l for l in lines if l.startswith("FAIL ")], r.stdout  # the host's own lines
-    assert "client exited 0" in r.stdout
+    last = lines[-1]  # the host itself exited 0, said apart from what its frames broke
+    assert ("the client process itself exited 0," if mistakes else "the client exited 0") in last, last
     refused = [l for l in lines if l.startswith("expected-refusal")]
     assert len(refused) == (1 if board == "drive" else 0) and all("CX0;0;0" in l for l in refused)
     assert [(v["rule"], v["frame"]) for v in report["violations"]] == mistakes
