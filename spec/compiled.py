@@ -222,7 +222,9 @@ class GeneratedGrammar:
                       ValidationError=_validation_error())
         boards = (None, *grammar.commands)
         requests = {b: {} for b in boards}   # board -> code bytes -> function name
-        checks = {b: {} for b in grammar.commands}  # the same, of the check-only functions
+        checks = {b: {} for b in boards}     # the same, of the check-only functions
+        # board -> code bytes -> the declaration each check-only function was made from
+        self.request_checks: dict = {b: {} for b in boards}
         answer_checks = {b: {} for b in grammar.commands}
         replies = {b: {} for b in boards}    # board -> code -> function name
         self._encoders: dict = {}            # (board, code, q|r) -> function name
@@ -230,8 +232,6 @@ class GeneratedGrammar:
             for code, cmd in table.items():
                 rq, rp = self._request_fn(src, cmd), self._reply_fn(src, cmd)
                 ck = self._request_fn(src, cmd, check=True)
-                if ck:
-                    checks[board][code.encode()] = ck
                 cp = self._reply_fn(src, cmd, check=True)
                 if cp:
                     answer_checks[board][code] = cp
@@ -239,11 +239,14 @@ class GeneratedGrammar:
                 for b in (board, None) if grammar._by_code.get(code) is cmd else (board,):
                     if rq:
                         requests[b][code.encode()] = rq
+                    if ck:
+                        checks[b][code.encode()] = ck
+                        self.request_checks[b][code.encode()] = cmd
                     if rp:
                         replies[b][code] = rp
         src.ns["_RQ"] = {b: {} for b in boards}
         src.ns["_RP"] = {b: {} for b in boards}
-        src.ns["_CK"] = {b: {} for b in grammar.commands}
+        src.ns["_CK"] = {b: {} for b in boards}
         src.ns["_CP"] = {b: {} for b in grammar.commands}
         self._dispatch(src)
         self.source = "\n".join(src.lines) + "\n"
@@ -252,8 +255,9 @@ class GeneratedGrammar:
         for b in boards:  # the dispatch tables, now that the functions exist
             src.ns["_RQ"][b].update(_by_two_bytes({k: src.ns[v] for k, v in requests[b].items()}))
             src.ns["_RP"][b].update({k: src.ns[v] for k, v in replies[b].items()})
-        for b in grammar.commands:
+        for b in boards:
             src.ns["_CK"][b].update(_by_two_bytes({k: src.ns[v] for k, v in checks[b].items()}))
+        for b in grammar.commands:
             src.ns["_CP"][b].update({k: src.ns[v] for k, v in answer_checks[b].items()})
         self.decode = src.ns["decode"]
         self.generated = src.ns["generated"]  # a verdict only for a wholly valid frame, else None

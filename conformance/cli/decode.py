@@ -115,15 +115,24 @@ def _decode_stream(g, path, board, as_json, summary):
     except OSError as exc:
         raise CliError(f"{path}: {exc.strerror}") from None
     dec = StreamDecoder("any")
+    # A summary needs no frame of its own: runs of clean requests are judged at once (numpy,
+    # spec/bulk.py), the rest frame by frame exactly as before
+    runs = None
+    if summary:
+        from tetra_conformance.spec.bulk import CleanRun, RequestRuns
+        runs = RequestRuns(g, board, dec)
     per_command, per_error = Counter(), Counter()
     worst = 0
     console = Console()
     with fh:
         while True:
             chunk = fh.read(1 << 16)
-            events = dec.feed(chunk) if chunk else dec.flush()
+            if runs is None:
+                events = dec.feed(chunk) if chunk else dec.flush()
+            else:
+                events = runs.feed(chunk) if chunk else runs.finish()
             for e in events:
-                if isinstance(e, FramingError):
+                if e.__class__ is FramingError:
                     per_error[str(e.rule)] += 1  # by rule id, as replay and the judge name it
                     worst = max(worst, 1)
                     if not summary:
@@ -131,12 +140,16 @@ def _decode_stream(g, path, board, as_json, summary):
                                                "hex": e.raw.hex(" ")}) if as_json
                                    else f"{path}: {e}")
                     continue
+                if runs is not None and e.__class__ is CleanRun:
+                    for code, n in e.counts:
+                        per_command[code] += n
+                    continue
                 d = g.decode(e.raw, board)
                 per_command[d.command or d.kind] += 1
-                for err in d.errors:
-                    per_error[str(getattr(err, "rule", None) or Rule.MALFORMED)] += 1
                 if d.errors:
                     worst = max(worst, 1)
+                    for err in d.errors:
+                        per_error[str(getattr(err, "rule", None) or Rule.MALFORMED)] += 1
                 if not summary:
                     if as_json:
                         click.echo(json.dumps({"offset": e.offset, **d.to_json()}))
