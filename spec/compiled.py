@@ -250,8 +250,8 @@ class GeneratedGrammar:
         src.ns["_CP"] = {b: {} for b in grammar.commands}
         self._dispatch(src)
         self.source = "\n".join(src.lines) + "\n"
-        exec(compile(self.source, f"<generated decoder: {grammar.revision}>", "exec"), src.ns)
         self.ns = src.ns
+        self._lazy = _LazyFunctions(self, src.lines, f"<generated decoder: {grammar.revision}>")
         for b in boards:  # the dispatch tables, now that the functions exist
             src.ns["_RQ"][b].update(_by_two_bytes({k: src.ns[v] for k, v in requests[b].items()}))
             src.ns["_RP"][b].update({k: src.ns[v] for k, v in replies[b].items()})
@@ -277,10 +277,7 @@ class GeneratedGrammar:
             and all(type(f) in _TEXT_FIELDS for f in cmd.request.fields))
         # The bare-FLAG answers (02 F 03 LRC) each command may get with nothing wrong, found by
         # asking the generated decoder itself: most exchanges end in one of these.
-        self.clean_flag_answers = {
-            (board, code): frozenset(raw for raw in (bytes((2, f, 3, f ^ 3)) for f in sorted(FLAG_VALUES))
-                                     if self.generated(raw, board, code) is not None)
-            for board, table in grammar.commands.items() for code in table}
+        self.clean_flag_answers = _FlagAnswers(self.generated)
         self._req_enc = {}
         self._rep_enc = {}
         for (board, code, kind), name in self._encoders.items():
@@ -555,6 +552,88 @@ class GeneratedGrammar:
                 (flag is not None and flag != cmd.reply.ok):
             return None
         return entry[1](values)
+
+
+class _FlagAnswers(dict):
+    """(board, code) -> the bare-FLAG answers generated() reads as clean, asked when first
+    wanted (asking compiles the command's reply function)."""
+
+    def __init__(self, generated):
+        super().__init__()
+        self._generated = generated
+
+    def __missing__(self, key):
+        board, code = key
+        frames = (bytes((2, f, 3, f ^ 3)) for f in sorted(FLAG_VALUES))
+        value = self[key] = frozenset(raw for raw in frames
+                                      if self._generated(raw, board, code) is not None)
+        return value
+
+
+class _LazyFunctions:
+    """The generated module, compiled a function at a time when it is first called: a command
+    that never comes costs nothing (compiling all of them was most of a command's start).
+
+    The dispatch functions are compiled at once; every other function stands in the tables as a
+    stub that compiles it, puts it where the stub stood and calls it. Each is compiled at its
+    own line of `source`, so tracebacks and profiles name the lines of the whole module."""
+
+    EAGER = ("decode", "generated", "clean_request", "clean_answer", "_bv", "_xor")
+
+    def __init__(self, owner, lines, filename):
+        self.owner, self.ns, self.filename = owner, owner.ns, filename
+        self.chunks = {}   # name -> (first line, source)
+        start = None
+        for i, line in enumerate(lines + ["def _end_():"]):
+            if line.startswith("def "):
+                if start is not None:
+                    self.chunks[name] = (start, "\n".join(lines[start:i]) + "\n")
+                start, name = i, line[4:line.index("(")]
+        for name in self.EAGER:
+            self._compile(name)
+        for name in self.chunks:
+            if name not in self.ns:
+                self.ns[name] = self._stub(name)
+
+    def _stub(self, name):
+        def compile_and_call(*args):
+            return self.compiled(name)(*args)
+        compile_and_call.lazy = name
+        return compile_and_call
+
+    def _compile(self, name):
+        first, text = self.chunks[name]
+        exec(compile("\n" * first + text, self.filename, "exec"), self.ns)
+
+    def compiled(self, name):
+        """The function itself, compiled now if it was not; the stub's places get it."""
+        fn = self.ns[name]
+        if getattr(fn, "lazy", None) is None:
+            return fn
+        stub = fn
+        self._compile(name)
+        fn = self.ns[name]
+        ns, owner = self.ns, self.owner
+        for table in ("_RQ", "_RP", "_CK", "_CP"):
+            for by_board in ns[table].values():
+                _replace(by_board, stub, fn)
+        for key, f in owner._req_enc.items():
+            if f is stub:
+                owner._req_enc[key] = fn
+        for key, (cmd, f) in owner._rep_enc.items():
+            if f is stub:
+                owner._rep_enc[key] = (cmd, fn)
+        return fn
+
+
+def _replace(table: dict, stub, fn):
+    for key, f in table.items():
+        if f is stub:
+            table[key] = fn
+        elif f.__class__ is tuple:   # (3-character codes, the 2-character code's function)
+            _replace(f[0], stub, fn)
+            if f[1] is stub:
+                table[key] = (f[0], fn)
 
 
 def _by_two_bytes(table: dict) -> dict:

@@ -28,6 +28,15 @@ def test_every_help_gives_the_exit_codes(capsys):
     assert not missing
 
 
+def test_each_command_imports_only_its_own_module():
+    """`cli` imports a command's module when it runs (start-up is part of every command's
+    time): the table of where each lives must name the module that defines it."""
+    from tetra_conformance.conformance import cli as package
+    _register()
+    for name, cmd in cli.commands.items():
+        assert package._HOME.get(name) == cmd.callback.__module__.rsplit(".", 1)[-1], name
+
+
 def test_the_top_level_help_does_not_cut_summaries(capsys):
     assert main(["--help"]) == 0
     out = capsys.readouterr().out

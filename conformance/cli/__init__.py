@@ -36,6 +36,18 @@ def summary_line(cmd) -> str:
 
 
 class Group(click.Group):
+    """Imports a subcommand's module only when that command runs (or help lists them all):
+    a command pays for its own imports only."""
+
+    def get_command(self, ctx, name):
+        if name not in self.commands:
+            _register(_HOME.get(name))
+        return super().get_command(ctx, name)
+
+    def list_commands(self, ctx):
+        _register()
+        return super().list_commands(ctx)
+
     def format_commands(self, ctx, formatter):
         rows = [(name, summary_line(cmd)) for name, cmd in
                 ((n, self.get_command(ctx, n)) for n in self.list_commands(ctx))
@@ -53,10 +65,20 @@ def cli():
     """Conformance and fuzz testing for the TETRA-DS V control protocol."""
 
 
-def _register():
-    from . import decode, spec_cmd  # noqa: F401  (each module adds its commands to `cli`)
-    for name in ("serve", "check", "faults", "fuzz", "captures", "clientcheck", "profiles",
-                 "profile_cmd", "report", "export_cmd"):
+_MODULES = ("decode", "spec_cmd", "serve", "check", "faults", "fuzz", "captures", "clientcheck",
+            "profiles", "profile_cmd", "report", "export_cmd")
+# The module each command is defined in; a command not named here makes every module load.
+_HOME = {"decode": "decode", "encode": "decode", "spec": "spec_cmd", "serve": "serve",
+         "faults": "serve", "check": "check", "fuzz": "fuzz", "record": "captures",
+         "replay": "captures", "import": "captures", "clientcheck": "clientcheck",
+         "profiles": "profiles", "profile": "profile_cmd", "report": "report", "coverage": "report",
+         "export": "export_cmd"}
+
+
+def _register(only: str | None = None):
+    """Import the modules that add their commands to `cli` (each does, on import): `only`
+    that one, else all."""
+    for name in (only,) if only else _MODULES:
         try:
             __import__(f"{__name__}.{name}")
         except ModuleNotFoundError as exc:
@@ -71,7 +93,6 @@ def _refusals():
 
 
 def main(argv=None):
-    _register()
     try:
         rv = cli.main(args=argv, prog_name="tetra-conform", standalone_mode=False)
         return rv if isinstance(rv, int) else 0
