@@ -1,16 +1,23 @@
-"""Decode throughput: the grammar's stream decoder (spec/stream.py) and its generated decoders
-(spec/compiled.py) against a plain-Python framing loop, over the same bytes, in the same run.
+"""Decode throughput: the grammar's stream decoder (spec/stream.py), its generated decoders
+(spec/compiled.py) and its numpy path (spec/bulk.py) against a plain-Python framing loop, over
+the same bytes; in this process, and as whole processes a user runs.
 
-    python bench/decode_throughput.py [--frames 1000000] [--repeat 3]
+    python bench/decode_throughput.py [--frames 1000000] [--repeat 3] [--rounds 5] [--no-process]
 
+IN-PROCESS (imports done, grammar built; each line the best of --repeat runs, spread printed).
 Two streams of request frames:
 - distinct: BE/BH with random speeds (every frame differs), the rest polls; the honest figure,
   what traffic whose frames change every poll gets. Decoded with no cache.
 - pooled: frames drawn from ~560 frames, as before; decoded through the grammar's decode cache
   (repeated frames are judged once). Printed beside the honest figure, never instead of it.
 
-Aims (issue 16): distinct frames, no cache, >= 0.5x the plain loop. Each line is the best of
---repeat runs (the machine is shared); the spread is printed.
+WHOLE PROCESS (bench/whole_process.py: sides interleaved over --rounds rounds, median ratio,
+load average printed): `tetra-conform decode --stream FILE --board drive --summary` against
+`python bench/plain_loop.py FILE` on issue 25's file (bench/inputs.py: 1 M distinct drive
+frames, 60 % BE and 10 % BH with random speeds, the rest polls). No cache: every frame differs.
+
+Aims: distinct, no cache, >= 0.5x the plain loop in-process (issue 16); the command as a whole
+process >= 0.6x the plain loop's process (issue 25).
 """
 from __future__ import annotations
 
@@ -18,7 +25,14 @@ import argparse
 import random
 import time
 
-from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from plain_loop import reference_loop  # noqa: E402
+
+from tetra_conformance.spec import FramingError, StreamDecoder, serial_grammar  # noqa: E402
 
 POLLS = ("AA", "CG", "PN", "PI", "PD", "AC1", "AC0")
 
@@ -38,22 +52,6 @@ def make_stream(n: int, seed: int = 1, distinct: bool = True) -> tuple[bytes, in
              g.encode_request("XB", [5, 438]), g.encode_request("Pe", [2, 1])]
     frames = [rnd.choice(pool) for _ in range(n)]
     return b"".join(frames), n
-
-
-def reference_loop(data: bytes) -> int:
-    """Find ETX, XOR the LRC, split the fields: the plain loop of ../PERF-NOTES.md."""
-    pos, n, count = 0, len(data), 0
-    while pos < n:
-        etx = data.index(b"\x03", pos)
-        x = 0
-        for b in data[pos + 1:etx + 1]:
-            x ^= b
-        if x == data[etx + 1]:
-            body = data[pos + 1:etx]
-            [int(v) for v in body[2:].split(b";") if v]
-            count += 1
-        pos = etx + 2
-    return count
 
 
 def grammar_decoder(data: bytes, chunk: int = 4096, cached: bool = False) -> int:
@@ -82,6 +80,23 @@ def interpreted_decoder(data: bytes, chunk: int = 4096) -> int:
     return count
 
 
+def bulk_summary(data: bytes, chunk: int = 1 << 16, board=None) -> int:
+    """What `decode --stream --summary` does: runs of clean requests judged at once with numpy
+    (spec/bulk.py), the rest through the stream decoder and the grammar."""
+    from tetra_conformance.spec.bulk import CleanRun, RequestRuns
+    g = serial_grammar()
+    runs = RequestRuns(g, board, StreamDecoder("any"))
+    count = 0
+    pieces = [data[i:i + chunk] for i in range(0, len(data), chunk)]
+    for events in [runs.feed(p) for p in pieces] + [runs.finish()]:
+        for ev in events:
+            if ev.__class__ is CleanRun:
+                count += ev.frames
+            elif ev.__class__ is not FramingError and not g.decode_uncached(ev.raw, board).errors:
+                count += 1
+    return count
+
+
 def timed(fn, data, repeat):
     runs = []
     for _ in range(repeat):
@@ -96,7 +111,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5, help="whole-process rounds")
+    ap.add_argument("--no-process", action="store_true", help="skip the whole-process figures")
+    ap.add_argument("--inputs", default=None, help="folder of bench/inputs.py's files")
     args = ap.parse_args()
+    print(f"IN-PROCESS (this process; {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f} at the start)")
     ratios = {}
     for label, distinct in (("distinct", True), ("pooled", False)):
         data, n = make_stream(args.frames, distinct=distinct)
@@ -104,6 +124,7 @@ def main():
         print(f"{label} stream: {n:,} frames, {mb:.1f} MB ({len(data) / n:.1f} B/frame)")
         rows = [("reference loop", reference_loop),
                 ("grammar, generated, no cache", grammar_decoder),
+                ("numpy runs (decode --summary), no cache", bulk_summary),
                 ("grammar, generated, cached", lambda d: grammar_decoder(d, cached=True))]
         if distinct:
             rows.append(("grammar, interpreted, no cache", interpreted_decoder))
@@ -123,7 +144,28 @@ def main():
             note = f"  <- the honest figure (aim >= 0.5: {'met' if r >= 0.5 else 'NOT met'})"
         elif "cached" in name:
             note = "  (helped by the decode cache)"
-        print(f"ratio {name:42} {r:.2f}x the plain loop{note}")
+        print(f"IN-PROCESS ratio {name:48} {r:.2f}x the plain loop{note}")
+    if not args.no_process:
+        whole_process(args)
+
+
+def whole_process(args):
+    import inputs
+    from whole_process import compare, report, script, tetra
+
+    made = inputs.make(args.inputs or inputs.DEFAULT_DIR, frames=1_000_000, log=print)
+    path = made["decode"]
+    n = 1_000_000
+    print(f"WHOLE PROCESS ({os.cpu_count()} cores; {n:,} distinct drive frames, "
+          f"{os.path.getsize(path) / 1e6:.1f} MB, {path}; no cache)")
+    res = compare({"plain loop": script("plain_loop.py", path),
+                   "decode --stream --summary": tetra("decode", "--stream", path, "--board", "drive",
+                                                      "--summary")}, args.rounds)
+    med = report(res, "plain loop", "decode --stream --summary",
+                 "decode --stream --summary / the plain loop process (frames per second)", aim=0.6)
+    walls = res["wall"]["decode --stream --summary"]
+    print(f"    decode --stream --summary: {n / min(walls) / 1e3:.0f} k frames/s at best, "
+          f"{n / sorted(walls)[len(walls) // 2] / 1e3:.0f} k/s median; ratio {med:.2f}x")
 
 
 if __name__ == "__main__":

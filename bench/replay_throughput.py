@@ -1,7 +1,9 @@
 """Replay throughput: a saturated 115200-baud drive link, every read a piece, against the
-plain-Python framing loop over the same serial bytes (bench/traffic.py), in the same run.
+plain-Python framing loop over the same serial bytes (bench/traffic.py), in this process; and
+the command as a user runs it against the bare mcap reader, whole processes.
 
-    python bench/replay_throughput.py [--frames 400000] [--repeat 3] [--keep FILE]
+    python bench/replay_throughput.py [--frames 400000] [--repeat 3] [--rounds 5] [--keep FILE]
+                                      [--no-process]
 
 Two captures:
 - distinct: every exchange differs from every other (random speeds, sensor words, odometry,
@@ -10,9 +12,15 @@ Two captures:
   command, repeated; replay judges each repeated pair once (its cache of clean exchanges).
   Printed beside the honest figure, never instead of it.
 
-Aims: distinct >= 0.4x the plain loop (issue 16); 8 MB/s on the cycled capture (issue 7).
-Each figure is the best of --repeat runs, the plain loop and replay in turn (the machine is
-shared); the spread and each round's ratio are printed.
+IN-PROCESS aims: distinct >= 0.4x the plain loop (issue 16); 8 MB/s on the cycled capture
+(issue 7). Each figure is the best of --repeat runs, the plain loop and replay in turn (the
+machine is shared); the spread and each round's ratio are printed.
+
+WHOLE PROCESS (bench/whole_process.py: interleaved over --rounds rounds, median ratio, load
+average printed): `tetra-conform replay FILE` against `python bench/mcap_read.py FILE` (the mcap
+reader alone iterating the file's messages), as message bytes per second of the same file, on
+one of issue 25's captures (bench/inputs.py: 400 k BE exchanges, every request different,
+imported with `import hexlog`) and on the distinct capture above. Aim (issue 25): >= 0.3x.
 """
 from __future__ import annotations
 
@@ -73,7 +81,12 @@ def main():
     ap.add_argument("--frames", type=int, default=400_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--keep", help="write the distinct capture here and keep it")
+    ap.add_argument("--rounds", type=int, default=5, help="whole-process rounds")
+    ap.add_argument("--no-process", action="store_true", help="skip the whole-process figures")
+    ap.add_argument("--inputs", default=None, help="folder of bench/inputs.py's files")
     args = ap.parse_args()
+    print(f"IN-PROCESS (this process; {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f} at the start)")
     profile = default_profile()
     tmp = tempfile.mkdtemp(prefix="tetra-bench-")
     results = {}
@@ -106,16 +119,40 @@ def main():
             assert slow.by_rule == rep.by_rule
             print(f"  replay, every frame the slow way {nbytes / lo / 1e6:6.2f} MB/s "
                   f"({(nbytes / lo) / plain:.2f}x the plain loop)")
-            if not args.keep:
-                os.remove(path)
+            distinct_path = path
         else:
             os.remove(path)
             results["cycled MB/s"] = nbytes / lo / 1e6
     r = results["distinct"]
     print(f"ratio distinct replay / plain loop: {r:.2f}x  <- the honest figure "
           f"(aim >= 0.4: {'met' if r >= 0.4 else 'NOT met'})")
-    print(f"ratio cycled replay / plain loop:   {results['cycled']:.2f}x  (helped by the cache of "
-          f"clean exchanges; {results['cycled MB/s']:.1f} MB/s, aim 8 MB/s)")
+    print(f"ratio cycled replay / plain loop:   {results['cycled']:.2f}x  (helped by repetition: "
+          f"a batch judges each distinct exchange the templates leave open once; "
+          f"{results['cycled MB/s']:.1f} MB/s, aim 8 MB/s)")
+    if not args.no_process:
+        whole_process(args, distinct_path)
+    if not args.keep:
+        os.remove(distinct_path)
+
+
+def whole_process(args, distinct_path):
+    import inputs
+    from mcap_read import message_bytes
+    from whole_process import compare, report, script, tetra
+
+    made = inputs.make(args.inputs or inputs.DEFAULT_DIR, log=print)
+    for label, path in (("issue 25's capture: 400 k BE exchanges, all different (import hexlog)",
+                         made["captures"][0]),
+                        ("the distinct capture above (every command, all different)", distinct_path)):
+        mb = message_bytes(path) / 1e6
+        print(f"WHOLE PROCESS ({os.cpu_count()} cores): {label}; {mb:.1f} MB of message data, "
+              f"file {os.path.getsize(path) / 1e6:.1f} MB; no cache")
+        res = compare({"mcap reader": script("mcap_read.py", path), "replay": tetra("replay", path)},
+                      args.rounds)
+        report(res, "mcap reader", "replay",
+               "replay / the bare mcap reader (message bytes per second)", aim=0.3)
+        walls = sorted(res["wall"]["replay"])
+        print(f"    replay: {mb / walls[len(walls) // 2]:.1f} MB/s of message data, median")
 
 
 if __name__ == "__main__":

@@ -1,21 +1,27 @@
-"""Scale-out on Dask: replay of many captures and a fuzz campaign at 1 and 2 workers of a
-LocalCluster, the speedup and efficiency, and what starting the cluster costs.
+"""Scale-out: replay of many captures and of one large one (time slices) at 1 and 2 workers,
+and a fuzz campaign sharded on Dask; the speedups, and what each task costs beyond its work.
 
-    python bench/scale.py [--captures 20] [--mb 20] [--large-mb 100] [--fuzz-cases 2000] [--repeat 1]
+    python bench/scale.py [--rounds 3] [--large-mb 100] [--fuzz-cases 2000] [--no-process]
+                          [--no-tasks] [--no-large] [--no-fuzz] [--inputs DIR]
 
-Replay: --captures files of --mb MB of serial traffic each, made in a temp dir (deleted after)
-from a pool of distinct exchanges larger than replay's cache (so it seldom helps: the figure is
-near the all-distinct one). One task per capture. The merged 2-worker report is compared with
-an in-process serial replay of the same files, byte for byte as JSON (replay reports carry no
-wall-clock field). One large capture (--large-mb): replayed whole in-process, then as time
-slices on 1 and 2 workers (captures/slices.py), its stitched report compared the same way.
-Fuzz: a drive campaign with seeded faults against our reference board
-(`serve drive --pty`, one per worker), the same seed and total cases on one board and sharded
+It says first how long it will take (from a quick calibration), and prints a line as each part
+ends; Ctrl-C stops it cleanly (workers end with it, nothing is left behind).
+
+WHOLE PROCESS (bench/whole_process.py: sides interleaved over --rounds rounds, median ratios,
+load average printed): `tetra-conform replay` of issue 25's 8 captures (bench/inputs.py: 400 k
+BE exchanges each, every request different, imported with `import hexlog`), in-process, with
+`--workers 1` and with `--workers 2` (a local pool of worker processes). Aims (issue 25):
+2 workers >= 1.6x 1 worker and >= 1.4x in-process.
+
+IN-PROCESS (the cluster API, this process): the same captures on a local pool of 1 and 2
+workers; per task: its start (the pool's), its latency beyond the work (a capture of a few
+frames), its report's size pickled, and the client's merge time. One large capture
+(--large-mb) replayed whole, then as time slices on 1 and 2 workers; its stitched report and
+the merged report of the 8 are compared with in-process serial replays, byte for byte as JSON.
+Fuzz: a drive campaign with seeded faults against our reference board (`serve drive --pty`,
+one per worker) on a Dask LocalCluster, the same seed and total cases on one board and sharded
 over two; every cause the single campaign finds must be found sharded, and each sharded
 finding must fail again alone on a fresh board.
-
-Done means (issue 16): replay at 2 workers >= 1.6x faster than at 1 worker. The fuzz faults
-are two that each answer some cases wrong, so a merge that lost a cause would show.
 """
 from __future__ import annotations
 
@@ -23,18 +29,21 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import sys
 import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import inputs  # noqa: E402
 from traffic import distinct_exchanges, write_capture  # noqa: E402
+from whole_process import compare, report, tetra  # noqa: E402
 
 from tetra_conformance.captures.cluster_replay import replay_on_cluster, replay_task  # noqa: E402
 from tetra_conformance.conformance.cli.fuzz import _parts  # noqa: E402
 from tetra_conformance.conformance.cli.fuzz_cluster import _Parts  # noqa: E402
-from tetra_conformance.conformance.cluster import cluster_client  # noqa: E402
+from tetra_conformance.conformance.cluster import cluster_client, local_pool  # noqa: E402
 from tetra_conformance.fuzz.campaign import Campaign  # noqa: E402
 from tetra_conformance.fuzz.cluster import fuzz_on_cluster, plan  # noqa: E402
 from tetra_conformance.spec import default_profile  # noqa: E402
@@ -46,33 +55,31 @@ def as_json(results):
     return json.dumps([r.to_json() if hasattr(r, "to_json") else list(r) for r in results])
 
 
-def make_captures(folder, n, mb, profile):
-    pairs = distinct_exchanges(120_000, seed=7, profile=profile)  # > replay's 65,536 clean pairs
-    per_pair = sum(len(q) + len(a) for q, a in pairs) / len(pairs)
-    first = os.path.join(folder, "capture-00.mcap")
-    frames, nbytes = write_capture(first, pairs, profile=profile, frames=int(2 * mb * 1e6 / per_pair))
-    paths = [first]
-    for i in range(1, n):  # copies: the replay work is the same per file, the files distinct
-        paths.append(shutil.copy(first, os.path.join(folder, f"capture-{i:02}.mcap")))
-    return paths, nbytes * n, frames * n
+def say(text):
+    print(text, flush=True)
 
 
-def replay_runs(paths, profile, repeat):
-    times, starts, merged = {}, {}, None
+def pool_runs(paths, profile):
+    """The captures on a local pool of 1 and 2 workers, in this process: times, the pool's
+    start, per-task costs (latency of a task of a few frames, pickled report bytes), merge."""
+    out = {}
+    tiny = os.path.join(os.path.dirname(inputs.__file__), "..", "captures", "samples",
+                        "drive-manual-examples.mcap")
     for workers in (1, 2):
-        runs = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            with cluster_client(workers) as client:
-                client.submit(len, "warm", pure=False).result()  # the workers are up
-                starts.setdefault(workers, []).append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        with local_pool(workers) as pool:
+            start = time.perf_counter() - t0
+            lat = []
+            for _ in range(5):
                 t1 = time.perf_counter()
-                results = replay_on_cluster(client, paths, profile)
-                runs.append(time.perf_counter() - t1)
-            if workers == 2:
-                merged = results
-        times[workers] = runs
-    return times, starts, merged
+                pool.submit(replay_task, tiny, profile, None).result()
+                lat.append(time.perf_counter() - t1)
+            stats = {"measure": True}
+            t1 = time.perf_counter()
+            results = replay_on_cluster(pool, paths, profile, stats=stats)
+            out[workers] = (time.perf_counter() - t1, start, statistics.median(lat), stats, results)
+        say(f"  {workers} worker(s): {out[workers][0]:.1f} s")
+    return out
 
 
 def large_run(folder, mb, profile):
@@ -87,11 +94,10 @@ def large_run(folder, mb, profile):
     slice_bytes = max(1 << 20, os.path.getsize(path) // 8)  # 8 slices: 4 per worker at 2
     out = {}
     for workers in (1, 2):
-        with cluster_client(workers) as client:
-            client.submit(len, "warm", pure=False).result()
+        with local_pool(workers) as pool:
             stats = {}
             t0 = time.perf_counter()
-            got = replay_on_cluster(client, [path], profile, slice_bytes=slice_bytes, stats=stats)
+            got = replay_on_cluster(pool, [path], profile, slice_bytes=slice_bytes, stats=stats)
             out[workers] = (time.perf_counter() - t0, got, stats)
     return nbytes, frames, t_whole, whole, out
 
@@ -128,79 +134,116 @@ def fuzz_runs(profile, cases, seed=11):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--captures", type=int, default=20)
-    ap.add_argument("--mb", type=float, default=20.0)
+    ap.add_argument("--rounds", type=int, default=3, help="whole-process rounds")
     ap.add_argument("--fuzz-cases", type=int, default=2000)
     ap.add_argument("--large-mb", type=float, default=100.0)
-    ap.add_argument("--no-replay", action="store_true")
+    ap.add_argument("--inputs", default=None, help="folder of bench/inputs.py's files")
+    ap.add_argument("--no-process", action="store_true")
+    ap.add_argument("--no-tasks", action="store_true")
     ap.add_argument("--no-large", action="store_true")
-    ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-fuzz", action="store_true")
     args = ap.parse_args()
     profile = default_profile()
-    print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at the start")
+    say(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at the start")
+    made = inputs.make(args.inputs or inputs.DEFAULT_DIR, log=say)
+    paths = made["captures"]
+    estimate(args, paths, profile)
     folder = tempfile.mkdtemp(prefix="tetra-scale-")
     try:
-        if not args.no_replay:
-            many_captures(folder, args, profile)
+        if not args.no_process:
+            whole_process(args, paths)
+        if not args.no_tasks:
+            tasks(paths, profile)
         if not args.no_large:
-            nbytes, frames, t_whole, whole, out = large_run(folder, args.large_mb, profile)
-            print(f"one large capture: {nbytes / 1e6:.0f} MB of serial traffic, {frames:,} frames, "
-                  f"{len(whole.violations)} violation(s)")
-            print(f"  whole, in-process:   {t_whole:6.1f} s  {nbytes / t_whole / 1e6:5.2f} MB/s")
-            for w in (1, 2):
-                t, got, stats = out[w]
-                print(f"  {w} worker(s), {stats['slices']} slices: {t:6.1f} s  {nbytes / t / 1e6:5.2f} MB/s"
-                      + (f"  (replayed whole again: {stats['whole_again']})" if stats["whole_again"] else ""))
-            print(f"  speedup 2 vs 1 worker: {out[1][0] / out[2][0]:.2f}x; 2 workers vs whole in-process: "
-                  f"{t_whole / out[2][0]:.2f}x")
-            print(f"  stitched report == whole-file report, byte for byte as JSON: "
-                  f"{as_json(out[2][1]) == as_json([whole])}")
+            large(args, folder, profile)
+        if not args.no_fuzz:
+            fuzz_report(args, profile)
+    except KeyboardInterrupt:
+        say("stopped (Ctrl-C): the workers ended with it")
+        sys.exit(130)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
-    if args.no_fuzz:
-        return
-    fuzz_report(args, profile)
 
 
-def many_captures(folder, args, profile):
+def estimate(args, paths, profile):
+    """How long this run takes, from one capture replayed here now (the machine's speed and load
+    as they are): whole-process rounds ~3.6 replays of all captures each, the task part ~2.5, the
+    large capture ~4 of its size, fuzz ~65 s per 2000 cases (mostly waiting on ptys)."""
     t0 = time.perf_counter()
-    paths, nbytes, frames = make_captures(folder, args.captures, args.mb, profile)
-    print(f"replay: {len(paths)} captures, {nbytes / 1e6:.0f} MB of serial traffic, {frames:,} "
-          f"frames (made in {time.perf_counter() - t0:.0f} s)")
+    replay_task(paths[0], profile, None)
+    one = time.perf_counter() - t0
+    all_ = one * len(paths)
+    mb_per_s = os.path.getsize(paths[0]) / 1e6 / one
+    parts = {"whole process": 0 if args.no_process else (all_ * 3.6 + 6) * args.rounds + 2 * all_,
+             "tasks": 0 if args.no_tasks else all_ * 2.5,
+             "large capture": 0 if args.no_large else 4 * args.large_mb / (mb_per_s * 0.7) + 60,
+             "fuzz": 0 if args.no_fuzz else 65 * args.fuzz_cases / 2000}
+    total = sum(parts.values())
+    say(f"this run takes about {total / 60:.0f} min here now ("
+        + ", ".join(f"{k} ~{v / 60:.1f} min" for k, v in parts.items() if v)
+        + f"; one capture replays in {one:.1f} s); progress is printed as it goes")
+
+
+def whole_process(args, paths):
+    mb = sum(os.path.getsize(p) for p in paths) / 1e6
+    say(f"WHOLE PROCESS: tetra-conform replay of {len(paths)} captures ({mb:.0f} MB of files, "
+        f"400 k BE exchanges each, all different), in-process / --workers 1 / --workers 2")
+    res = compare({"in-process": tetra("replay", *paths), "--workers 1": tetra("replay", *paths, "--workers", 1),
+                   "--workers 2": tetra("replay", *paths, "--workers", 2)}, args.rounds, progress=say)
+    report(res, "--workers 1", "--workers 2", "replay --workers 2 / --workers 1", aim=1.6)
+    report(res, "in-process", "--workers 2", "replay --workers 2 / in-process", aim=1.4)
+
+
+def tasks(paths, profile):
+    say("IN-PROCESS: the cluster API on a local pool (captures/cluster_replay.py), per-task costs")
     t0 = time.perf_counter()
     serial = [replay_task(p, profile, None) for p in paths]
     t_serial = time.perf_counter() - t0
-    print(f"  in-process, serial:  {t_serial:6.1f} s  {nbytes / t_serial / 1e6:5.2f} MB/s")
-    times, starts, merged = replay_runs(paths, profile, args.repeat)
+    say(f"  in-process, serial: {t_serial:.1f} s")
+    out = pool_runs(paths, profile)
     for w in (1, 2):
-        best, worst = min(times[w]), max(times[w])
-        print(f"  {w} worker(s):         {best:6.1f} s  {nbytes / best / 1e6:5.2f} MB/s"
-              + (f"  (spread {best:.1f}-{worst:.1f} s over {len(times[w])} runs)" if len(times[w]) > 1 else "")
-              + f"; starting the cluster took {min(starts[w]):.1f} s")
-    speedup = min(times[1]) / min(times[2])
-    print(f"  speedup 2 vs 1 worker: {speedup:.2f}x, efficiency {speedup / 2:.0%} "
-          f"(aim >= 1.6x: {'met' if speedup >= 1.6 else 'NOT met'})")
-    same = as_json(merged) == as_json(serial)
-    print(f"  merged 2-worker report == serial report, byte for byte as JSON: {same}")
+        t, start, lat, stats, _ = out[w]
+        sizes = [b for _, b in stats["tasks"]]
+        say(f"  {w} worker(s): {t:6.1f} s; the pool started in {start * 1e3:.0f} ms; a task of a few "
+            f"frames comes back in {lat * 1e3:.1f} ms; reports {min(sizes):,}-{max(sizes):,} bytes "
+            f"pickled; merged in {stats['merge_s'] * 1e3:.1f} ms")
+    say(f"  speedup 2 vs 1 worker: {out[1][0] / out[2][0]:.2f}x; 2 workers vs serial in-process: "
+        f"{t_serial / out[2][0]:.2f}x")
+    say(f"  merged 2-worker report == serial report, byte for byte as JSON: "
+        f"{as_json(out[2][4]) == as_json(serial)}")
+
+
+def large(args, folder, profile):
+    nbytes, frames, t_whole, whole, out = large_run(folder, args.large_mb, profile)
+    say(f"one large capture: {nbytes / 1e6:.0f} MB of serial traffic, {frames:,} frames, "
+        f"{len(whole.violations)} violation(s)")
+    say(f"  whole, in-process:   {t_whole:6.1f} s  {nbytes / t_whole / 1e6:5.2f} MB/s")
+    for w in (1, 2):
+        t, got, stats = out[w]
+        say(f"  {w} worker(s), {stats['slices']} slices: {t:6.1f} s  {nbytes / t / 1e6:5.2f} MB/s"
+            + (f"  (replayed whole again: {stats['whole_again']})" if stats["whole_again"] else ""))
+    say(f"  speedup 2 vs 1 worker: {out[1][0] / out[2][0]:.2f}x; 2 workers vs whole in-process: "
+        f"{t_whole / out[2][0]:.2f}x")
+    say(f"  stitched report == whole-file report, byte for byte as JSON: "
+        f"{as_json(out[2][1]) == as_json([whole])}")
 
 
 def fuzz_report(args, profile):
     out, replays = fuzz_runs(profile, args.fuzz_cases)
     t_single, single = out["single"]
     causes = {f.signature for f in single.findings}
-    print(f"fuzz: drive, reference board(s) with faults {', '.join(FAULTS)}; {args.fuzz_cases} cases, seed 11")
-    print(f"  one campaign, in-process: {t_single:6.1f} s, {len(single.findings)} cause(s)")
+    say(f"fuzz (Dask LocalCluster): drive, reference board(s) with faults {', '.join(FAULTS)}; {args.fuzz_cases} cases, seed 11")
+    say(f"  one campaign, in-process: {t_single:6.1f} s, {len(single.findings)} cause(s)")
     for w in (1, 2):
         t, s = out[w]
         found = {f.signature for f in s.findings}
-        print(f"  {w} worker(s), {w} board(s): {t:6.1f} s, {s.cases} cases, {len(s.findings)} cause(s); "
-              f"every cause of the single campaign found: {causes <= found}")
+        say(f"  {w} worker(s), {w} board(s): {t:6.1f} s, {s.cases} cases, {len(s.findings)} cause(s); "
+            f"every cause of the single campaign found: {causes <= found}")
     sp = out[1][0] / out[2][0]
-    print(f"  speedup 2 vs 1 worker: {sp:.2f}x, efficiency {sp / 2:.0%}")
+    say(f"  speedup 2 vs 1 worker: {sp:.2f}x, efficiency {sp / 2:.0%}")
     ok = all(r for *_, r in replays)
-    print(f"  each sharded finding fails again alone on a fresh board: {ok} "
-          f"({', '.join(f'{r}@{c}:{x}' for r, c, x in replays)})")
+    say(f"  each sharded finding fails again alone on a fresh board: {ok} "
+        f"({', '.join(f'{r}@{c}:{x}' for r, c, x in replays)})")
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ so a chunk that claims 0 bytes and inflates to gigabytes takes all the memory fi
 from __future__ import annotations
 
 import io
+import struct
 import zlib
 
 from mcap.data_stream import ReadDataStream
@@ -34,9 +35,8 @@ def chunk_records(chunk, offset: int, size_limit: int) -> list:
         if chunk.uncompressed_crc != 0 and zlib.crc32(view) != chunk.uncompressed_crc:
             raise ChunkError(f"chunk at byte {offset}: the CRC of its records does not match "
                              f"(corrupt?)")
-    buf.seek(0)
     try:
-        return _records(ReadDataStream(buf), length)
+        return _records(buf.getvalue(), length)
     except ChunkError as exc:
         raise ChunkError(f"chunk at byte {offset}: {exc}") from None
 
@@ -88,22 +88,46 @@ def _lz4(data):
         yield d.decompress(b"", max_length=STEP)
 
 
-def _records(stream, length):
-    # as mcap's breakup_chunk, over data already bounded
+# opcode, record length, then a message's channel id, sequence, log time, publish time
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+
+
+def _records(data: bytes, length: int) -> list:
+    """As mcap's breakup_chunk, over data already bounded. A whole message record is read in
+    one unpack (most records are messages; mcap's reader reads each field on its own);
+    anything else, and anything odd about a message, record by record as mcap reads it."""
     records = []
-    while stream.count < length:
-        opcode = stream.read1()
-        size = stream.read8()
-        if opcode == 0:  # reserved, never a record: what inflated zeros look like
-            raise ChunkError(f"byte {stream.count - 9} inside it is no record (opcode 0x00)")
-        if size > length - stream.count:
-            raise ChunkError(f"a record inside the chunk claims {size} bytes, past the chunk's end")
-        if opcode == Opcode.CHANNEL:
-            records.append(Channel.read(stream))
-        elif opcode == Opcode.MESSAGE:
-            records.append(Message.read(stream, size))
-        elif opcode == Opcode.SCHEMA:
-            records.append(Schema.read(stream))
-        else:
-            stream.read(size)
+    head, head_len, message = _MESSAGE_HEAD.unpack_from, _MESSAGE_HEAD.size, Opcode.MESSAGE
+    pos = 0
+    while pos < length:
+        if data[pos] == message and length - pos >= head_len:
+            _, size, channel_id, sequence, log_time, publish_time = head(data, pos)
+            if 22 <= size <= length - pos - 9:
+                records.append(Message(channel_id=channel_id, log_time=log_time,
+                                       data=data[pos + head_len:pos + 9 + size],
+                                       publish_time=publish_time, sequence=sequence))
+                pos += 9 + size
+                continue
+        pos = _one_record(data, pos, length, records)
     return records
+
+
+def _one_record(data, base, length, records) -> int:
+    """The record at `base` read field by field (mcap's own record readers); -> where the
+    next one starts."""
+    stream = ReadDataStream(io.BytesIO(data[base:length]))
+    opcode = stream.read1()
+    size = stream.read8()
+    if opcode == 0:  # reserved, never a record: what inflated zeros look like
+        raise ChunkError(f"byte {base + stream.count - 9} inside it is no record (opcode 0x00)")
+    if size > length - (base + stream.count):
+        raise ChunkError(f"a record inside the chunk claims {size} bytes, past the chunk's end")
+    if opcode == Opcode.CHANNEL:
+        records.append(Channel.read(stream))
+    elif opcode == Opcode.MESSAGE:
+        records.append(Message.read(stream, size))
+    elif opcode == Opcode.SCHEMA:
+        records.append(Schema.read(stream))
+    else:
+        stream.read(size)
+    return base + stream.count

@@ -75,6 +75,22 @@ def unpack_pieces(t0_ns: int, data: bytes, tag=None) -> list[tuple]:
     return out
 
 
+def piece_table(data: bytes) -> tuple:
+    """The piece table of a message, checked as unpack_pieces checks it (the same errors):
+    -> (count, payload offset, (dt_us, length, dt_us, length, ...)). For a reader that takes
+    the pieces' bytes as one block and cuts them later, all at once."""
+    if len(data) < 2:
+        raise LayoutError(f"{len(data)}-byte message: too short for a piece count")
+    (count,) = _COUNT.unpack_from(data)
+    pos = 2 + count * _PIECE.size
+    if pos > len(data):
+        raise LayoutError(f"piece table of {count} entries runs past the {len(data)}-byte message")
+    table = struct.unpack_from(f"<{2 * count}I", data, 2)
+    if pos + sum(table[1::2]) != len(data):
+        _layout_error(data, pos, table[1::2])
+    return count, pos, table
+
+
 def _layout_error(data, pos, lengths):
     """The first thing wrong with a message whose pieces do not add up to its length."""
     for length in lengths:

@@ -47,12 +47,43 @@ class Pieces:
 
 
 @dataclass
+class Block:
+    """One message's pieces left whole: the piece table and the bytes, cut later, many
+    messages at once (replay's fast path, captures/columns.py). Read with blocks=True."""
+    link: str
+    direction: str
+    is_answer: bool
+    log_time: int
+    count: int
+    table: bytes     # count x (u32 microseconds after log_time, u32 length), little-endian
+    data: bytes      # the pieces' bytes, back to back
+    first: int       # the first and the last piece's arrival (ns)
+    last: int
+
+    @property
+    def nbytes(self):
+        return len(self.data)
+
+    @property
+    def pieces(self) -> list:
+        """[(arrival ns, is_answer, bytes)] as Pieces holds them."""
+        return layout.unpack_pieces(self.log_time, struct.pack("<H", self.count) + self.table
+                                    + self.data, self.is_answer)
+
+
+# a block's times must fit numpy's int64 (a log time near 2**64 is read as Pieces instead)
+_INT64_SAFE = (1 << 63) - (1 << 32) * 1000
+
+
+@dataclass
 class Stopped:
     offset: int
     reason: str
 
 
-def read_capture(path, record_size_limit=64 * 1024 * 1024):
+def read_capture(path, record_size_limit=64 * 1024 * 1024, blocks=False):
+    """Yields Meta, Pieces (Block, with blocks=True, where its times fit an int64) and at the
+    end of a broken file a Stopped."""
     if hasattr(path, "read"):  # an open binary file (the coverage-guided harness)
         f, path = path, getattr(path, "name", "<stream>")
     else:
@@ -87,18 +118,18 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024):
                 yield Stopped(offset, _reason(exc))
                 return
             seen_any = True
-            item = _take(rec, channels, f)
+            item = _take(rec, channels, f, blocks)
             if item is not None:
                 yield item
                 if isinstance(item, Stopped):
                     return
 
 
-def _take(rec, channels: dict, f):
-    """What one record says: Pieces, Meta, Stopped (a message breaking the layout) or None;
-    a channel record is noted in `channels`."""
+def _take(rec, channels: dict, f, blocks=False):
+    """What one record says: Pieces (or Block), Meta, Stopped (a message breaking the layout)
+    or None; a channel record is noted in `channels`."""
     if isinstance(rec, Message):
-        return _as_pieces(rec, channels, f)
+        return _as_block(rec, channels, f) if blocks else _as_pieces(rec, channels, f)
     if isinstance(rec, Channel):
         channels[rec.id] = rec
     elif isinstance(rec, Metadata) and rec.name == layout.METADATA_NAME:
@@ -119,6 +150,25 @@ def _as_pieces(rec: Message, channels: dict, f):
         return Stopped(f.tell(), f"message {rec.sequence} on {ch.topic}: {exc}")
     return Pieces(ch.metadata.get("link", ""), direction, pieces, rec.log_time,
                   len(rec.data) - 2 - 8 * len(pieces))
+
+
+def _as_block(rec: Message, channels: dict, f):
+    """A message of ours as a Block (Pieces where its times do not fit an int64), Stopped if
+    its bytes break the layout, None if not ours."""
+    ch = channels.get(rec.channel_id)
+    if ch is None or ch.message_encoding != layout.ENCODING:
+        return None
+    try:
+        count, pos, table = layout.piece_table(rec.data)
+    except layout.LayoutError as exc:
+        return Stopped(f.tell(), f"message {rec.sequence} on {ch.topic}: {exc}")
+    if count and rec.log_time + max(table[0::2]) * 1000 >= _INT64_SAFE:
+        return _as_pieces(rec, channels, f)
+    direction = ch.metadata.get("direction", "")
+    t0 = rec.log_time
+    return Block(ch.metadata.get("link", ""), direction, direction not in layout.REQUEST_DIRECTIONS,
+                 t0, count, rec.data[2:pos], rec.data[pos:], t0 + table[0] * 1000 if count else t0,
+                 t0 + table[-2] * 1000 if count else t0)
 
 
 @dataclass

@@ -11,7 +11,10 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from operator import itemgetter
 
+import numpy as np
+
 from tetra_conformance.spec import FramingError, serial_grammar
+from tetra_conformance.spec.bulk import ASK as _ASK
 from tetra_conformance.spec.exchange import SerialJudge, TcpJudge, Timing
 from tetra_conformance.spec.framing import BYTE_TIME
 from tetra_conformance.spec.grammar import GrammarError
@@ -21,15 +24,13 @@ from tetra_conformance.spec.tcp_module import tcp_grammar
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpOverflow
 
 from . import layout
-from .fast_exchange import clean_exchange_judge
-from .reader import CaptureError, Meta, Pieces, Stopped, read_capture
+from .columns import PieceColumns, concat
+from .fast_exchange import BulkExchanges
+from .reader import Block, CaptureError, Meta, Pieces, Stopped, read_capture
 
 
-CLEAN_CACHE_MAX = 1 << 16  # distinct clean exchanges remembered per link (a saturated link
-#                           repeats a few dozen; an honest capture of ever-new values, millions)
 _DATA = itemgetter(2)  # a piece's bytes
-CACHE_PROBE = 4096    # misses after which the cache's hit rate is looked at
-CACHE_REST = 1 << 16  # exchanges judged without the cache when under 1 in 9 lookups hit
+COLUMNS_FROM = 32      # pieces fed at once from which they are judged as columns (numpy)
 
 RULES = {
     Rule.BAD_LRC: "a frame whose LRC does not match",
@@ -114,21 +115,13 @@ class SerialReplay:
         self.pending = None          # (time, code or None, raw, Expect) of the request awaiting an answer
         self.reply_first = None      # arrival of the first piece of the answer being read
         self.commands = Counter()
-        # Fast path: (request piece, answer piece) -> (code, latest answer time in ns) for
-        # exchanges already judged clean, each frame read in one piece. A saturated link repeats
-        # a few dozen such exchanges; the slow path judges each new one once.
-        self.clean: dict[tuple[bytes, bytes], tuple[str, int]] = {}
-        self._candidate = None       # (request raw, violations so far) while an exchange may be clean
-        self._timeout_ns = int(timeout_s * 1e9)
-        # the latest answer a cached exchange is taken at without the exact test: the slow
-        # path's latency is float seconds, which near the timeout (plus the answer's wire time)
-        # may call late what integer ns would not; a cold cache (a time slice) would disagree
-        self._cache_ok_ns = self._timeout_ns - 10_000
         self.latencies = None        # a list: (t, command, ms) of every answer (slow path only)
-        self._cache_hits = self._cache_misses = 0
-        self._cache_rest = 0         # exchanges to judge before the cache is asked again
-        self._judge_clean = clean_exchange_judge(grammar, board, timeout_s, self.requests, self.replies)
-        self._clean_run = self._judge_clean.run  # judge() over a run of pairs
+        # Fast path (captures/fast_exchange.py): an exchange whose request and answer are each
+        # one whole clean frame, in time, is counted without the per-frame machinery; many at
+        # once as columns (numpy), a few with the generated decoders. fast=False: never.
+        self.fast = True
+        self._bulk = BulkExchanges(grammar, board, timeout_s, self.requests, self.replies, self.judge)
+        self._clean_run = self._bulk.judge.run  # judge() over a run of pairs
 
     def idle_key(self):
         """None unless between exchanges: no request waiting, no bytes held, no violation
@@ -144,28 +137,29 @@ class SerialReplay:
         """Bytes of a frame not yet whole: what end() reports at the capture's last time."""
         return bool(self.requests._buf or self.replies._buf)
 
+    def _idle(self):
+        return (self.pending is None and not self.requests._buf and not self.replies._buf
+                and not self.ctx.waiting)
+
     def feed_batch(self, items):
         """items: [(ns, is_answer, bytes)] in time order."""
+        if self.fast and len(items) >= COLUMNS_FROM:
+            try:
+                cols = PieceColumns.from_tuples(items)
+            except OverflowError:   # a time past an int64: piece by piece
+                pass
+            else:
+                return self.feed_columns(cols)
         hits, ctx = [], self.ctx
-        req_dec, rep_dec = self.requests, self.replies
         append = hits.append
         i, n = 0, len(items)
         while i < n:
-            if (self.pending is None and not req_dec._buf and not rep_dec._buf
-                    and not ctx.waiting):
+            if self.fast and self._idle():
                 start = i
-                # The cache of clean exchanges is asked only while it answers: on traffic that
-                # differs frame to frame it never does, and asking and filling it is pure cost
-                if self._cache_rest > 0:  # the same loop without the cache, kept tight
-                    i = self._clean_run(items, i, n, append)
-                    self._cache_rest -= (i - start) // 2
-                else:
-                    i = self._cached_run(items, i, n, append)
-                skipped_q = sum(map(len, map(_DATA, items[start:i:2])))
-                skipped_a = sum(map(len, map(_DATA, items[start + 1:i:2])))
+                i = self._clean_run(items, i, n, append)
                 if i > start:
-                    req_dec.skip(skipped_q)
-                    rep_dec.skip(skipped_a)
+                    self.requests.skip(sum(map(len, map(_DATA, items[start:i:2]))))
+                    self.replies.skip(sum(map(len, map(_DATA, items[start + 1:i:2]))))
                     for t, is_answer, data in items[max(start, i - 3):i]:  # as the slow path keeps them
                         ctx.recent.append((t / 1e9, "board_to_host" if is_answer else "host_to_board", data))
                     continue
@@ -175,48 +169,52 @@ class SerialReplay:
         if hits:
             self.commands.update(hits)
 
-    def _cached_run(self, items, i, n, append):
-        """_clean_run, asking the cache of clean exchanges first; -> the index it stopped at.
-        Gives the cache a rest when under 1 in 9 of CACHE_PROBE lookups hit."""
-        clean, judge = self.clean, self._judge_clean
-        hit_n = 0
-        while i + 1 < n:
-            t, is_answer, data = items[i]
-            t2, is_answer2, data2 = items[i + 1]
-            if is_answer or not is_answer2:
-                break
-            e = clean.get((data, data2))
-            if e is not None and t2 - t <= e[1]:
-                append(e[0])
-                i += 2
-                hit_n += 1
-                continue
-            code = judge(data, data2, t, t2)  # new bytes: the generated decoders
-            if code is None:
-                break
-            if len(clean) >= CLEAN_CACHE_MAX:
-                clean.clear()
-            clean[(data, data2)] = (code, self._cache_ok_ns)
-            append(code)
-            i += 2
-            self._cache_misses += 1
-            if self._cache_misses >= CACHE_PROBE:
-                if (self._cache_hits + hit_n) * 8 < self._cache_misses:
-                    self._cache_rest = CACHE_REST  # useless here: rest a while
-                    self._cache_hits = self._cache_misses = 0
-                    return i
-                self._cache_hits = self._cache_misses = hit_n = 0
-        self._cache_hits += hit_n
-        return i
+    def feed_columns(self, cols):
+        """The pieces of `cols` (captures/columns.py) in time order: the runs of clean
+        exchanges the templates or judge() prove counted at once, every other piece fed."""
+        n = len(cols)
+        clean, code = self._bulk.verdicts(cols)
+        not_clean = np.flatnonzero(~clean)
+        by_parity = (not_clean[not_clean % 2 == 0], not_clean[not_clean % 2 == 1])
+        counts = np.zeros(len(self._bulk.names), np.int64)
+        memo, ask, ASK = {}, self._bulk.ask, _ASK
+        t, ans, lengths = cols.t, cols.ans, cols.lengths
+        ctx = self.ctx
+        i = 0
+        while i < n:
+            if self._idle():
+                start = end = i
+                bad = by_parity[i & 1]
+                while True:   # the run: clean pairs, and those judge() calls clean
+                    k = np.searchsorted(bad, end)
+                    j = int(bad[k]) if k < len(bad) else n
+                    if j > end:
+                        counts += np.bincount(code[end:j:2], minlength=len(counts))
+                    end = j
+                    if j + 1 < n and code[j] == ASK:
+                        got = ask(cols, j, memo)
+                        if got is not None:
+                            counts[got] += 1
+                            end = j + 2
+                            continue
+                    break
+                if end > start:
+                    self.requests.skip(int(lengths[start:end:2].sum()))
+                    self.replies.skip(int(lengths[start + 1:end:2].sum()))
+                    for p in range(max(start, end - 3), end):  # as the slow path keeps them
+                        ctx.recent.append((int(t[p]) / 1e9, "board_to_host" if ans[p] else "host_to_board",
+                                           cols.piece(p)))
+                    i = end
+                    continue
+            self.feed(int(t[i]) / 1e9, "board_to_host" if ans[i] else "host_to_board", cols.piece(i))
+            i += 1
+        names = self._bulk.names
+        self.commands.update({names[k]: int(counts[k]) for k in np.flatnonzero(counts)})
 
     def feed(self, t, direction, data):
         if direction == "host_to_board":
-            idle = self.pending is None and not self.requests._buf and not self.replies._buf
-            events = self.requests.feed(data, t)
-            for e in events:
+            for e in self.requests.feed(data, t):
                 self._request(e, t)
-            self._candidate = (data, len(self.ctx.violations)) if (
-                idle and len(events) == 1 and events[0].raw == data and self.pending) else None
         else:
             if self.reply_first is None:
                 self.reply_first = t
@@ -286,7 +284,6 @@ class SerialReplay:
         pt, code, praw, expect = self.pending
         self.pending = None
         self.replies.expect(None)
-        candidate, self._candidate = self._candidate, None
         seen = len(self.ctx.violations)
         # A pty read sees the answer at once; on a real line the first byte came a wire time
         # earlier than the last: judge the first byte, the moment the timeout is about.
@@ -304,13 +301,6 @@ class SerialReplay:
             v.command, v.request = code, praw.hex(" ")
         if self.latencies is not None:
             self.latencies.append((t - self.ctx.t0[0], code, latency * 1e3))
-        if (candidate is not None and candidate[1] == len(self.ctx.violations)
-                and first == t and not self.replies._buf):
-            # judged clean, the answer read in one piece: the same bytes again are clean too
-            # unless later than this: the latest the answer's last piece may arrive
-            if len(self.clean) >= CLEAN_CACHE_MAX:  # distinct traffic would grow it without end
-                self.clean.clear()
-            self.clean[(candidate[0], raw)] = (code, self._cache_ok_ns)
 
     def end(self, t):
         for e in self.requests.flush(t):
@@ -481,24 +471,21 @@ class LinkMaker:
         r = SerialReplay(name, board, serial_grammar(rev, profile),
                          profile.timing(board).response_timeout, self.t0)
         if not self.fast:
-            r.clean = _NeverClean()
-            r._judge_clean = lambda *_: None
-            r._clean_run = lambda items, i, n, append: i
+            r.fast = False
         if timing:
             r.latencies = []
         return r
 
 
 def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
-                timing=False) -> ReplayReport:
+               timing=False) -> ReplayReport:
     """fast=False judges every exchange the slow way (the tests compare the two); timing=True
     (implies the slow way) keeps every answer's latency in report.latencies, for plots."""
     fast = fast and not timing
     report = ReplayReport(str(path), latencies=[] if timing else None)
     links: dict[str, object] = {}
-    held: dict[str, list] = {}
+    held: dict[str, _Held] = {}
     t0 = [None]
-    last_t = 0
     newest = 0
 
     make = LinkMaker(path, profile, revision, fast, timing, report.meta, t0)
@@ -509,33 +496,38 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
             r = links[name] = make(name)
         return r
 
-    def release(name, upto):
-        items = held[name]
-        items.sort()  # two sorted runs per window: a C merge
-        cut = bisect_right(items, upto, key=_time)
-        if cut:
-            link_for(name).feed_batch(items[:cut])
-            held[name] = items[cut:]
-
-    for item in read_capture(path):
-        if isinstance(item, Pieces):
+    # messages are read as Blocks (their pieces cut later, many at once, captures/columns.py)
+    for item in read_capture(path, blocks=fast):
+        if isinstance(item, Block):
+            report.messages += 1
+            if not item.count:
+                continue
+            first, last, count = item.first, item.last, item.count
+        elif isinstance(item, Pieces):
             report.messages += 1
             if not item.pieces:
                 continue
-            items = held.setdefault(item.link, [])
-            items.extend(item.pieces)
-            report.bytes += item.nbytes
-            newest = max(newest, item.pieces[-1][0])
-            if t0[0] is None:
-                t0[0] = item.pieces[0][0] / 1e9
-            if len(items) >= _BATCH:
-                release(item.link, item.log_time - REORDER_S * 1e9)
+            first, last, count = item.pieces[0][0], item.pieces[-1][0], len(item.pieces)
         elif isinstance(item, Meta):
             report.meta.update(item.values)
+            continue
         elif isinstance(item, Stopped):
             report.stopped = item
-    for name in list(held):
-        release(name, float("inf"))
+            continue
+        else:
+            continue
+        h = held.get(item.link)
+        if h is None:
+            h = held[item.link] = _Held()
+        h.add(item, count)
+        report.bytes += item.nbytes
+        newest = max(newest, last)
+        if t0[0] is None:
+            t0[0] = first / 1e9
+        if h.count >= _BATCH:
+            h.release(item.link, link_for, fast, item.log_time - REORDER_S * 1e9)
+    for name, h in held.items():
+        h.release(name, link_for, fast, float("inf"))
     last_t = newest
     for r in links.values():
         r.end(last_t / 1e9)
@@ -549,9 +541,47 @@ def replay_file(path, profile, revision=None, max_violations=10000, fast=True,
     return report
 
 
-class _NeverClean(dict):
-    def __setitem__(self, key, value):
-        pass
+class _Held:
+    """A link's pieces read but not yet replayed (a later message may hold earlier pieces):
+    Blocks and a remainder as columns, or (where columns cannot be used) tuples."""
+
+    def __init__(self):
+        self.parts: list = []
+        self.count = 0
+
+    def add(self, item, count):
+        self.parts.append(item)
+        self.count += count
+
+    def release(self, name, link_for, fast, upto):
+        """Feed link `name` (made by link_for when it first gets a piece) every piece at or
+        before `upto`, in time order; hold the rest."""
+        parts = self.parts
+        if not parts:
+            return
+        serial = not name.startswith("tcp")   # as LinkMaker tells them apart
+        if fast and serial and all(isinstance(p, (Block, PieceColumns)) for p in parts):
+            rest = [p for p in parts if isinstance(p, PieceColumns)]
+            blocks = [p for p in parts if isinstance(p, Block)]
+            cols = concat(rest + ([PieceColumns.from_blocks(blocks)] if blocks else [])).sorted()
+            if not cols.has_ties():
+                cut = cols.upto(upto)
+                if cut:
+                    link_for(name).feed_columns(cols.take(slice(0, cut)))
+                left = cols.take(slice(cut, None)).compact() if cut < len(cols) else None
+                self.parts = [left] if left is not None else []
+                self.count = len(cols) - cut
+                return
+            parts = [cols]
+        items = []
+        for p in parts:
+            items += p.tuples() if isinstance(p, PieceColumns) else p if isinstance(p, list) else p.pieces
+        items.sort()  # two sorted runs per window: a C merge
+        cut = bisect_right(items, upto, key=_time)
+        if cut:
+            link_for(name).feed_batch(items[:cut])
+        self.parts = [items[cut:]] if cut < len(items) else []
+        self.count = len(items) - cut
 
 
 def _time(item):

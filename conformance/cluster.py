@@ -1,10 +1,14 @@
-"""The Dask cluster replay and fuzz campaigns scale out on: a LocalCluster started here (the
-embedded default, bound to 127.0.0.1) or an existing scheduler. Dask distributed is the engine
-(the `[cluster]` extra); this module only opens and closes it."""
+"""Where replay and fuzz campaigns scale out: a Dask cluster (a LocalCluster started here,
+bound to 127.0.0.1, or an existing scheduler: the `[cluster]` extra), or for replay on this
+machine alone a pool of worker processes (concurrent.futures), which starts in milliseconds
+where a LocalCluster takes seconds. This module only opens and closes them."""
 from __future__ import annotations
 
 import contextlib
 import logging
+import multiprocessing
+import os
+import signal
 
 
 class ClusterError(Exception):
@@ -25,10 +29,11 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, das
         if scheduler:
             client = Client(scheduler, timeout="10s")
         else:
-            cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1",
-                                   dashboard_address="127.0.0.1:0" if dashboard else None,
-                                   silence_logs=logging.CRITICAL)  # errors reach the client as exceptions
+            with _children_ignore_sigint():
+                cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1",
+                                       dashboard_address="127.0.0.1:0" if dashboard else None,
+                                       silence_logs=logging.CRITICAL)  # errors reach the client as exceptions
             client = Client(cluster)
     except (OSError, TimeoutError, ValueError) as exc:
         if cluster is not None:
@@ -43,9 +48,69 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, das
             cluster.close()
 
 
+@contextlib.contextmanager
+def _children_ignore_sigint():
+    """Processes started inside never see Ctrl-C: SIGINT is blocked while they start, and a
+    child keeps the mask it was born with (through fork and exec). This process takes Ctrl-C
+    (held until the block ends, not lost) and closes the cluster, which ends them cleanly; a
+    worker killed by the terminal's SIGINT leaves its semaphores behind and a traceback."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def dashboard_line(client) -> str:
     try:
         import bokeh  # noqa: F401  (the dashboard is served only with bokeh installed)
     except ImportError:
         return "dashboard: needs bokeh (pip install 'tetra-conformance[cluster]')"
     return f"dashboard: {client.dashboard_link}"
+
+
+def machine_workers() -> int:
+    """The worker processes a local cluster gets by default: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def local_pool(workers: int):
+    """A concurrent.futures pool of `workers` processes on this machine. Forked where the
+    platform forks (a worker starts with the grammar and everything else this process has
+    loaded, at no cost); the workers ignore Ctrl-C, which this process takes: on it the pool's
+    work is dropped and the workers ended, with no traceback from each and nothing left behind
+    (no leaked semaphores, no orphans)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+    ctx = multiprocessing.get_context(method)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    started = []
+    try:
+        # every worker now, before any thread of ours runs (the progress bar's): a fork copies
+        # only the thread that forks
+        with _children_ignore_sigint():
+            first = [pool.submit(os.getpid) for _ in range(workers)]
+        started += [f.result() for f in first]
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():   # the pool's workers: ours to end
+            if child.pid in started or child.pid in _pool_pids(pool):
+                child.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _pool_pids(pool) -> set:
+    procs = getattr(pool, "_processes", None) or {}
+    return set(procs)
+

@@ -28,7 +28,6 @@ NOT_CLEAN = -1   # the grammar finds something wrong (or this is no request of t
 ASK = -2         # not decided here: ask the generated check function
 _MINUS, _SEMI, _ZERO = ord("-"), ord(";"), ord("0")
 _B, _V = ord("B"), ord("V")
-_MAX_DIGITS = 18  # what an int64 holds whatever the digits
 
 
 class Bytes:
@@ -38,7 +37,7 @@ class Bytes:
     def __init__(self, data):
         self.data = data if isinstance(data, bytes) else bytes(data)
         # zero bytes after the end: a template may look a few bytes past a frame's end
-        self.a = np.frombuffer(self.data + bytes(4), np.uint8)
+        self.a = np.frombuffer(self.data + bytes(8), np.uint8)
         self._dec = None
 
     def decimal_tables(self):
@@ -91,6 +90,13 @@ class RequestChecker:
         xor: each frame's XOR if the caller has it (frame_xor). whole, if given: the most
         bytes a frame may have for its shape to prove it is the one frame a capture decoder
         cuts from it (a longer one is asked about)."""
+        if len(starts) > 1 and np.any(starts[1:] < starts[:-1]):
+            # the binary searches of the templates walk forward through buffer order
+            order = np.argsort(starts, kind="stable")
+            out = np.empty(len(starts), np.int32)
+            out[order] = self.codes(buf, starts[order], lengths[order],
+                                    None if xor is None else xor[order], whole)
+            return out
         a = buf.a
         n = lengths
         out = np.full(len(starts), NOT_CLEAN, np.int32)
@@ -110,10 +116,12 @@ class RequestChecker:
             at = np.minimum(np.searchsorted(self._three_keys, k3), len(self._three_keys) - 1)
             cmd = np.where(self._three_keys[at] == k3, self._three_idx[at], cmd)
         ok &= cmd >= 0
-        for i, shape in enumerate(self._shapes):
-            sel = np.flatnonzero(ok & (cmd == i))
-            if not len(sel):
-                continue
+        cmd = np.where(ok, cmd, len(self._shapes))
+        order = np.argsort(cmd, kind="stable")    # frames of one command together, in order
+        bounds = np.searchsorted(cmd[order], np.arange(len(self._shapes) + 1))
+        for i in np.flatnonzero(np.diff(bounds)):
+            sel = order[bounds[i]:bounds[i + 1]]
+            shape = self._shapes[i]
             if shape is None:
                 out[sel] = ASK
                 continue
@@ -128,6 +136,9 @@ class RequestChecker:
         """The generated check function's verdict on one frame: an index into names or None."""
         code = self.clean_request(raw, self.board)
         return None if code is None else self._index[code]
+
+    def index_of(self, code: str) -> int:
+        return self._index[code]
 
 
 def frame_xor(buf: Bytes, starts, lengths):
@@ -176,7 +187,8 @@ def _judge_shape(shape, buf, s, n, code_len):
 def _decimal(buf, ps, pe, ranges):
     """Payloads [ps, pe) read as the generated all-decimal template reads them: only digits,
     ';' and '-', exactly len(ranges) values between ';', each -?[0-9]+ (what int() takes of
-    such bytes), each inside its declared range."""
+    such bytes), each inside its declared range. ps in buffer order is fastest (the binary
+    searches then walk forward)."""
     a = buf.a
     wrong_at, semi_at, digit = buf.decimal_tables()
     nf = len(ranges)
@@ -191,27 +203,40 @@ def _decimal(buf, ps, pe, ranges):
     if not len(sel):
         return out
     ps, pe, j0 = ps[sel], pe[sel], j0[sel]
-    undecided = np.zeros(len(sel), bool)
-    in_range = np.ones(len(sel), bool)
-    for k, rng in enumerate(ranges):
-        start = ps if k == 0 else semi_at[j0 + k - 1] + 1
-        end = pe if k == nf - 1 else semi_at[j0 + k]
-        neg = a[start] == _MINUS
-        ds = start + neg
-        dl = end - ds
-        long_ = dl > _MAX_DIGITS
-        undecided |= long_
-        if rng is None:
-            continue
-        dl[long_] = 0
-        value = np.zeros(len(sel), np.int64)
-        for j in range(int(dl.max())):
-            more = j < dl
-            value = np.where(more, value * 10 + (a[np.where(more, ds + j, 0)] - _ZERO), value)
-        value = np.where(neg, -value, value)
-        in_range &= long_ | ((value >= rng[0]) & (value <= rng[1]))
-    out[sel] = np.where(undecided, 2, in_range.astype(np.int8))
+    # every value's bytes: row = frame, column = field
+    if nf > 1:
+        semis = semi_at[j0[:, None] + np.arange(nf - 1)]
+        starts = np.concatenate((ps[:, None], semis + 1), axis=1).ravel()
+        ends = np.concatenate((semis, pe[:, None]), axis=1).ravel()
+    else:
+        starts, ends = ps, pe
+    neg = a[starts] == _MINUS
+    ds = starts + neg
+    dl = ends - ds
+    undecided = (dl > _SWAR_DIGITS).reshape(-1, nf).any(axis=1)
+    value = _digits_value(buf, ds, np.minimum(dl, _SWAR_DIGITS))
+    value = np.where(neg, -value, value).reshape(-1, nf)
+    lo = np.array([r[0] if r else 0 for r in ranges], np.int64)
+    hi = np.array([r[1] if r else 0 for r in ranges], np.int64)
+    checked = np.array([r is not None for r in ranges])
+    in_range = (~checked | ((value >= lo) & (value <= hi))).all(axis=1)
+    out[sel] = np.where(undecided, 2, in_range)
     return out
+
+
+_SWAR_DIGITS = 8   # digits read at once as one 64-bit word
+
+
+def _digits_value(buf, ds, dl):
+    """The value of each run of dl (1..8) ASCII digits at ds: the eight bytes from ds as one
+    little-endian word, shifted so the run ends at its top (zeros come in as leading zeros),
+    then pairs, quads and the halves combined (the SIMD-within-a-register way)."""
+    words = np.lib.stride_tricks.sliding_window_view(buf.a, 8)[ds].view("<u8").ravel()
+    digits = (words - np.uint64(0x3030303030303030)) << ((8 - dl) * 8).astype(np.uint64)
+    digits = (digits * np.uint64(10) + (digits >> np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
+    digits = (digits * np.uint64(100) + (digits >> np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
+    digits = (digits * np.uint64(10000) + (digits >> np.uint64(32))) & np.uint64(0xFFFFFFFF)
+    return digits.astype(np.int64)
 
 
 def request_run(buf: Bytes, max_frame_len: int):
@@ -297,11 +322,12 @@ class RequestRuns:
         out = []
         if k:
             used = codes[:k]
-            first = np.unique(used, return_index=True, return_counts=True)
-            order = np.argsort(first[1], kind="stable")
+            counts = np.bincount(used, minlength=len(self.checker.names))
+            present = np.flatnonzero(counts)
+            first = sorted((int(np.argmax(used == c)), int(c)) for c in present)  # first seen first
             names = self.checker.names
             end = int(starts[k - 1] + lengths[k - 1])
-            out.append(CleanRun([(names[first[0][i]], int(first[2][i])) for i in order], k, end))
+            out.append(CleanRun([(names[c], int(counts[c])) for _, c in first], k, end))
             self.decoder.skip(end)
         else:
             end = 0

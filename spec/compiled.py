@@ -264,8 +264,9 @@ class GeneratedGrammar:
         # clean_request(raw, board): the command's code exactly where generated(raw, board)
         # reads raw as a request (first byte after STX >= 0x41) without building its Decoded
         self.clean_request = src.ns["clean_request"]
-        # clean_answer(raw, board, answer_to): generated(raw, board, answer_to) is not None,
-        # for a board and a command given, without building the Decoded
+        # clean_answer(raw, board, answer_to): raw is answer_to's success answer, wholly valid
+        # (generated(raw, board, answer_to) is not None and of the success shape), without
+        # building the Decoded
         self.clean_answer = src.ns["clean_answer"]
         # (board, code) of the requests whose every byte between code and ETX clean_request
         # has proved printable (digits, sign, point, space, ';', 0x30-0x3F): such a frame holds
@@ -275,9 +276,6 @@ class GeneratedGrammar:
             for code, cmd in table.items()
             if not cmd.binary_request and not code.startswith("BV") and code.isalnum()
             and all(type(f) in _TEXT_FIELDS for f in cmd.request.fields))
-        # The bare-FLAG answers (02 F 03 LRC) each command may get with nothing wrong, found by
-        # asking the generated decoder itself: most exchanges end in one of these.
-        self.clean_flag_answers = _FlagAnswers(self.generated)
         self._req_enc = {}
         self._rep_enc = {}
         for (board, code, kind), name in self._encoders.items():
@@ -319,7 +317,9 @@ class GeneratedGrammar:
     def _reply_fn(self, src, cmd, check=False):
         """def f(raw, n, flag): an ASCII (FLAG) reply with ETX, LRC and FLAG checked; or, for a
         binary reply, raw with NUM, ETX, LRC and the whole number of words checked.
-        check=True: the same tests, returning True instead of a Decoded."""
+        check=True: True only for the command's success answer (its OK FLAG and payload, a
+        binary answer to a binary command: what spec.exchange calls success), wholly valid;
+        which other FLAGs an exchange may get is the judge's to say (captures/fast_exchange)."""
         name = self._name("cp" if check else "rp", cmd)
         start = len(src.lines)
         reply = cmd.reply
@@ -332,8 +332,9 @@ class GeneratedGrammar:
             want = self.grammar.word_count(cmd)
             multi = len(reply.words) > 1
             src.emit(1, ["if flag is not None:",  # an ASCII frame (a FLAG) answering a binary command
-                         "    if flag == 0x30 or n != 4:", "        return None",
-                         f"    return {new('ascii', 'flag', '()', '{}', 'raw[2:-2]')}",
+                         "    return None" if check else "    if flag == 0x30 or n != 4:",
+                         *([] if check else ["        return None",
+                                             f"    return {new('ascii', 'flag', '()', '{}', 'raw[2:-2]')}"]),
                          f"if n != {2 * want + 5}:", "    return None",
                          "data = raw[3:-2]", f"w = _unpack('>{want}H', data)"])
             checks, items = [], []
@@ -352,12 +353,16 @@ class GeneratedGrammar:
             src.emit(1, ["if flag is None:", "    return None"])  # binary frame: a wrong shape
             if isinstance(reply, AsciiReply):
                 src.emit(1, [f"if flag != {reply.ok}:",
+                             "    return None" if check else
                              f"    return {new('ascii', 'flag', '()', '{}', 'raw[2:-2]')}",
                              "p = raw[2:-2]"])
                 if _payload(src, self.grammar, cmd, reply.payload, 1, build=not check) is None:
                     del src.lines[start:]
                     return None
                 src.emit(1, [f"return {new('ascii', 'flag', 'vals', 'flds', 'p')}"])
+            elif check:  # success: the OK FLAG of a FlagReply; BV's is its 16 bytes (_bv)
+                ok = reply.ok if isinstance(reply, FlagReply) else None
+                src.emit(1, [f"if n != 4 or flag != {ok}:", "    return None", "return True"])
             else:  # a bare FLAG (FlagReply, or BV's E-stop answer)
                 src.emit(1, ["if n != 4:", "    return None",
                              f"return {new('ascii', 'flag', '()', '{}', 'raw[2:-2]')}"])
@@ -552,22 +557,6 @@ class GeneratedGrammar:
                 (flag is not None and flag != cmd.reply.ok):
             return None
         return entry[1](values)
-
-
-class _FlagAnswers(dict):
-    """(board, code) -> the bare-FLAG answers generated() reads as clean, asked when first
-    wanted (asking compiles the command's reply function)."""
-
-    def __init__(self, generated):
-        super().__init__()
-        self._generated = generated
-
-    def __missing__(self, key):
-        board, code = key
-        frames = (bytes((2, f, 3, f ^ 3)) for f in sorted(FLAG_VALUES))
-        value = self[key] = frozenset(raw for raw in frames
-                                      if self._generated(raw, board, code) is not None)
-        return value
 
 
 class _LazyFunctions:

@@ -16,11 +16,14 @@ G = serial_grammar("2024-01-25")
 BOARDS = (None, "power", "drive")
 
 
+REQUESTS = requests()
+
+
 @st.composite
 def mangled(draw):
     """A request with one byte changed, dropped or added, junk in its fields (its LRC made
     right again, or not), or left alone."""
-    raw = draw(requests()).raw
+    raw = draw(REQUESTS).raw
     i = draw(st.integers(0, len(raw) - 1))
     b = draw(st.integers(0, 255))
     junk = draw(st.one_of(st.binary(max_size=4),
@@ -115,7 +118,7 @@ def _summary(stream, board, chunk, run_bytes=None):
 @st.composite
 def streams(draw):
     parts = draw(st.lists(st.one_of(
-        st.builds(lambda ex: ex.raw, requests()),
+        st.builds(lambda ex: ex.raw, REQUESTS),
         mangled(),
         st.builds(lambda ex: ex.raw, replies()),
         st.binary(max_size=6)), max_size=40))

@@ -21,6 +21,7 @@ from tetra_conformance.captures.writer import CaptureWriter
 from tetra_conformance.conformance.reference_impl.serial_server import start_pty_board
 from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
 from tetra_conformance.spec import FramingError, StreamDecoder, default_profile, serial_grammar
+from tetra_conformance.spec.framing import frame_ascii_reply_fast
 
 PROFILE = default_profile()
 G = serial_grammar()
@@ -321,7 +322,11 @@ def test_replay_of_unreadable_files_exits_2_naming_the_file(tmp_path):
 
 
 EXCHANGES = [(G.encode_request("CG"), OK), (AA, AA_OK), (G.encode_request("XL", (30,), "drive"), OK),
-             (G.encode_request("CG"), b"\x02\x31\x03\x33"), (b"\xff" + AA, AA_OK), (AA, b"")]
+             (G.encode_request("CG"), b"\x02\x31\x03\x33"), (b"\xff" + AA, AA_OK), (AA, b""),
+             # error FLAGs with a right LRC: the grammar reads them, the exchange judge does not
+             # take them (the fast path once counted them clean)
+             (G.encode_request("CG"), frame_ascii_reply_fast(0x31)), (AA, frame_ascii_reply_fast(0x34)),
+             (G.encode_request("BE", (10, 10), "drive"), frame_ascii_reply_fast(0x32))]
 
 
 @settings(max_examples=30, deadline=None)

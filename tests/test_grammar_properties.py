@@ -6,6 +6,7 @@ from hypothesis import assume, given, strategies as st
 
 from tetra_conformance.spec import Decoded, FramingError, StreamDecoder, serial_grammar
 from tetra_conformance.spec.command import AsciiReply, BinaryReply, BVReply
+from tetra_conformance.spec.exchange import SerialJudge
 from tetra_conformance.spec.fields import PayloadError
 from tetra_conformance.spec.framing import lrc, fixed_ascii_reply_frame, AsciiReplyFrame, BinaryReplyFrame, BVReplyFrame, BVRequestFrame, RequestFrame
 from tetra_conformance.spec.strategies import replies, requests
@@ -120,6 +121,9 @@ def test_generated_and_interpreted_verdicts_agree_on_any_changed_frame(ex, data)
         assert G.generated.generated(bad, board, answer_to) == outcome[0]
 
 
+_judges = {b: SerialJudge(G, b, G.profile) for b in ("power", "drive")}
+
+
 def _clean_request_agrees(raw, board):
     """clean_request (replay's judge of a request) says a command exactly where the generated
     decoder reads raw as that board's request, and nothing where it does not."""
@@ -146,7 +150,7 @@ def test_clean_request_is_the_generated_verdict_on_any_changed_frame(ex, data):
 @given(replies(), st.data())
 def test_clean_answer_is_the_generated_verdict_on_any_changed_answer(ex, data):
     """clean_answer (replay's judge of an answer) is True exactly where the generated decoder
-    reads the bytes as an answer to that command."""
+    reads the bytes as that command's success answer (what the exchange judge calls success)."""
     raw = ex.raw
     i = data.draw(st.integers(0, len(raw) - 1), label="index")
     b = data.draw(st.integers(0, 255), label="byte")
@@ -158,7 +162,9 @@ def test_clean_answer_is_the_generated_verdict_on_any_changed_answer(ex, data):
         for board in ("power", "drive"):
             for answer_to in {ex.command.code, "BV", "AA", "XX"}:
                 mine = G.generated.generated(frame, board, answer_to)
-                assert G.generated.clean_answer(frame, board, answer_to) == (mine is not None), \
+                success = mine is not None and answer_to in G.commands[board] and \
+                    _judges[board].is_success(answer_to, mine)
+                assert G.generated.clean_answer(frame, board, answer_to) == success, \
                     (frame, board, answer_to)
 
 

@@ -242,7 +242,7 @@ def replay(files, json_path, junit_path, html_path, show, profile_path, revision
     out = Console()
     files = expand_captures(files)
     replay_one = (lambda path: replay_file(path, profile, revision, timing=bool(html_path))) \
-        if not (workers or scheduler) else \
+        if not (workers or scheduler or dashboard) else \
         replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, bool(html_path),
                                   slice_mb)
     reports, worst = [], 0

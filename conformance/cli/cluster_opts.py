@@ -11,14 +11,39 @@ import click
 from .common import CliError
 
 
-def cluster_options(f):
+class WorkerCount(click.ParamType):
+    """N (at least 1), or `auto`: as many as this machine has cores for us."""
+    name = "N|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int):
+            return value
+        if str(value).strip().lower() == "auto":
+            from tetra_conformance.conformance.cluster import machine_workers
+            return machine_workers()
+        try:
+            n = int(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither a whole number nor 'auto'", param, ctx)
+        if n < 1:
+            self.fail(f"{n} is not at least 1", param, ctx)
+        return n
+
+
+def fuzz_cluster_options(f):
+    return cluster_options(f, "Run on a local Dask cluster of N worker processes (bound to "
+                              "127.0.0.1; auto: one per core).")
+
+
+def cluster_options(f, local_help="Run on a local pool of N worker processes (auto: one per "
+                                  "core); with --dashboard a local Dask cluster."):
     f = click.option("--dashboard", is_flag=True,
-                     help="With --workers/--scheduler: print the Dask dashboard's address.")(f)
+                     help="With --workers/--scheduler: run on Dask and print its dashboard's "
+                          "address.")(f)
     f = click.option("--scheduler", metavar="tcp://HOST:8786",
                      help="Run on this existing Dask scheduler (its workers must see the same "
                           "files and have tetra-conformance installed).")(f)
-    f = click.option("--workers", type=click.IntRange(1), metavar="N",
-                     help="Run on a local Dask cluster of N worker processes (bound to 127.0.0.1).")(f)
+    f = click.option("--workers", type=WorkerCount(), metavar="N|auto", help=local_help)(f)
     return f
 
 
@@ -51,37 +76,29 @@ def slice_option(f):
 def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, timing=False,
                               slice_mb=64.0):
     """Replay every file on the cluster now (a rich bar of the bytes done), and return the
-    per-file lookup the serial loop calls: a report, or CaptureError for an unreadable file."""
+    per-file lookup the serial loop calls: a report, or CaptureError for an unreadable file.
+    --workers alone: a local pool of processes; --scheduler or --dashboard: Dask."""
+    from concurrent.futures.process import BrokenProcessPool
+
     from rich.console import Console
-    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 
-    try:
-        from distributed import KilledWorker
-    except ImportError:
-        raise CliError("--workers/--scheduler need Dask distributed: "
-                       "pip install 'tetra-conformance[cluster]'") from None
-
-    from tetra_conformance.captures.cluster_replay import replay_on_cluster
     from tetra_conformance.captures.reader import CaptureError
-    from tetra_conformance.conformance.cluster import ClusterError, cluster_client, dashboard_line
+    from tetra_conformance.conformance.cluster import ClusterError
 
     err = Console(stderr=True)
     try:
-        with cluster_client(workers, scheduler, dashboard) as client:
-            if dashboard:
-                err.print(dashboard_line(client), highlight=False)
-            with Progress(TextColumn("replay on {task.fields[where]}"), BarColumn(), DownloadColumn(),
-                          TimeRemainingColumn(), console=err, transient=True) as bar:
-                where = scheduler or f"{workers} local worker(s)"
-                task = bar.add_task("replay", total=None, where=where)
-                stats: dict = {}
-                results = replay_on_cluster(client, files, profile, revision, timing,
-                                            lambda got, total, _: bar.update(task, completed=got, total=total),
-                                            int(slice_mb * 1e6), stats)
+        if scheduler or dashboard:
+            results, stats = _on_dask(files, profile, revision, workers, scheduler, dashboard,
+                                      timing, slice_mb, err)
+        else:
+            from tetra_conformance.conformance.cluster import local_pool
+            with local_pool(workers) as pool:
+                results, stats = _with_bar(pool, f"{workers} local worker(s)", files, profile,
+                                           revision, timing, slice_mb, err)
     except ClusterError as exc:
         raise CliError(str(exc)) from None
-    except KilledWorker as exc:
-        raise CliError(f"the cluster lost a worker running a replay: {exc}") from None
+    except BrokenProcessPool:
+        raise CliError("a local worker process died running a replay (out of memory?)") from None
     if stats["sliced"]:
         err.print(f"{stats['sliced']} large capture(s) replayed as {stats['slices']} time slices",
                   highlight=False)
@@ -96,3 +113,37 @@ def replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dash
             raise CaptureError(r[1])
         return r
     return one
+
+
+def _on_dask(files, profile, revision, workers, scheduler, dashboard, timing, slice_mb, err):
+    try:
+        from distributed import KilledWorker
+    except ImportError:
+        raise CliError("--scheduler/--dashboard need Dask distributed: "
+                       "pip install 'tetra-conformance[cluster]'") from None
+    from tetra_conformance.conformance.cluster import cluster_client, dashboard_line, machine_workers
+
+    try:
+        with cluster_client(workers or (None if scheduler else machine_workers()), scheduler,
+                            dashboard) as client:
+            if dashboard:
+                err.print(dashboard_line(client), highlight=False)
+            where = scheduler or f"{workers or machine_workers()} local Dask worker(s)"
+            return _with_bar(client, where, files, profile, revision, timing, slice_mb, err)
+    except KilledWorker as exc:
+        raise CliError(f"the cluster lost a worker running a replay: {exc}") from None
+
+
+def _with_bar(executor, where, files, profile, revision, timing, slice_mb, err):
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from tetra_conformance.captures.cluster_replay import replay_on_cluster
+
+    with Progress(TextColumn("replay on {task.fields[where]}"), BarColumn(), DownloadColumn(),
+                  TimeRemainingColumn(), console=err, transient=True) as bar:
+        task = bar.add_task("replay", total=None, where=where)
+        stats: dict = {}
+        results = replay_on_cluster(executor, files, profile, revision, timing,
+                                    lambda got, total, _: bar.update(task, completed=got, total=total),
+                                    int(slice_mb * 1e6), stats)
+    return results, stats

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
 from . import cli
-from .cluster_opts import cluster_options
+from .cluster_opts import fuzz_cluster_options
 from .common import (CliError, OutputPath, grammar_errors, lifecycle_from, lifecycle_options, open_profile,
                      profile_option, revision_option)
 from .serve import fault_option
@@ -76,7 +76,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @profile_option
 @revision_option
 @grammar_errors
-@cluster_options
+@fuzz_cluster_options
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
          show_coverage, replay_path, allow_motion, allow_writes, line_rate, stop_on_saturation,
          target_cmd, start_timeout, restart_cmd, restart_wait, faults, profile_path, revision,
