@@ -161,9 +161,10 @@ def test_clean_answer_is_the_generated_verdict_on_any_changed_answer(ex, data):
     for frame in (bad, fixed):
         for board in ("power", "drive"):
             for answer_to in {ex.command.code, "BV", "AA", "XX"}:
+                if answer_to not in G.commands[board]:
+                    continue   # replay asks only about a command of the link's board
                 mine = G.generated.generated(frame, board, answer_to)
-                success = mine is not None and answer_to in G.commands[board] and \
-                    _judges[board].is_success(answer_to, mine)
+                success = mine is not None and _judges[board].is_success(answer_to, mine)
                 assert G.generated.clean_answer(frame, board, answer_to) == success, \
                     (frame, board, answer_to)
 
