@@ -75,11 +75,14 @@ class PieceColumns:
     def compact(self) -> "PieceColumns":
         """The same pieces in their own buffer (a remainder held for later: the batch's
         buffer can go)."""
-        total = int(self.lengths.sum())
-        gather = np.repeat(self.starts - (np.cumsum(self.lengths) - self.lengths), self.lengths)
-        gather += np.arange(total)
-        return PieceColumns._packed(self.t, self.ans, self.lengths,
-                                    self.buf.a[gather].tobytes())
+        return PieceColumns._packed(self.t, self.ans, self.lengths, self.gathered())
+
+    def gathered(self, idx=slice(None)) -> bytes:
+        """The bytes of pieces idx, back to back."""
+        starts, lengths = self.starts[idx], self.lengths[idx]
+        gather = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+        gather += np.arange(len(gather))
+        return self.buf.a[gather].tobytes()
 
     def piece(self, i) -> bytes:
         s = int(self.starts[i])

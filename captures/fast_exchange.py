@@ -122,6 +122,9 @@ class _ByCode(dict):
         return value
 
 
+_PACK_BYTES = 4 << 20   # request bytes judged by the templates at once
+
+
 class BulkExchanges:
     """judge() above, for many pieces at once (numpy, spec/bulk.py): which pieces begin a clean
     exchange (a request piece, then its answer piece). Where the templates cannot decide (a
@@ -157,8 +160,9 @@ class BulkExchanges:
         ans, a = cols.ans, cols.buf.a
         code = np.full(n, self._not_clean, np.int32)
         req = np.flatnonzero(~ans)
-        code[req] = self.checker.codes(cols.buf, cols.starts[req], cols.lengths[req],
-                                       xor=cols.xor[req], whole=self._max_len)
+        long_ = cols.lengths[req] > self._max_len
+        code[req[long_]] = self._ask      # no template proves such a piece one frame
+        code[req[~long_]] = self._request_codes(cols, req[~long_])
         templated = code >= 0
         code[templated & ~self._text_only[code]] = self._ask
         clean = np.zeros(n, bool)
@@ -179,6 +183,27 @@ class BulkExchanges:
         open_ = pair & ~clean[:-1]
         code[:-1][open_] = self._ask
         return clean, code
+
+    def _request_codes(self, cols, req):
+        """The templates' verdicts on request pieces `req` (in time order), their bytes
+        packed apart from the answers' (the templates read every byte of what they are
+        given), a few MB at a time (their tables cost a dozen bytes per byte)."""
+        from tetra_conformance.spec.bulk import Bytes
+        out = np.empty(len(req), np.int32)
+        lengths = cols.lengths[req]
+        ends = np.cumsum(lengths)
+        lo = 0
+        while lo < len(req):
+            hi = int(np.searchsorted(ends, (ends[lo - 1] if lo else 0) + _PACK_BYTES, side="right"))
+            hi = max(hi, lo + 1)
+            part = req[lo:hi]
+            ln = lengths[lo:hi]
+            starts = np.zeros(len(part), np.int64)
+            np.cumsum(ln[:-1], out=starts[1:])
+            out[lo:hi] = self.checker.codes(Bytes(cols.gathered(part)), starts, ln,
+                                            xor=cols.xor[part])
+            lo = hi
+        return out
 
     def ask(self, cols, i, memo):
         """judge() of the pair at i: the command's index or None. memo: the content verdicts

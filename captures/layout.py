@@ -79,16 +79,27 @@ def piece_table(data: bytes) -> tuple:
     """The piece table of a message, checked as unpack_pieces checks it (the same errors):
     -> (count, payload offset, (dt_us, length, dt_us, length, ...)). For a reader that takes
     the pieces' bytes as one block and cuts them later, all at once."""
-    if len(data) < 2:
-        raise LayoutError(f"{len(data)}-byte message: too short for a piece count")
-    (count,) = _COUNT.unpack_from(data)
-    pos = 2 + count * _PIECE.size
-    if pos > len(data):
-        raise LayoutError(f"piece table of {count} entries runs past the {len(data)}-byte message")
-    table = struct.unpack_from(f"<{2 * count}I", data, 2)
-    if pos + sum(table[1::2]) != len(data):
+    n = len(data)
+    if n < 2:
+        raise LayoutError(f"{n}-byte message: too short for a piece count")
+    count = data[0] | (data[1] << 8)
+    pos = 2 + 8 * count
+    if pos > n:
+        raise LayoutError(f"piece table of {count} entries runs past the {n}-byte message")
+    table = _table_struct(count).unpack_from(data, 2)
+    if pos + sum(table[1::2]) != n:
         _layout_error(data, pos, table[1::2])
     return count, pos, table
+
+
+_TABLES: dict = {}
+
+
+def _table_struct(count) -> struct.Struct:
+    s = _TABLES.get(count)
+    if s is None:
+        s = _TABLES[count] = struct.Struct(f"<{2 * count}I")
+    return s
 
 
 def _layout_error(data, pos, lengths):

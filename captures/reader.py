@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Message, Metadata
@@ -46,10 +47,10 @@ class Pieces:
     nbytes: int = 0   # the pieces' bytes together (the message less its piece table)
 
 
-@dataclass
-class Block:
+class Block(NamedTuple):
     """One message's pieces left whole: the piece table and the bytes, cut later, many
-    messages at once (replay's fast path, captures/columns.py). Read with blocks=True."""
+    messages at once (replay's fast path, captures/columns.py). Read with blocks=True.
+    A tuple: one is made per message read."""
     link: str
     direction: str
     is_answer: bool
@@ -71,7 +72,11 @@ class Block:
                                     + self.data, self.is_answer)
 
 
-# a block's times must fit numpy's int64 (a log time near 2**64 is read as Pieces instead)
+_new_block = tuple.__new__
+
+
+# a block's times must fit numpy's int64 whatever its pieces' offsets (u32 microseconds): a log
+# time near 2**64 is read as Pieces instead
 _INT64_SAFE = (1 << 63) - (1 << 32) * 1000
 
 
@@ -158,17 +163,25 @@ def _as_block(rec: Message, channels: dict, f):
     ch = channels.get(rec.channel_id)
     if ch is None or ch.message_encoding != layout.ENCODING:
         return None
+    data = rec.data
     try:
-        count, pos, table = layout.piece_table(rec.data)
+        count, pos, table = layout.piece_table(data)
     except layout.LayoutError as exc:
         return Stopped(f.tell(), f"message {rec.sequence} on {ch.topic}: {exc}")
-    if count and rec.log_time + max(table[0::2]) * 1000 >= _INT64_SAFE:
-        return _as_pieces(rec, channels, f)
-    direction = ch.metadata.get("direction", "")
     t0 = rec.log_time
-    return Block(ch.metadata.get("link", ""), direction, direction not in layout.REQUEST_DIRECTIONS,
-                 t0, count, rec.data[2:pos], rec.data[pos:], t0 + table[0] * 1000 if count else t0,
-                 t0 + table[-2] * 1000 if count else t0)
+    if t0 >= _INT64_SAFE:
+        return _as_pieces(rec, channels, f)
+    meta = ch.metadata
+    direction = meta.get("direction", "")
+    if count:
+        first, last = t0 + table[0] * 1000, t0 + table[-2] * 1000
+    else:
+        first = last = t0
+    return _new_block(Block, (meta.get("link", ""), direction, direction not in _REQUESTS, t0, count,
+                              data[2:pos], data[pos:], first, last))
+
+
+_REQUESTS = layout.REQUEST_DIRECTIONS
 
 
 @dataclass

@@ -41,11 +41,10 @@ class Bytes:
         self._dec = None
 
     def decimal_tables(self):
-        """(positions of the bytes a decimal payload may not have where they are, positions
-        of ';', digit mask). A byte is wrong inside a payload (after its first byte) if it is
-        not a digit, ';' or '-'; a '-' not right after ';' or not before a digit; a ';' not
-        after a digit or not before a digit or '-'. Positions, not masks: in clean traffic
-        few bytes are wrong, and a frame's count is two binary searches."""
+        """(running count of the bytes a decimal payload may not have where they are,
+        positions of ';', digit mask). A byte is wrong inside a payload (after its first
+        byte) if it is not a digit, ';' or '-'; a '-' not right after ';' or not before a
+        digit; a ';' not after a digit or not before a digit or '-'."""
         if self._dec is None:
             a = self.a
             digit = (a - _ZERO) < 10
@@ -56,7 +55,11 @@ class Bytes:
             wrong[:-1] |= minus[:-1] & ~digit[1:]
             wrong[1:] |= semi[1:] & ~digit[:-1]
             wrong[:-1] |= semi[:-1] & ~(digit[1:] | minus[1:])
-            self._dec = (np.flatnonzero(wrong), np.flatnonzero(semi), digit)
+            # most bytes of a buffer lie outside any payload (codes, STX, ETX, answers): a
+            # running count of wrong bytes, not their positions
+            wrong_count = np.zeros(len(a) + 1, np.int32)
+            np.cumsum(wrong, out=wrong_count[1:], dtype=np.int32)
+            self._dec = (wrong_count, np.flatnonzero(semi), digit)
         return self._dec
 
 
@@ -84,6 +87,9 @@ class RequestChecker:
                 threes[(key[0] << 16) | (key[1] << 8) | key[2]] = i
         self._three_keys = np.array(sorted(threes), np.int64)
         self._three_idx = np.array([threes[k] for k in sorted(threes)], np.int32)
+        self._starts_three = np.zeros(1 << 16, bool)   # two bytes some 3-character code begins with
+        for k in threes:
+            self._starts_three[k >> 8] = True
 
     def codes(self, buf: Bytes, starts, lengths, xor=None, whole=None):
         """starts, lengths (int64): frames as a stream decoder cut them or a piece holds them.
@@ -108,19 +114,17 @@ class RequestChecker:
         ok = (n >= 4) & (a[starts] == STX) & (xor == STX)
         s1 = starts + 1
         ok &= (a[s1] >= 0x41) & (a[np.maximum(starts + n - 2, 0)] == ETX)
-        b1 = a[s1].astype(np.int64)
-        b2 = a[s1 + 1].astype(np.int64)
-        cmd = self._two[(b1 << 8) | b2]
-        if len(self._three_keys):
-            k3 = (b1 << 16) | (b2 << 8) | a[s1 + 2]
+        key2 = (a[s1].astype(np.int32) << 8) | a[s1 + 1]
+        cmd = self._two[key2]
+        three = np.flatnonzero(self._starts_three[key2])
+        if len(three):
+            k3 = (key2[three].astype(np.int64) << 8) | a[s1[three] + 2]
             at = np.minimum(np.searchsorted(self._three_keys, k3), len(self._three_keys) - 1)
-            cmd = np.where(self._three_keys[at] == k3, self._three_idx[at], cmd)
+            cmd[three] = np.where(self._three_keys[at] == k3, self._three_idx[at], cmd[three])
         ok &= cmd >= 0
-        cmd = np.where(ok, cmd, len(self._shapes))
-        order = np.argsort(cmd, kind="stable")    # frames of one command together, in order
-        bounds = np.searchsorted(cmd[order], np.arange(len(self._shapes) + 1))
-        for i in np.flatnonzero(np.diff(bounds)):
-            sel = order[bounds[i]:bounds[i + 1]]
+        cmd[~ok] = len(self._shapes)
+        for i in np.flatnonzero(np.bincount(cmd, minlength=len(self._shapes) + 1)[:-1]):
+            sel = np.flatnonzero(cmd == i)     # the frames of one command, in order
             shape = self._shapes[i]
             if shape is None:
                 out[sel] = ASK
@@ -150,10 +154,11 @@ def frame_xor(buf: Bytes, starts, lengths):
     ends = starts + lengths
     if not (np.all(starts[1:] >= ends[:-1]) and np.all(lengths >= 0)):
         raise ValueError("frames overlap or are out of order")
+    if ends[-1] == len(buf.data) and np.array_equal(starts[1:], ends[:-1]):
+        # back to back to the end (the padding after it is zeros): one row per frame
+        return np.bitwise_xor.reduceat(buf.a, starts)
     idx = np.empty(2 * len(starts), np.int64)
     idx[0::2], idx[1::2] = starts, ends
-    if idx[-1] >= len(buf.a):
-        idx = idx[:-1]
     return np.bitwise_xor.reduceat(buf.a, idx)[0::2]
 
 
@@ -190,13 +195,12 @@ def _decimal(buf, ps, pe, ranges):
     such bytes), each inside its declared range. ps in buffer order is fastest (the binary
     searches then walk forward)."""
     a = buf.a
-    wrong_at, semi_at, digit = buf.decimal_tables()
+    wrong_count, semi_at, digit = buf.decimal_tables()
     nf = len(ranges)
     out = np.zeros(len(ps), np.int8)
     j0 = np.searchsorted(semi_at, ps)
     ok = (pe - ps >= 2 * nf - 1) & (np.searchsorted(semi_at, pe) - j0 == nf - 1)
-    if len(wrong_at):
-        ok &= np.searchsorted(wrong_at, pe) == np.searchsorted(wrong_at, ps + 1)
+    ok &= wrong_count[pe] == wrong_count[np.minimum(ps + 1, pe)]
     ok &= digit[ps] | ((a[ps] == _MINUS) & digit[ps + 1])
     ok &= digit[np.maximum(pe - 1, 0)]
     sel = np.flatnonzero(ok)
@@ -213,13 +217,19 @@ def _decimal(buf, ps, pe, ranges):
     neg = a[starts] == _MINUS
     ds = starts + neg
     dl = ends - ds
-    undecided = (dl > _SWAR_DIGITS).reshape(-1, nf).any(axis=1)
     value = _digits_value(buf, ds, np.minimum(dl, _SWAR_DIGITS))
-    value = np.where(neg, -value, value).reshape(-1, nf)
-    lo = np.array([r[0] if r else 0 for r in ranges], np.int64)
-    hi = np.array([r[1] if r else 0 for r in ranges], np.int64)
-    checked = np.array([r is not None for r in ranges])
-    in_range = (~checked | ((value >= lo) & (value <= hi))).all(axis=1)
+    value = np.where(neg, -value, value)
+    long_ = dl > _SWAR_DIGITS
+    # field by field (columns of the row-major values): a reduction along a row of two or
+    # three costs more than the columns' own operations
+    undecided = long_[0::nf].copy()
+    in_range = np.ones(len(sel), bool)
+    for k, rng in enumerate(ranges):
+        if k:
+            undecided |= long_[k::nf]
+        if rng is not None:
+            v = value[k::nf]
+            in_range &= (v >= rng[0]) & (v <= rng[1])
     out[sel] = np.where(undecided, 2, in_range)
     return out
 

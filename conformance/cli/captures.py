@@ -10,7 +10,6 @@ from pathlib import Path
 
 import click
 from rich.console import Console
-from rich.table import Table
 
 from tetra_conformance.captures.importers import FORMATS
 
@@ -260,8 +259,6 @@ def replay(files, json_path, junit_path, html_path, show, profile_path, revision
             worst = 2
         elif rep.violations:
             worst = max(worst, 1)
-    data = [dict(r.to_json(), rows=replay_report.rows(r)) if hasattr(r, "to_json") else r
-            for r in reports]
     total = replay_report.summary(reports)
     if len(files) > 1:
         rules = ", ".join(f"{k} {v}" for k, v in total["violations_per_rule"].items()) or "none"
@@ -270,6 +267,8 @@ def replay(files, json_path, junit_path, html_path, show, profile_path, revision
                   f"(per rule: {rules})" + (f", {total['unreadable']} unreadable" if total["unreadable"] else ""),
                   highlight=False)
     if json_path:
+        data = [dict(r.to_json(), rows=replay_report.rows(r)) if hasattr(r, "to_json") else r
+                for r in reports]
         Path(json_path).write_text(json.dumps({"tool": "tetra-conform replay", "summary": total,
                                                "files": data}, indent=1))
     if junit_path:
@@ -292,6 +291,7 @@ def _print_report(out, rep, show):
     if rep.violations:
         out.print("  per rule: " + ", ".join(f"{k} {v}" for k, v in sorted(rep.by_rule.items())),
                   highlight=False)
+        from rich.table import Table
         bad = rows(rep)
         table = Table(show_lines=False, caption=LEGEND, caption_justify="left")
         for col in ("t (s)", "link", "rules", "frame / detail"):
