@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tetra_conformance.spec.bulk import Bytes, frame_xor
+from tetra_conformance.spec.bulk import PAD, Bytes, frame_xor
 
 
 @dataclass
@@ -36,7 +36,8 @@ class PieceColumns:
         t = np.repeat(np.fromiter([b.log_time for b in blocks], np.int64, len(blocks)), counts)
         t += table[:, 0].astype(np.int64) * 1000
         ans = np.repeat(np.fromiter([b.is_answer for b in blocks], bool, len(blocks)), counts)
-        return cls._packed(t, ans, table[:, 1].astype(np.int64), b"".join([b.data for b in blocks]))
+        return cls._packed(t, ans, table[:, 1].astype(np.int64),
+                           b"".join([b.data for b in blocks] + [PAD]), padded=True)
 
     @classmethod
     def from_tuples(cls, items) -> "PieceColumns":
@@ -45,13 +46,14 @@ class PieceColumns:
         datas = [x[2] for x in items]
         t = np.array([x[0] for x in items], np.int64)
         ans = np.fromiter([x[1] for x in items], bool, n)
-        return cls._packed(t, ans, np.fromiter(map(len, datas), np.int64, n), b"".join(datas))
+        datas.append(PAD)
+        return cls._packed(t, ans, np.fromiter(map(len, datas[:-1]), np.int64, n), b"".join(datas),
+                           padded=True)
 
     @classmethod
-    def _packed(cls, t, ans, lengths, data):
-        starts = np.zeros(len(lengths), np.int64)
-        np.cumsum(lengths[:-1], out=starts[1:])
-        buf = Bytes(data)
+    def _packed(cls, t, ans, lengths, data, padded=False):
+        starts = _starts_of(lengths)
+        buf = Bytes(data, padded)
         return cls(t, ans, starts, lengths, buf, frame_xor(buf, starts, lengths))
 
     def take(self, idx) -> "PieceColumns":
@@ -75,18 +77,22 @@ class PieceColumns:
     def compact(self) -> "PieceColumns":
         """The same pieces in their own buffer (a remainder held for later: the batch's
         buffer can go)."""
-        return PieceColumns._packed(self.t, self.ans, self.lengths, self.gathered())
+        packed = self.gathered()
+        return PieceColumns(self.t, self.ans, _starts_of(self.lengths), self.lengths, packed,
+                            self.xor)
 
-    def gathered(self, idx=slice(None)) -> bytes:
-        """The bytes of pieces idx, back to back."""
+    def gathered(self, idx=slice(None)) -> Bytes:
+        """The bytes of pieces idx, back to back, as a buffer of their own."""
         starts, lengths = self.starts[idx], self.lengths[idx]
         gather = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
         gather += np.arange(len(gather))
-        return self.buf.a[gather].tobytes()
+        out = np.zeros(len(gather) + len(PAD), np.uint8)
+        np.take(self.buf.a, gather, out=out[:len(gather)])
+        return Bytes(out.data, padded=True)
 
     def piece(self, i) -> bytes:
         s = int(self.starts[i])
-        return self.buf.data[s:s + int(self.lengths[i])]
+        return self.buf.a[s:s + int(self.lengths[i])].tobytes()
 
     def tuples(self, lo=0, hi=None) -> list:
         hi = len(self) if hi is None else hi
@@ -94,14 +100,21 @@ class PieceColumns:
         return [(t[k], ans[k], self.piece(lo + k)) for k in range(hi - lo)]
 
 
+def _starts_of(lengths):
+    starts = np.zeros(len(lengths), np.int64)
+    np.cumsum(lengths[:-1], out=starts[1:])
+    return starts
+
+
+
 def concat(parts) -> PieceColumns:
     """One PieceColumns of several (each packed in its own buffer), in order."""
     if len(parts) == 1:
         return parts[0]
     lengths = np.concatenate([p.lengths for p in parts])
-    bufs = [p.buf.data for p in parts]
+    bufs = [p.buf.a[:p.buf.size] for p in parts]
     offsets = np.cumsum([0] + [len(b) for b in bufs[:-1]])
     starts = np.concatenate([p.starts + off for p, off in zip(parts, offsets)])
-    buf = Bytes(b"".join(bufs))
+    buf = Bytes(np.concatenate(bufs + [np.zeros(len(PAD), np.uint8)]).data, padded=True)
     return PieceColumns(np.concatenate([p.t for p in parts]), np.concatenate([p.ans for p in parts]),
                         starts, lengths, buf, np.concatenate([p.xor for p in parts]))

@@ -188,7 +188,6 @@ class BulkExchanges:
         """The templates' verdicts on request pieces `req` (in time order), their bytes
         packed apart from the answers' (the templates read every byte of what they are
         given), a few MB at a time (their tables cost a dozen bytes per byte)."""
-        from tetra_conformance.spec.bulk import Bytes
         out = np.empty(len(req), np.int32)
         lengths = cols.lengths[req]
         ends = np.cumsum(lengths)
@@ -200,8 +199,7 @@ class BulkExchanges:
             ln = lengths[lo:hi]
             starts = np.zeros(len(part), np.int64)
             np.cumsum(ln[:-1], out=starts[1:])
-            out[lo:hi] = self.checker.codes(Bytes(cols.gathered(part)), starts, ln,
-                                            xor=cols.xor[part])
+            out[lo:hi] = self.checker.codes(cols.gathered(part), starts, ln, xor=cols.xor[part])
             lo = hi
         return out
 

@@ -30,19 +30,40 @@ _MINUS, _SEMI, _ZERO = ord("-"), ord(";"), ord("0")
 _B, _V = ord("B"), ord("V")
 
 
+PAD = bytes(8)   # zero bytes after a buffer's end: a template may look a few bytes past a frame
+
+
 class Bytes:
     """A buffer as numpy sees it, with what the decimal template reads of every byte, made
-    once per buffer however many commands ask."""
+    once per buffer however many commands ask. `padded`: the bytes already followed by PAD
+    (no copy is made to add it)."""
 
-    def __init__(self, data):
-        self.data = data if isinstance(data, bytes) else bytes(data)
-        # zero bytes after the end: a template may look a few bytes past a frame's end
-        self.a = np.frombuffer(self.data + bytes(8), np.uint8)
+    def __init__(self, data, padded=False):
+        if padded:
+            self.a = np.frombuffer(data, np.uint8)
+            self.size = len(data) - len(PAD)
+            self._data = None
+        else:
+            self._data = data if isinstance(data, bytes) else bytes(data)
+            self.a = np.frombuffer(self._data + PAD, np.uint8)
+            self.size = len(self._data)
         self._dec = None
 
+    def words(self):
+        """The eight bytes from each position as one little-endian word (an unaligned view: no
+        copy)."""
+        a = self.a
+        return np.ndarray(shape=(len(a) - 7,), dtype="<u8", buffer=a, offset=0, strides=(1,))
+
+    @property
+    def data(self) -> bytes:
+        if self._data is None:
+            self._data = self.a[:self.size].tobytes()
+        return self._data
+
     def decimal_tables(self):
-        """(running count of the bytes a decimal payload may not have where they are,
-        positions of ';', digit mask). A byte is wrong inside a payload (after its first
+        """(running counts of the bytes a decimal payload may not have where they are and
+        of ';', positions of ';', digit mask). A byte is wrong inside a payload (after its first
         byte) if it is not a digit, ';' or '-'; a '-' not right after ';' or not before a
         digit; a ';' not after a digit or not before a digit or '-'."""
         if self._dec is None:
@@ -59,7 +80,9 @@ class Bytes:
             # running count of wrong bytes, not their positions
             wrong_count = np.zeros(len(a) + 1, np.int32)
             np.cumsum(wrong, out=wrong_count[1:], dtype=np.int32)
-            self._dec = (wrong_count, np.flatnonzero(semi), digit)
+            semi_count = np.zeros(len(a) + 1, np.int32)
+            np.cumsum(semi, out=semi_count[1:], dtype=np.int32)
+            self._dec = (wrong_count, semi_count, np.flatnonzero(semi), digit)
         return self._dec
 
 
@@ -154,7 +177,7 @@ def frame_xor(buf: Bytes, starts, lengths):
     ends = starts + lengths
     if not (np.all(starts[1:] >= ends[:-1]) and np.all(lengths >= 0)):
         raise ValueError("frames overlap or are out of order")
-    if ends[-1] == len(buf.data) and np.array_equal(starts[1:], ends[:-1]):
+    if ends[-1] == buf.size and np.array_equal(starts[1:], ends[:-1]):
         # back to back to the end (the padding after it is zeros): one row per frame
         return np.bitwise_xor.reduceat(buf.a, starts)
     idx = np.empty(2 * len(starts), np.int64)
@@ -192,14 +215,13 @@ def _judge_shape(shape, buf, s, n, code_len):
 def _decimal(buf, ps, pe, ranges):
     """Payloads [ps, pe) read as the generated all-decimal template reads them: only digits,
     ';' and '-', exactly len(ranges) values between ';', each -?[0-9]+ (what int() takes of
-    such bytes), each inside its declared range. ps in buffer order is fastest (the binary
-    searches then walk forward)."""
+    such bytes), each inside its declared range."""
     a = buf.a
-    wrong_count, semi_at, digit = buf.decimal_tables()
+    wrong_count, semi_count, semi_at, digit = buf.decimal_tables()
     nf = len(ranges)
     out = np.zeros(len(ps), np.int8)
-    j0 = np.searchsorted(semi_at, ps)
-    ok = (pe - ps >= 2 * nf - 1) & (np.searchsorted(semi_at, pe) - j0 == nf - 1)
+    j0 = semi_count[ps]         # the first ';' at or after ps is semi_at[j0]
+    ok = (pe - ps >= 2 * nf - 1) & (semi_count[pe] - j0 == nf - 1)
     ok &= wrong_count[pe] == wrong_count[np.minimum(ps + 1, pe)]
     ok &= digit[ps] | ((a[ps] == _MINUS) & digit[ps + 1])
     ok &= digit[np.maximum(pe - 1, 0)]
@@ -241,7 +263,7 @@ def _digits_value(buf, ds, dl):
     """The value of each run of dl (1..8) ASCII digits at ds: the eight bytes from ds as one
     little-endian word, shifted so the run ends at its top (zeros come in as leading zeros),
     then pairs, quads and the halves combined (the SIMD-within-a-register way)."""
-    words = np.lib.stride_tricks.sliding_window_view(buf.a, 8)[ds].view("<u8").ravel()
+    words = buf.words()[ds]
     digits = (words - np.uint64(0x3030303030303030)) << ((8 - dl) * 8).astype(np.uint64)
     digits = (digits * np.uint64(10) + (digits >> np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
     digits = (digits * np.uint64(100) + (digits >> np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
@@ -255,7 +277,7 @@ def request_run(buf: Bytes, max_frame_len: int):
     after it; a frame starting `STX B V` is cut by its length instead, so the run ends there).
     -> (starts, lengths, complete): `complete` False where the run ended only for want of
     bytes (the buffer ends inside a frame that may still be one)."""
-    size = len(buf.data)
+    size = buf.size
     a = buf.a[:size]
     etx = np.flatnonzero(a == ETX)
     # an LRC that happens to be 0x03 comes right after its ETX, and a payload holds no ETX:
