@@ -122,7 +122,7 @@ class _ByCode(dict):
         return value
 
 
-_PACK_BYTES = 4 << 20   # request bytes judged by the templates at once
+_PACK_BYTES = 4 << 20   # bytes of a batch's buffer the request templates read at once
 
 
 class BulkExchanges:
@@ -185,21 +185,21 @@ class BulkExchanges:
         return clean, code
 
     def _request_codes(self, cols, req):
-        """The templates' verdicts on request pieces `req` (in time order), their bytes
-        packed apart from the answers' (the templates read every byte of what they are
-        given), a few MB at a time (their tables cost a dozen bytes per byte)."""
+        """The templates' verdicts on request pieces `req`, in buffer order, a few MB of the
+        buffer at a time (their tables cost a dozen bytes per byte: memory stays bounded
+        whatever a hostile capture holds)."""
         out = np.empty(len(req), np.int32)
-        lengths = cols.lengths[req]
-        ends = np.cumsum(lengths)
+        order = np.argsort(cols.starts[req], kind="stable")
+        rq = req[order]
+        starts, lengths = cols.starts[rq], cols.lengths[rq]
+        ends = starts + lengths
         lo = 0
-        while lo < len(req):
-            hi = int(np.searchsorted(ends, (ends[lo - 1] if lo else 0) + _PACK_BYTES, side="right"))
-            hi = max(hi, lo + 1)
-            part = req[lo:hi]
-            ln = lengths[lo:hi]
-            starts = np.zeros(len(part), np.int64)
-            np.cumsum(ln[:-1], out=starts[1:])
-            out[lo:hi] = self.checker.codes(cols.gathered(part), starts, ln, xor=cols.xor[part])
+        while lo < len(rq):
+            base = int(starts[lo])
+            hi = max(int(np.searchsorted(ends, base + _PACK_BYTES, side="right")), lo + 1)
+            view = cols.buf.view(base, int(ends[hi - 1]))
+            out[order[lo:hi]] = self.checker.codes(view, starts[lo:hi] - base, lengths[lo:hi],
+                                                   xor=cols.xor[rq[lo:hi]])
             lo = hi
         return out
 

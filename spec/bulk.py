@@ -48,12 +48,33 @@ class Bytes:
             self.a = np.frombuffer(self._data + PAD, np.uint8)
             self.size = len(self._data)
         self._dec = None
+        self._words = None
 
-    def words(self):
-        """The eight bytes from each position as one little-endian word (an unaligned view: no
-        copy)."""
-        a = self.a
-        return np.ndarray(shape=(len(a) - 7,), dtype="<u8", buffer=a, offset=0, strides=(1,))
+    def word_at(self, pos):
+        """The eight bytes from each position as one little-endian word, from two aligned
+        words each (a gather of aligned words is the cheap one)."""
+        if self._words is None:
+            a = self.a
+            whole = np.empty((len(a) + 15) // 8, np.uint64)
+            as_bytes = whole.view(np.uint8)
+            as_bytes[:len(a)] = a
+            as_bytes[len(a):] = 0
+            self._words = whole
+        w = self._words
+        i = pos >> 3
+        shift = ((pos & 7) * 8).astype(np.uint64)
+        lo, hi = w[i] >> shift, w[i + 1]
+        # hi << (64 - shift), where a shift of 64 would be 0 (numpy leaves it to the CPU)
+        return lo | np.where(shift == 0, np.uint64(0), (hi << np.uint64(1)) << (np.uint64(63) - shift))
+
+    def view(self, lo: int, hi: int) -> "Bytes":
+        """Bytes lo..hi of this buffer as one of its own, without a copy (what follows hi in
+        this buffer stands for the padding)."""
+        out = Bytes.__new__(Bytes)
+        out.a = self.a[lo:hi + len(PAD)]
+        out.size = hi - lo
+        out._data = out._dec = out._words = None
+        return out
 
     @property
     def data(self) -> bytes:
@@ -76,14 +97,16 @@ class Bytes:
             wrong[:-1] |= minus[:-1] & ~digit[1:]
             wrong[1:] |= semi[1:] & ~digit[:-1]
             wrong[:-1] |= semi[:-1] & ~(digit[1:] | minus[1:])
-            # most bytes of a buffer lie outside any payload (codes, STX, ETX, answers): a
-            # running count of wrong bytes, not their positions
-            wrong_count = np.zeros(len(a) + 1, np.int32)
-            np.cumsum(wrong, out=wrong_count[1:], dtype=np.int32)
-            semi_count = np.zeros(len(a) + 1, np.int32)
-            np.cumsum(semi, out=semi_count[1:], dtype=np.int32)
-            self._dec = (wrong_count, semi_count, np.flatnonzero(semi), digit)
+            self._dec = (_running_count(wrong), _running_count(semi), np.flatnonzero(semi), digit)
         return self._dec
+
+
+def _running_count(mask):
+    """out[i] = how many of mask[:i] are set."""
+    out = np.empty(len(mask) + 1, np.int32)
+    out[0] = 0
+    np.cumsum(mask, out=out[1:], dtype=np.int32)
+    return out
 
 
 class RequestChecker:
@@ -258,12 +281,11 @@ def _decimal(buf, ps, pe, ranges):
 
 _SWAR_DIGITS = 8   # digits read at once as one 64-bit word
 
-
 def _digits_value(buf, ds, dl):
     """The value of each run of dl (1..8) ASCII digits at ds: the eight bytes from ds as one
     little-endian word, shifted so the run ends at its top (zeros come in as leading zeros),
     then pairs, quads and the halves combined (the SIMD-within-a-register way)."""
-    words = buf.words()[ds]
+    words = buf.word_at(ds)
     digits = (words - np.uint64(0x3030303030303030)) << ((8 - dl) * 8).astype(np.uint64)
     digits = (digits * np.uint64(10) + (digits >> np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)
     digits = (digits * np.uint64(100) + (digits >> np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)
