@@ -83,21 +83,17 @@ class Bytes:
         return self._data
 
     def decimal_tables(self):
-        """(running counts of the bytes a decimal payload may not have where they are and
-        of ';', positions of ';', digit mask). A byte is wrong inside a payload (after its first
-        byte) if it is not a digit, ';' or '-'; a '-' not right after ';' or not before a
-        digit; a ';' not after a digit or not before a digit or '-'."""
+        """(running counts of the bytes that are neither a digit, ';' nor '-', of '-' and of
+        ';'; the positions of ';'): what the decimal template asks of every byte, made once
+        per buffer however many commands ask."""
         if self._dec is None:
             a = self.a
             digit = (a - _ZERO) < 10
             semi = a == _SEMI
             minus = a == _MINUS
-            wrong = ~(digit | semi | minus)
-            wrong[1:] |= minus[1:] & ~semi[:-1]
-            wrong[:-1] |= minus[:-1] & ~digit[1:]
-            wrong[1:] |= semi[1:] & ~digit[:-1]
-            wrong[:-1] |= semi[:-1] & ~(digit[1:] | minus[1:])
-            self._dec = (_running_count(wrong), _running_count(semi), np.flatnonzero(semi), digit)
+            other = ~(digit | semi | minus)
+            self._dec = (_running_count(other), _running_count(minus), _running_count(semi),
+                         np.flatnonzero(semi))
         return self._dec
 
 
@@ -238,44 +234,46 @@ def _judge_shape(shape, buf, s, n, code_len):
 def _decimal(buf, ps, pe, ranges):
     """Payloads [ps, pe) read as the generated all-decimal template reads them: only digits,
     ';' and '-', exactly len(ranges) values between ';', each -?[0-9]+ (what int() takes of
-    such bytes), each inside its declared range."""
+    such bytes), each inside its declared range. That is: no other byte; len(ranges) - 1
+    ';'; every value at least one digit after its optional '-'; no '-' but those."""
     a = buf.a
-    wrong_count, semi_count, semi_at, digit = buf.decimal_tables()
+    others, minuses, semis, semi_at = buf.decimal_tables()
     nf = len(ranges)
     out = np.zeros(len(ps), np.int8)
-    j0 = semi_count[ps]         # the first ';' at or after ps is semi_at[j0]
-    ok = (pe - ps >= 2 * nf - 1) & (semi_count[pe] - j0 == nf - 1)
-    ok &= wrong_count[pe] == wrong_count[np.minimum(ps + 1, pe)]
-    ok &= digit[ps] | ((a[ps] == _MINUS) & digit[ps + 1])
-    ok &= digit[np.maximum(pe - 1, 0)]
+    j0 = semis[ps]         # the first ';' at or after ps is semi_at[j0]
+    ok = (pe - ps >= 2 * nf - 1) & (semis[pe] - j0 == nf - 1) & (others[pe] == others[ps])
     sel = np.flatnonzero(ok)
     if not len(sel):
         return out
     ps, pe, j0 = ps[sel], pe[sel], j0[sel]
     # every value's bytes: row = frame, column = field
     if nf > 1:
-        semis = semi_at[j0[:, None] + np.arange(nf - 1)]
-        starts = np.concatenate((ps[:, None], semis + 1), axis=1).ravel()
-        ends = np.concatenate((semis, pe[:, None]), axis=1).ravel()
+        cut = semi_at[j0[:, None] + np.arange(nf - 1)]
+        starts = np.concatenate((ps[:, None], cut + 1), axis=1).ravel()
+        ends = np.concatenate((cut, pe[:, None]), axis=1).ravel()
     else:
         starts, ends = ps, pe
     neg = a[starts] == _MINUS
     ds = starts + neg
     dl = ends - ds
-    value = _digits_value(buf, ds, np.minimum(dl, _SWAR_DIGITS))
+    value = _digits_value(buf, ds, np.clip(dl, 1, _SWAR_DIGITS))
     value = np.where(neg, -value, value)
-    long_ = dl > _SWAR_DIGITS
+    long_, empty = dl > _SWAR_DIGITS, dl < 1
     # field by field (columns of the row-major values): a reduction along a row of two or
     # three costs more than the columns' own operations
-    undecided = long_[0::nf].copy()
-    in_range = np.ones(len(sel), bool)
+    signs = minuses[pe] - minuses[ps]
+    undecided = np.zeros(len(sel), bool)
+    shaped = np.ones(len(sel), bool)        # the syntax: whatever the values' lengths
+    in_range = np.ones(len(sel), bool)      # only where no value is too long to read here
     for k, rng in enumerate(ranges):
-        if k:
-            undecided |= long_[k::nf]
+        undecided |= long_[k::nf]
+        shaped &= ~empty[k::nf]
+        signs -= neg[k::nf]
         if rng is not None:
             v = value[k::nf]
             in_range &= (v >= rng[0]) & (v <= rng[1])
-    out[sel] = np.where(undecided, 2, in_range)
+    shaped &= signs == 0     # every '-' begins a value
+    out[sel] = np.where(shaped, np.where(undecided, 2, in_range), 0)
     return out
 
 
