@@ -122,9 +122,6 @@ class _ByCode(dict):
         return value
 
 
-_PACK_BYTES = 4 << 20   # bytes of a batch's buffer the request templates read at once
-
-
 class BulkExchanges:
     """judge() above, for many pieces at once (numpy, spec/bulk.py): which pieces begin a clean
     exchange (a request piece, then its answer piece). Where the templates cannot decide (a
@@ -185,23 +182,8 @@ class BulkExchanges:
         return clean, code
 
     def _request_codes(self, cols, req):
-        """The templates' verdicts on request pieces `req`, in buffer order, a few MB of the
-        buffer at a time (their tables cost a dozen bytes per byte: memory stays bounded
-        whatever a hostile capture holds)."""
-        out = np.empty(len(req), np.int32)
-        order = np.argsort(cols.starts[req], kind="stable")
-        rq = req[order]
-        starts, lengths = cols.starts[rq], cols.lengths[rq]
-        ends = starts + lengths
-        lo = 0
-        while lo < len(rq):
-            base = int(starts[lo])
-            hi = max(int(np.searchsorted(ends, base + _PACK_BYTES, side="right")), lo + 1)
-            view = cols.buf.view(base, int(ends[hi - 1]))
-            out[order[lo:hi]] = self.checker.codes(view, starts[lo:hi] - base, lengths[lo:hi],
-                                                   xor=cols.xor[rq[lo:hi]])
-            lo = hi
-        return out
+        """The templates' verdicts on request pieces `req`."""
+        return self.checker.codes(cols.buf, cols.starts[req], cols.lengths[req], xor=cols.xor[req])
 
     def ask(self, cols, i, memo):
         """judge() of the pair at i: the command's index or None. memo: the content verdicts

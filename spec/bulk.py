@@ -83,18 +83,34 @@ class Bytes:
         return self._data
 
     def decimal_tables(self):
-        """(running counts of the bytes that are neither a digit, ';' nor '-', of '-' and of
-        ';'; the positions of ';'): what the decimal template asks of every byte, made once
-        per buffer however many commands ask."""
+        """(one running count of three things, packed: bytes that are neither a digit, ';'
+        nor '-' (bits 0-20), '-' (21-41), ';' (42-62); the positions of ';'): what the decimal
+        template asks of every byte, made once per buffer however many commands ask.
+        RequestChecker.codes judges a buffer over COUNT_SPAN bytes through views of it."""
         if self._dec is None:
             a = self.a
+            assert len(a) <= COUNT_SPAN + 64, "judge a large buffer through views of it"
             digit = (a - _ZERO) < 10
             semi = a == _SEMI
             minus = a == _MINUS
-            other = ~(digit | semi | minus)
-            self._dec = (_running_count(other), _running_count(minus), _running_count(semi),
-                         np.flatnonzero(semi))
+            packed = (~(digit | semi | minus)).astype(np.int64)
+            packed[minus] = 1 << 21
+            packed[semi] = 1 << 42
+            counts = np.empty(len(a) + 1, np.int64)
+            counts[0] = 0
+            np.cumsum(packed, out=counts[1:])
+            self._dec = (counts, np.flatnonzero(semi))
         return self._dec
+
+
+COUNT_SPAN = (1 << 21) - 128  # the most bytes a packed running count holds apart
+_OTHER, _MINUSES, _SEMIS = 0, 21, 42
+_FIELD = (1 << 21) - 1
+
+
+def _count(counts, lo, hi, which):
+    """How many of `which` (_OTHER, _MINUSES, _SEMIS) lie in [lo, hi) (hi >= lo)."""
+    return ((counts[hi] - counts[lo]) >> which) & _FIELD
 
 
 def _running_count(mask):
@@ -139,19 +155,35 @@ class RequestChecker:
         bytes a frame may have for its shape to prove it is the one frame a capture decoder
         cuts from it (a longer one is asked about)."""
         if len(starts) > 1 and np.any(starts[1:] < starts[:-1]):
-            # the binary searches of the templates walk forward through buffer order
-            order = np.argsort(starts, kind="stable")
+            order = np.argsort(starts, kind="stable")   # in buffer order, for the windows
             out = np.empty(len(starts), np.int32)
             out[order] = self.codes(buf, starts[order], lengths[order],
                                     None if xor is None else xor[order], whole)
+            return out
+        if xor is None:
+            xor = frame_xor(buf, starts, lengths)
+        if buf.size > COUNT_SPAN:
+            # a window at a time: the templates' tables cost bytes per byte, and their packed
+            # counts hold at most COUNT_SPAN apart
+            out = np.empty(len(starts), np.int32)
+            ends = starts + lengths
+            lo = 0
+            while lo < len(starts):
+                base = int(starts[lo])
+                hi = max(int(np.searchsorted(ends, base + COUNT_SPAN // 2, side="right")), lo + 1)
+                top = int(ends[hi - 1])
+                if top - base > COUNT_SPAN:    # one frame longer than a window: never templated
+                    out[lo:hi] = ASK
+                else:
+                    out[lo:hi] = self.codes(buf.view(base, top), starts[lo:hi] - base,
+                                            lengths[lo:hi], xor[lo:hi], whole)
+                lo = hi
             return out
         a = buf.a
         n = lengths
         out = np.full(len(starts), NOT_CLEAN, np.int32)
         if not len(starts):
             return out
-        if xor is None:
-            xor = frame_xor(buf, starts, n)
         # STX, the bytes the LRC covers, the LRC: they XOR to STX exactly when it matches
         ok = (n >= 4) & (a[starts] == STX) & (xor == STX)
         s1 = starts + 1
@@ -237,15 +269,19 @@ def _decimal(buf, ps, pe, ranges):
     such bytes), each inside its declared range. That is: no other byte; len(ranges) - 1
     ';'; every value at least one digit after its optional '-'; no '-' but those."""
     a = buf.a
-    others, minuses, semis, semi_at = buf.decimal_tables()
+    counts, semi_at = buf.decimal_tables()
     nf = len(ranges)
     out = np.zeros(len(ps), np.int8)
-    j0 = semis[ps]         # the first ';' at or after ps is semi_at[j0]
-    ok = (pe - ps >= 2 * nf - 1) & (semis[pe] - j0 == nf - 1) & (others[pe] == others[ps])
+    ok = pe - ps >= 2 * nf - 1
+    pe_ok = np.where(ok, pe, ps)     # a span that runs backwards counts nothing
+    in_span = counts[pe_ok] - counts[ps]
+    ok &= ((in_span >> _SEMIS) & _FIELD) == nf - 1
+    ok &= (in_span & _FIELD) == 0
     sel = np.flatnonzero(ok)
     if not len(sel):
         return out
-    ps, pe, j0 = ps[sel], pe[sel], j0[sel]
+    ps, pe = ps[sel], pe[sel]
+    j0 = (counts[ps] >> _SEMIS) & _FIELD   # the first ';' at or after ps is semi_at[j0]
     # every value's bytes: row = frame, column = field
     if nf > 1:
         cut = semi_at[j0[:, None] + np.arange(nf - 1)]
@@ -261,7 +297,7 @@ def _decimal(buf, ps, pe, ranges):
     long_, empty = dl > _SWAR_DIGITS, dl < 1
     # field by field (columns of the row-major values): a reduction along a row of two or
     # three costs more than the columns' own operations
-    signs = minuses[pe] - minuses[ps]
+    signs = _count(counts, ps, pe, _MINUSES)
     undecided = np.zeros(len(sel), bool)
     shaped = np.ones(len(sel), bool)        # the syntax: whatever the values' lengths
     in_range = np.ones(len(sel), bool)      # only where no value is too long to read here
