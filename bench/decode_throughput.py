@@ -3,8 +3,13 @@
 the same bytes; in this process, and as whole processes a user runs.
 
     python bench/decode_throughput.py [--frames 1000000] [--repeat 3] [--rounds 5] [--no-process]
+                                      [--quick]
 
-IN-PROCESS (imports done, grammar built; each line the best of --repeat runs, spread printed).
+--quick (or TETRA_BENCH_QUICK=1): 2,000 frames, one run of each, small inputs: it shows the
+bench runs and prints every figure line, in seconds; its figures mean nothing.
+
+IN-PROCESS (imports done, grammar built; each line the best of --repeat runs, spread printed;
+the rows run in turn in each round, so a burst of load falls on all alike).
 Two streams of request frames:
 - distinct: BE/BH with random speeds (every frame differs), the rest polls; the honest figure,
   what traffic whose frames change every poll gets. Decoded with no cache.
@@ -97,14 +102,18 @@ def bulk_summary(data: bytes, chunk: int = 1 << 16, board=None) -> int:
     return count
 
 
-def timed(fn, data, repeat):
-    runs = []
+def interleaved(rows, data, repeat):
+    """Each row timed once per round, the rows in turn (the machine is shared: a burst of load
+    falls on all of them alike) -> [(best s, worst s, result)] in the rows' order."""
+    runs = [[] for _ in rows]
+    got = [None] * len(rows)
     for _ in range(repeat):
-        serial_grammar().decode.cache_clear()
-        t0 = time.perf_counter()
-        got = fn(data)
-        runs.append(time.perf_counter() - t0)
-    return min(runs), max(runs), got
+        for i, (_, fn) in enumerate(rows):
+            serial_grammar().decode.cache_clear()
+            t0 = time.perf_counter()
+            got[i] = fn(data)
+            runs[i].append(time.perf_counter() - t0)
+    return [(min(r), max(r), g) for r, g in zip(runs, got)]
 
 
 def main():
@@ -114,7 +123,12 @@ def main():
     ap.add_argument("--rounds", type=int, default=5, help="whole-process rounds")
     ap.add_argument("--no-process", action="store_true", help="skip the whole-process figures")
     ap.add_argument("--inputs", default=None, help="folder of bench/inputs.py's files")
+    ap.add_argument("--quick", action="store_true", help="tiny inputs, one run: the figure lines only")
     args = ap.parse_args()
+    import inputs
+    if inputs.quick_mode(args.quick):
+        args.quick, args.frames, args.repeat, args.rounds = True, inputs.QUICK["frames"], 1, 1
+        print("QUICK MODE: tiny inputs, one run each; the figures below mean nothing")
     print(f"IN-PROCESS (this process; {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f} at the start)")
     ratios = {}
@@ -129,8 +143,7 @@ def main():
         if distinct:
             rows.append(("grammar, interpreted, no cache", interpreted_decoder))
         best = {}
-        for name, fn in rows:
-            lo, hi, got = timed(fn, data, args.repeat)
+        for (name, _), (lo, hi, got) in zip(rows, interleaved(rows, data, args.repeat)):
             best[name] = n / lo
             print(f"  {name:32} {n / lo / 1e3:7.0f} k frames/s  {mb / lo:6.1f} MB/s  "
                   f"(spread {n / hi / 1e3:.0f}-{n / lo / 1e3:.0f} k/s; {got:,} valid)")
@@ -138,13 +151,19 @@ def main():
         for name in best:
             if name != "reference loop":
                 ratios[f"{label}: {name}"] = best[name] / ref
+        ratios[f"{label}: cache"] = best["grammar, generated, cached"] / best["grammar, generated, no cache"]
+    load = os.getloadavg()[0]
     for name, r in ratios.items():
+        if name.endswith(": cache"):
+            continue
         note = ""
         if name == "distinct: grammar, generated, no cache":
             note = f"  <- the honest figure (aim >= 0.5: {'met' if r >= 0.5 else 'NOT met'})"
         elif "cached" in name:
-            note = "  (helped by the decode cache)"
-        print(f"IN-PROCESS ratio {name:48} {r:.2f}x the plain loop{note}")
+            c = ratios[name.split(":")[0] + ": cache"]
+            verdict = "helped" if c > 1.1 else "hurt" if c < 0.9 else "made no difference"
+            note = f"  (the decode cache {verdict}: {c:.2f}x the same decoder without it)"
+        print(f"IN-PROCESS ratio {name:48} {r:.2f}x the plain loop{note} (load {load:.1f})")
     if not args.no_process:
         whole_process(args)
 
@@ -153,14 +172,15 @@ def whole_process(args):
     import inputs
     from whole_process import compare, report, script, tetra
 
-    made = inputs.make(args.inputs or inputs.DEFAULT_DIR, frames=1_000_000, log=print)
+    made = inputs.quick() if args.quick else inputs.make(args.inputs or inputs.DEFAULT_DIR, log=print)
     path = made["decode"]
-    n = 1_000_000
+    n = inputs.QUICK["frames"] if args.quick else 1_000_000
     print(f"WHOLE PROCESS ({os.cpu_count()} cores; {n:,} distinct drive frames, "
           f"{os.path.getsize(path) / 1e6:.1f} MB, {path}; no cache)")
     res = compare({"plain loop": script("plain_loop.py", path),
                    "decode --stream --summary": tetra("decode", "--stream", path, "--board", "drive",
-                                                      "--summary")}, args.rounds)
+                                                      "--summary")}, args.rounds,
+                  warmup=not args.quick)
     med = report(res, "plain loop", "decode --stream --summary",
                  "decode --stream --summary / the plain loop process (frames per second)", aim=0.6)
     walls = res["wall"]["decode --stream --summary"]

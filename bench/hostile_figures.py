@@ -2,12 +2,14 @@
 on an honest capture (traffic that differs frame to frame, so no cache helps), the cost per
 change of `spec diff`'s text output on a big grammar file, and the longest hostile input.
 
-    python bench/hostile_figures.py [--mb 64] [--hostile-report /tmp/hostile]
+    python bench/hostile_figures.py [--mb 64] [--hostile-report /tmp/hostile] [--quick]
 
 Each replay runs as a child process (`python -m tetra_conformance replay FILE`) and its own peak
 RSS is read from wait4. The honest capture is measured at two sizes to show memory does not grow
 with the file; its time is extrapolated linearly to 1 GB (say so when quoting it). Files are made
-in a temporary directory and deleted.
+in a temporary directory and deleted. --quick (or TETRA_BENCH_QUICK=1): one bomb, one honest
+capture of 0.2 MB and a grammar of 300 commands: it shows the bench runs and prints every figure
+line; its figures mean nothing.
 """
 from __future__ import annotations
 
@@ -23,8 +25,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the attacker's files
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from hostile_files import bomb_capture  # noqa: E402
+from inputs import quick_mode  # noqa: E402
 
 from tetra_conformance.captures.writer import CaptureWriter  # noqa: E402
 from tetra_conformance.spec.framing import BYTE_TIME, frame_ascii_reply_fast, frame_request_fast  # noqa: E402
@@ -63,9 +67,15 @@ def honest_capture(path, megabytes, seed=1):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--mb", type=int, default=64, help="size of the larger honest capture (MB of traffic)")
+    ap.add_argument("--mb", type=float, default=64, help="size of the larger honest capture (MB of traffic)")
     ap.add_argument("--hostile-report", help="HOSTILE_REPORT prefix of a long hostile-input run")
+    ap.add_argument("--quick", action="store_true", help="tiny inputs: the figure lines only")
     args = ap.parse_args()
+    commands, claims = 9000, (0, 1000)
+    if quick_mode(args.quick):
+        claims, args.quick = (0,), True
+        args.mb, commands = 0.2, 300
+        print("QUICK MODE: tiny inputs; the figures below mean nothing")
     with tempfile.TemporaryDirectory(prefix="tetra-hostile-") as tmp:
         tmp = Path(tmp)
         rc, took, rss, _, cpu = run_child("replay", Path(__file__).resolve().parents[1] / "captures" /
@@ -74,7 +84,7 @@ def main():
               f"CPU times less")
         print(f"baseline: replay of a 1 KB sample: exit {rc}, {took:.2f} s ({cpu:.2f} s CPU), peak "
               f"RSS {rss:.0f} MB (the interpreter and the grammar)")
-        for claimed in (0, 1000):
+        for claimed in claims:
             bomb = tmp / f"bomb{claimed}.mcap"
             bomb_capture(bomb, claimed=claimed, inflated=1 << 30)
             rc, took, rss, last, cpu = run_child("replay", bomb)
@@ -83,7 +93,7 @@ def main():
                   f"{rss:.0f} MB "
                   f"(before the fix: over 1 GB and over 100 s)")
         rows = []
-        for mb in (max(1, args.mb // 4), args.mb):
+        for mb in (args.mb,) if args.quick else (max(1, args.mb // 4), args.mb):
             cap = tmp / f"honest{mb}.mcap"
             t0 = time.perf_counter()
             traffic = honest_capture(cap, mb)
@@ -92,16 +102,17 @@ def main():
             rows.append((traffic, cpu, rss))
             print(f"honest capture: {traffic / 1e6:.0f} MB of traffic (file {cap.stat().st_size / 1e6:.0f} MB, "
                   f"written in {made:.0f} s, every request different): replay exit {rc}, {took:.1f} s, "
-                  f"{cpu:.1f} s CPU ({traffic / cpu / 1e6:.2f} MB/s of CPU), peak RSS {rss:.0f} MB")
+                  f"{cpu:.1f} s CPU ({traffic / cpu / 1e6:.2f} MB/s of CPU), peak RSS {rss:.0f} MB "
+                  f"(load {os.getloadavg()[0]:.1f})")
             cap.unlink()
-        (small, cpu_small, rss_small), (big, cpu_big, rss_big) = rows
+        (small, cpu_small, rss_small), (big, cpu_big, rss_big) = rows[0], rows[-1]
         rate = big / cpu_big
         print(f"  memory from {small / 1e6:.0f} MB to {big / 1e6:.0f} MB of traffic: {rss_small:.0f} -> "
               f"{rss_big:.0f} MB (streamed: it does not grow with the file)")
         print(f"  1 GB extrapolated linearly at {rate / 1e6:.2f} MB per CPU second: {1e9 / rate / 60:.0f} "
               f"min of CPU, memory as above (measured at {big / 1e6:.0f} MB, not at 1 GB)")
         big_grammar = tmp / "big.json"
-        n = _big_grammar(big_grammar)
+        n = _big_grammar(big_grammar, commands)
         rc, took, rss, last, cpu = run_child("spec", "diff", "manual", big_grammar)
         print(f"spec diff text output, {n} changes: {took:.2f} s ({cpu:.2f} s CPU), {cpu / n * 1e3:.3f} "
               f"ms of CPU per change "
@@ -116,14 +127,14 @@ def main():
                   f"{max(r['peak_mb'] for r in reports):.0f} MB")
 
 
-def _big_grammar(path):
-    """~9000 commands, each a changed copy of a real one: about as many changes."""
+def _big_grammar(path, count=9000):
+    """`count` commands, each a changed copy of a real one: about as many changes."""
     import copy
     from tetra_conformance.spec.snapshot import snapshot
     s = snapshot("manual")
     items = list(s["commands"].items())
     cmds = {}
-    for i in range(9000):
+    for i in range(count):
         k, v = items[i % len(items)]
         v = copy.deepcopy(v)
         for f in v["request"].get("fields", []):

@@ -11,6 +11,10 @@
 
 Every frame comes from the grammar's own encoder. A file that is already there with the same
 parameters is kept (`inputs.json` in the folder says what made it).
+
+`quick()` makes small ones (2,000 frames; 2 captures of 2,000 exchanges, written here rather
+than through `import hexlog`) for the benches' quick mode (`--quick` or TETRA_BENCH_QUICK=1):
+it shows a bench runs and prints its figure lines, in seconds; its figures mean nothing.
 """
 from __future__ import annotations
 
@@ -57,14 +61,41 @@ def be_hexlog(n: int, seed: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _write_be(path, n, seed):
+    """n BE exchanges written straight to a capture (the quick mode: no `import` process)."""
+    from traffic import write_capture
+    g = serial_grammar()
+    rnd = random.Random(seed)
+    ok = g.encode_reply(g.lookup("BE", "drive"))
+    pairs = [(g.encode_request("BE", [rnd.randint(-1500, 1500), rnd.randint(-1500, 1500)], "drive"), ok)
+             for _ in range(n)]
+    write_capture(path, pairs)
+
+
 def _tokens(raw: bytes) -> str:
     return " ".join(f"[{b:02X}]" if b < 0x20 else f"{b:02X}" for b in raw)
 
 
-def make(folder=DEFAULT_DIR, frames=1_000_000, captures=8, exchanges=400_000, log=print) -> dict:
+QUICK = {"frames": 2000, "captures": 2, "exchanges": 2000}
+
+
+def quick_mode(flag: bool = False) -> bool:
+    """A bench's quick mode: its --quick flag, or TETRA_BENCH_QUICK=1 in the environment."""
+    return flag or os.environ.get("TETRA_BENCH_QUICK", "") not in ("", "0")
+
+
+def quick(log=print) -> dict:
+    """The small inputs of the quick mode, in their own folder."""
+    return make(os.path.join(tempfile.gettempdir(), "tetra-bench-inputs-quick"), log=log,
+                via_import=False, **QUICK)
+
+
+def make(folder=DEFAULT_DIR, frames=1_000_000, captures=8, exchanges=400_000, log=print,
+         via_import=True) -> dict:
     """-> {"decode": path, "captures": [paths]}, made where missing."""
     os.makedirs(folder, exist_ok=True)
-    want = {"frames": frames, "captures": captures, "exchanges": exchanges, "version": 1}
+    want = {"frames": frames, "captures": captures, "exchanges": exchanges, "version": 1,
+            **({} if via_import else {"via": "writer"})}
     stamp = os.path.join(folder, "inputs.json")
     try:
         with open(stamp) as f:
@@ -75,10 +106,13 @@ def make(folder=DEFAULT_DIR, frames=1_000_000, captures=8, exchanges=400_000, lo
            "captures": [os.path.join(folder, f"be-{i:02}.mcap") for i in range(captures)]}
     if have == want and all(os.path.exists(p) for p in [out["decode"], *out["captures"]]):
         return out
-    log(f"making the inputs in {folder} (once; about a minute per capture) ...")
+    log(f"making the inputs in {folder} (once" + ("; about a minute per capture) ..." if via_import else ") ..."))
     with open(out["decode"], "wb") as f:
         f.write(drive_frames(frames))
     for i, path in enumerate(out["captures"]):
+        if not via_import:
+            _write_be(path, exchanges, seed=100 + i)
+            continue
         log(f"  capture {i + 1}/{captures}: {exchanges:,} BE exchanges via `import hexlog`")
         hexlog = os.path.join(folder, "be.log")
         with open(hexlog, "w", encoding="utf-8") as f:

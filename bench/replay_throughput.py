@@ -3,7 +3,10 @@ plain-Python framing loop over the same serial bytes (bench/traffic.py), in this
 the command as a user runs it against the bare mcap reader, whole processes.
 
     python bench/replay_throughput.py [--frames 400000] [--repeat 3] [--rounds 5] [--keep FILE]
-                                      [--no-process]
+                                      [--no-process] [--quick]
+
+--quick (or TETRA_BENCH_QUICK=1): 2,000 frames, one run of each, small inputs: it shows the
+bench runs and prints every figure line, in seconds; its figures mean nothing.
 
 Two captures:
 - distinct: every exchange differs from every other (random speeds, sensor words, odometry,
@@ -84,7 +87,12 @@ def main():
     ap.add_argument("--rounds", type=int, default=5, help="whole-process rounds")
     ap.add_argument("--no-process", action="store_true", help="skip the whole-process figures")
     ap.add_argument("--inputs", default=None, help="folder of bench/inputs.py's files")
+    ap.add_argument("--quick", action="store_true", help="tiny inputs, one run: the figure lines only")
     args = ap.parse_args()
+    import inputs
+    if inputs.quick_mode(args.quick):
+        args.quick, args.frames, args.repeat, args.rounds = True, inputs.QUICK["frames"], 1, 1
+        print("QUICK MODE: tiny inputs, one run each; the figures below mean nothing")
     print(f"IN-PROCESS (this process; {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f} at the start)")
     profile = default_profile()
@@ -114,6 +122,7 @@ def main():
         print(f"  replay            {nbytes / lo / 1e6:6.2f} MB/s (spread {nbytes / hi / 1e6:.2f}-{nbytes / lo / 1e6:.2f}), "
               f"{frames / lo:,.0f} frames/s; 1 GB would take {1e9 / (nbytes / lo) / 60:.1f} min")
         results[label] = (nbytes / lo) / plain
+        results[f"{label} MB/s"] = nbytes / lo / 1e6
         if label == "distinct":
             lo, hi, slow = best(lambda: replay_file(path, profile, fast=False), 1)
             assert slow.by_rule == rep.by_rule
@@ -122,13 +131,17 @@ def main():
             distinct_path = path
         else:
             os.remove(path)
-            results["cycled MB/s"] = nbytes / lo / 1e6
     r = results["distinct"]
-    print(f"ratio distinct replay / plain loop: {r:.2f}x  <- the honest figure "
-          f"(aim >= 0.4: {'met' if r >= 0.4 else 'NOT met'})")
-    print(f"ratio cycled replay / plain loop:   {results['cycled']:.2f}x  (helped by repetition: "
-          f"a batch judges each distinct exchange the templates leave open once; "
-          f"{results['cycled MB/s']:.1f} MB/s, aim 8 MB/s)")
+    load = os.getloadavg()[0]
+    print(f"IN-PROCESS ratio distinct replay / plain loop: {r:.2f}x  <- the honest figure "
+          f"(aim >= 0.4: {'met' if r >= 0.4 else 'NOT met'}; {results['distinct MB/s']:.1f} MB/s; "
+          f"load {load:.1f})")
+    # repetition helps only if the cycled capture replays faster than the distinct one
+    gain = results["cycled MB/s"] / results["distinct MB/s"]
+    verdict = "helped" if gain > 1.1 else "hurt" if gain < 0.9 else "made no difference"
+    print(f"IN-PROCESS ratio cycled replay / plain loop:   {results['cycled']:.2f}x  (repetition "
+          f"{verdict}: {results['cycled MB/s']:.1f} MB/s, {gain:.2f}x the distinct capture's; "
+          f"aim 8 MB/s; load {load:.1f})")
     if not args.no_process:
         whole_process(args, distinct_path)
     if not args.keep:
@@ -140,19 +153,22 @@ def whole_process(args, distinct_path):
     from mcap_read import message_bytes
     from whole_process import compare, report, script, tetra
 
-    made = inputs.make(args.inputs or inputs.DEFAULT_DIR, log=print)
-    for label, path in (("issue 25's capture: 400 k BE exchanges, all different (import hexlog)",
+    made = inputs.quick() if args.quick else inputs.make(args.inputs or inputs.DEFAULT_DIR, log=print)
+    for label, path in (("issue 25's capture: "
+                         + ("2 k" if args.quick else "400 k") + " BE exchanges, all different (import hexlog)",
                          made["captures"][0]),
-                        ("the distinct capture above (every command, all different)", distinct_path)):
+                        ("the distinct capture above (every command, all different)", distinct_path)
+                        )[:1 if args.quick else 2]:
         mb = message_bytes(path) / 1e6
         print(f"WHOLE PROCESS ({os.cpu_count()} cores): {label}; {mb:.1f} MB of message data, "
               f"file {os.path.getsize(path) / 1e6:.1f} MB; no cache")
         res = compare({"mcap reader": script("mcap_read.py", path), "replay": tetra("replay", path)},
-                      args.rounds)
+                      args.rounds, warmup=not args.quick)
         report(res, "mcap reader", "replay",
                "replay / the bare mcap reader (message bytes per second)", aim=0.3)
         walls = sorted(res["wall"]["replay"])
-        print(f"    replay: {mb / walls[len(walls) // 2]:.1f} MB/s of message data, median")
+        print(f"    replay: {mb / walls[len(walls) // 2]:.1f} MB/s of message data, median "
+              f"(load {os.getloadavg()[0]:.1f})")
 
 
 if __name__ == "__main__":

@@ -2,10 +2,12 @@
 and a fuzz campaign sharded on Dask; the speedups, and what each task costs beyond its work.
 
     python bench/scale.py [--rounds 3] [--large-mb 100] [--fuzz-cases 2000] [--no-process]
-                          [--no-tasks] [--no-large] [--no-fuzz] [--inputs DIR]
+                          [--no-tasks] [--no-large] [--no-fuzz] [--inputs DIR] [--quick]
 
 It says first how long it will take (from a quick calibration), and prints a line as each part
-ends; Ctrl-C stops it cleanly (workers end with it, nothing is left behind).
+ends; Ctrl-C stops it cleanly (workers end with it, nothing is left behind). --quick (or
+TETRA_BENCH_QUICK=1): 2 captures of 2,000 exchanges, one round, a 0.1 MB large capture, no fuzz
+unless --fuzz-cases is given: it shows the bench runs and prints every figure line; its figures mean nothing.
 
 WHOLE PROCESS (bench/whole_process.py: sides interleaved over --rounds rounds, median ratios,
 load average printed): `tetra-conform replay` of issue 25's 8 captures (bench/inputs.py: 400 k
@@ -59,6 +61,10 @@ def say(text):
     print(text, flush=True)
 
 
+def load():
+    return f"load {os.getloadavg()[0]:.1f}"
+
+
 def pool_runs(paths, profile):
     """The captures on a local pool of 1 and 2 workers, in this process: times, the pool's
     start, per-task costs (latency of a task of a few frames, pickled report bytes), merge."""
@@ -78,14 +84,14 @@ def pool_runs(paths, profile):
             t1 = time.perf_counter()
             results = replay_on_cluster(pool, paths, profile, stats=stats)
             out[workers] = (time.perf_counter() - t1, start, statistics.median(lat), stats, results)
-        say(f"  {workers} worker(s): {out[workers][0]:.1f} s")
+        say(f"  {workers} worker(s): {out[workers][0]:.1f} s ({load()})")
     return out
 
 
 def large_run(folder, mb, profile):
     """One capture of `mb` MB: whole in-process, then in time slices on 1 and 2 workers."""
     path = os.path.join(folder, "large.mcap")
-    pairs = distinct_exchanges(120_000, seed=9, profile=profile)
+    pairs = distinct_exchanges(120_000 if mb >= 10 else 2000, seed=9, profile=profile)
     per_pair = sum(len(q) + len(a) for q, a in pairs) / len(pairs)
     frames, nbytes = write_capture(path, pairs, profile=profile, frames=int(2 * mb * 1e6 / per_pair))
     t0 = time.perf_counter()
@@ -135,17 +141,26 @@ def fuzz_runs(profile, cases, seed=11):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=3, help="whole-process rounds")
-    ap.add_argument("--fuzz-cases", type=int, default=2000)
+    ap.add_argument("--fuzz-cases", type=int, default=None, help="default 2000 (none in --quick)")
     ap.add_argument("--large-mb", type=float, default=100.0)
     ap.add_argument("--inputs", default=None, help="folder of bench/inputs.py's files")
     ap.add_argument("--no-process", action="store_true")
     ap.add_argument("--no-tasks", action="store_true")
     ap.add_argument("--no-large", action="store_true")
     ap.add_argument("--no-fuzz", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="tiny inputs, one round: the figure lines only")
     args = ap.parse_args()
     profile = default_profile()
+    if inputs.quick_mode(args.quick):
+        args.quick, args.rounds, args.large_mb = True, 1, 0.1
+        if args.fuzz_cases is None:     # its shrinking alone takes ~10 s a cause
+            args.no_fuzz = True
+        say("QUICK MODE: tiny inputs, one round" + (", no fuzz (--fuzz-cases N for it)" if args.no_fuzz else "")
+            + "; the figures below mean nothing")
+    if args.fuzz_cases is None:
+        args.fuzz_cases = 2000
     say(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at the start")
-    made = inputs.make(args.inputs or inputs.DEFAULT_DIR, log=say)
+    made = inputs.quick(log=say) if args.quick else inputs.make(args.inputs or inputs.DEFAULT_DIR, log=say)
     paths = made["captures"]
     estimate(args, paths, profile)
     folder = tempfile.mkdtemp(prefix="tetra-scale-")
@@ -187,9 +202,11 @@ def estimate(args, paths, profile):
 def whole_process(args, paths):
     mb = sum(os.path.getsize(p) for p in paths) / 1e6
     say(f"WHOLE PROCESS: tetra-conform replay of {len(paths)} captures ({mb:.0f} MB of files, "
-        f"400 k BE exchanges each, all different), in-process / --workers 1 / --workers 2")
+        f"{inputs.QUICK['exchanges'] if args.quick else 400_000:,} BE exchanges each, all different), "
+        f"in-process / --workers 1 / --workers 2")
     res = compare({"in-process": tetra("replay", *paths), "--workers 1": tetra("replay", *paths, "--workers", 1),
-                   "--workers 2": tetra("replay", *paths, "--workers", 2)}, args.rounds, progress=say)
+                   "--workers 2": tetra("replay", *paths, "--workers", 2)}, args.rounds, progress=say,
+                  warmup=not args.quick)
     report(res, "--workers 1", "--workers 2", "replay --workers 2 / --workers 1", aim=1.6)
     report(res, "in-process", "--workers 2", "replay --workers 2 / in-process", aim=1.4)
 
@@ -199,7 +216,7 @@ def tasks(paths, profile):
     t0 = time.perf_counter()
     serial = [replay_task(p, profile, None) for p in paths]
     t_serial = time.perf_counter() - t0
-    say(f"  in-process, serial: {t_serial:.1f} s")
+    say(f"  in-process, serial: {t_serial:.1f} s ({load()})")
     out = pool_runs(paths, profile)
     for w in (1, 2):
         t, start, lat, stats, _ = out[w]
@@ -207,8 +224,8 @@ def tasks(paths, profile):
         say(f"  {w} worker(s): {t:6.1f} s; the pool started in {start * 1e3:.0f} ms; a task of a few "
             f"frames comes back in {lat * 1e3:.1f} ms; reports {min(sizes):,}-{max(sizes):,} bytes "
             f"pickled; merged in {stats['merge_s'] * 1e3:.1f} ms")
-    say(f"  speedup 2 vs 1 worker: {out[1][0] / out[2][0]:.2f}x; 2 workers vs serial in-process: "
-        f"{t_serial / out[2][0]:.2f}x")
+    say(f"  IN-PROCESS speedup, the captures on the pool, 2 vs 1 worker: {out[1][0] / out[2][0]:.2f}x; "
+        f"2 workers vs serial in-process: {t_serial / out[2][0]:.2f}x ({load()})")
     say(f"  merged 2-worker report == serial report, byte for byte as JSON: "
         f"{as_json(out[2][4]) == as_json(serial)}")
 
@@ -217,13 +234,14 @@ def large(args, folder, profile):
     nbytes, frames, t_whole, whole, out = large_run(folder, args.large_mb, profile)
     say(f"one large capture: {nbytes / 1e6:.0f} MB of serial traffic, {frames:,} frames, "
         f"{len(whole.violations)} violation(s)")
-    say(f"  whole, in-process:   {t_whole:6.1f} s  {nbytes / t_whole / 1e6:5.2f} MB/s")
+    say(f"  whole, in-process:   {t_whole:6.1f} s  {nbytes / t_whole / 1e6:5.2f} MB/s ({load()})")
     for w in (1, 2):
         t, got, stats = out[w]
         say(f"  {w} worker(s), {stats['slices']} slices: {t:6.1f} s  {nbytes / t / 1e6:5.2f} MB/s"
-            + (f"  (replayed whole again: {stats['whole_again']})" if stats["whole_again"] else ""))
-    say(f"  speedup 2 vs 1 worker: {out[1][0] / out[2][0]:.2f}x; 2 workers vs whole in-process: "
-        f"{t_whole / out[2][0]:.2f}x")
+            + (f"  (replayed whole again: {stats['whole_again']})" if stats["whole_again"] else "")
+            + f" ({load()})")
+    say(f"  IN-PROCESS speedup, one capture in time slices, 2 vs 1 worker: {out[1][0] / out[2][0]:.2f}x; "
+        f"2 workers vs whole in-process: {t_whole / out[2][0]:.2f}x ({load()})")
     say(f"  stitched report == whole-file report, byte for byte as JSON: "
         f"{as_json(out[2][1]) == as_json([whole])}")
 
@@ -233,14 +251,14 @@ def fuzz_report(args, profile):
     t_single, single = out["single"]
     causes = {f.signature for f in single.findings}
     say(f"fuzz (Dask LocalCluster): drive, reference board(s) with faults {', '.join(FAULTS)}; {args.fuzz_cases} cases, seed 11")
-    say(f"  one campaign, in-process: {t_single:6.1f} s, {len(single.findings)} cause(s)")
+    say(f"  one campaign, in-process: {t_single:6.1f} s, {len(single.findings)} cause(s) ({load()})")
     for w in (1, 2):
         t, s = out[w]
         found = {f.signature for f in s.findings}
         say(f"  {w} worker(s), {w} board(s): {t:6.1f} s, {s.cases} cases, {len(s.findings)} cause(s); "
-            f"every cause of the single campaign found: {causes <= found}")
+            f"every cause of the single campaign found: {causes <= found} ({load()})")
     sp = out[1][0] / out[2][0]
-    say(f"  speedup 2 vs 1 worker: {sp:.2f}x, efficiency {sp / 2:.0%}")
+    say(f"  IN-PROCESS speedup, fuzz sharded, 2 vs 1 worker: {sp:.2f}x, efficiency {sp / 2:.0%} ({load()})")
     ok = all(r for *_, r in replays)
     say(f"  each sharded finding fails again alone on a fresh board: {ok} "
         f"({', '.join(f'{r}@{c}:{x}' for r, c, x in replays)})")

@@ -51,10 +51,11 @@ def run(argv) -> tuple[float, float, int]:
     return wall, usage.ru_utime + usage.ru_stime, p.returncode
 
 
-def compare(sides: dict, rounds: int, progress=print) -> dict:
-    """sides: name -> argv. -> {"wall": {name: [s]}, "cpu": {...}, "load": [(before, after)]}."""
+def compare(sides: dict, rounds: int, progress=print, warmup: bool = True) -> dict:
+    """sides: name -> argv. -> {"wall": {name: [s]}, "cpu": {...}, "load": [(before, after)]}.
+    warmup=False (the quick mode) skips the untimed first run of each side."""
     names = list(sides)
-    for name in names:
+    for name in names if warmup else ():
         run(sides[name])     # warm-up: bytecode written, inputs cached; not timed
     out = {"wall": {n: [] for n in names}, "cpu": {n: [] for n in names}, "load": []}
     for r in range(rounds):
