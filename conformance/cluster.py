@@ -7,8 +7,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+from multiprocessing import forkserver
 import os
 import signal
+import threading
 
 
 class ClusterError(Exception):
@@ -29,15 +31,20 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, das
         if scheduler:
             client = Client(scheduler, timeout="10s")
         else:
-            with _children_ignore_sigint():
+            import dask
+            method = _quiet_fork_server()
+            with _children_ignore_sigint(), \
+                    dask.config.set({"distributed.worker.multiprocessing-method": method}):
                 cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
                                        host="127.0.0.1",
                                        dashboard_address="127.0.0.1:0" if dashboard else None,
                                        silence_logs=logging.CRITICAL)  # errors reach the client as exceptions
             client = Client(cluster)
-    except (OSError, TimeoutError, ValueError) as exc:
+    except BaseException as exc:   # a Ctrl-C held while it started is taken here: close it too
         if cluster is not None:
             cluster.close()
+        if not isinstance(exc, (OSError, TimeoutError, ValueError)):
+            raise
         where = f"scheduler {scheduler}" if scheduler else f"a local cluster of {workers} worker(s)"
         raise ClusterError(f"cannot start or reach {where}: {exc}") from None
     try:
@@ -50,10 +57,12 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, das
 
 @contextlib.contextmanager
 def _children_ignore_sigint():
-    """Processes started inside never see Ctrl-C: SIGINT is blocked while they start, and a
-    child keeps the mask it was born with (through fork and exec). This process takes Ctrl-C
-    (held until the block ends, not lost) and closes the cluster, which ends them cleanly; a
-    worker killed by the terminal's SIGINT leaves its semaphores behind and a traceback."""
+    """Forked processes started inside never see Ctrl-C (the terminal sends it to every process
+    of the foreground group; a worker killed by it prints a traceback and leaves its semaphores
+    behind): SIGINT is blocked while they start, and a forked child keeps the mask it was born
+    with. This process takes a Ctrl-C held meanwhile when the block ends, and closes the pool
+    or cluster, which ends them cleanly. A spawned child (a fresh interpreter) starts with an
+    empty mask: see _quiet_fork_server."""
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
@@ -62,6 +71,26 @@ def _children_ignore_sigint():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _quiet_fork_server():
+    """Dask's local workers are fresh interpreters; spawned from here they would take Ctrl-C.
+    So they are forked by multiprocessing's fork server, started (once, in milliseconds) with
+    SIGINT ignored: it keeps an ignored signal ignored through exec and gives the workers it
+    forks the handlers it started with. -> the start method for Dask's config."""
+    if "forkserver" not in multiprocessing.get_all_start_methods() \
+            or threading.current_thread() is not threading.main_thread():
+        return "spawn"
+    import dask
+    from distributed.utils import get_mp_context
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        get_mp_context()   # Dask's preload of the fork server (distributed and its packages)
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+    return "forkserver"
 
 
 def dashboard_line(client) -> str:
