@@ -85,9 +85,13 @@ def quick_mode(flag: bool = False) -> bool:
 
 
 def quick(log=print) -> dict:
-    """The small inputs of the quick mode, in their own folder."""
-    return make(os.path.join(tempfile.gettempdir(), "tetra-bench-inputs-quick"), log=log,
-                via_import=False, **QUICK)
+    """The small inputs of the quick mode, in a folder of this process's own (benches run side
+    by side do not race for it), removed when it exits."""
+    import atexit
+    import shutil
+    folder = tempfile.mkdtemp(prefix="tetra-bench-quick-")
+    atexit.register(shutil.rmtree, folder, True)
+    return make(folder, log=log, via_import=False, **QUICK)
 
 
 def make(folder=DEFAULT_DIR, frames=1_000_000, captures=8, exchanges=400_000, log=print,

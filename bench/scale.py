@@ -160,11 +160,11 @@ def main():
     if args.fuzz_cases is None:
         args.fuzz_cases = 2000
     say(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at the start")
-    made = inputs.quick(log=say) if args.quick else inputs.make(args.inputs or inputs.DEFAULT_DIR, log=say)
-    paths = made["captures"]
-    estimate(args, paths, profile)
     folder = tempfile.mkdtemp(prefix="tetra-scale-")
     try:
+        made = inputs.quick(log=say) if args.quick else inputs.make(args.inputs or inputs.DEFAULT_DIR, log=say)
+        paths = made["captures"]
+        estimate(args, paths, profile)
         if not args.no_process:
             whole_process(args, paths)
         if not args.no_tasks:
@@ -192,7 +192,7 @@ def estimate(args, paths, profile):
     mb_per_s = os.path.getsize(paths[0]) / 1e6 / one
     parts = {"whole process": 0 if args.no_process else (all_ * 3.6 + 6) * args.rounds + 2 * all_,
              "tasks": 0 if args.no_tasks else all_ * 2.5,
-             "large capture": 0 if args.no_large else 4 * args.large_mb / (mb_per_s * 0.7) + 60,
+             "large capture": 0 if args.no_large else 4 * args.large_mb / (mb_per_s * 0.7) + (60 if args.large_mb >= 10 else 2),
              "fuzz": 0 if args.no_fuzz else 50 + 8 * args.fuzz_cases / 1000}  # shrinking: ~50 s
     total = sum(parts.values())
     say(f"this run takes about {total / 60:.0f} min here now ("
