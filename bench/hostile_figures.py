@@ -114,7 +114,7 @@ def main():
         big_grammar = tmp / "big.json"
         n = _big_grammar(big_grammar, commands)
         rc, took, rss, last, cpu = run_child("spec", "diff", "manual", big_grammar)
-        print(f"spec diff text output, {n} changes: {took:.2f} s ({cpu:.2f} s CPU), {cpu / n * 1e3:.3f} "
+        print(f"spec diff text output, {n} changes: exit {rc}, {took:.2f} s ({cpu:.2f} s CPU), {cpu / n * 1e3:.3f} "
               f"ms of CPU per change "
               f"(with the interpreter's start; the rich table took 0.48 ms of CPU per change)")
     if args.hostile_report:

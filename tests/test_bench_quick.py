@@ -7,8 +7,10 @@ each LINE must be in what it printed. So a bench renamed, broken or no longer pr
 figure the README quotes fails here, not in a reader's hands. No figure is judged: speed is
 measured by the benches, never asserted in a test.
 
-scale.py's quick mode leaves out the fuzz campaign (its shrinking alone takes ~50 s): its LINE
-is looked for in scale.py's source instead, unless TETRA_BENCH_LONG=1 runs it too (20 cases).
+The default suite runs the two cheapest (decode and replay: about 4 s of CPU together);
+TETRA_BENCH_LONG=1 runs hostile_figures.py and scale.py too (about 5 s of CPU each). scale.py's
+quick mode leaves out the fuzz campaign (its shrinking alone takes ~50 s): its LINE is looked
+for in scale.py's source instead, unless TETRA_BENCH_LONG=1 runs it too (20 cases).
 """
 from __future__ import annotations
 
@@ -36,12 +38,15 @@ def readme_sources() -> dict[str, list[str]]:
 
 def test_every_figure_row_names_a_bench_that_exists():
     sources = readme_sources()
-    assert set(BENCHES) <= set(sources), f"README figures without a source: {set(BENCHES) - set(sources)}"
+    assert set(BENCHES) <= set(sources), f"benches no README figure quotes: {set(BENCHES) - set(sources)}"
     for name in sources:
         assert (ROOT / "bench" / name).exists(), f"README quotes bench/{name}, which is not there"
 
 
-@pytest.mark.parametrize("bench", BENCHES)
+@pytest.mark.parametrize("bench", [
+    *BENCHES[:2],
+    *(pytest.param(b, marks=pytest.mark.skipif(not LONG, reason="about 5 s of CPU: TETRA_BENCH_LONG=1"))
+      for b in BENCHES[2:])])
 def test_bench_quick_mode_prints_the_readme_figure_lines(bench):
     quoted = readme_sources().get(bench, [])
     extra = ["--fuzz-cases", "20"] if bench == "scale.py" and LONG else []
