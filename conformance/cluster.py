@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
-from multiprocessing import forkserver
 import os
 import signal
 import threading
@@ -81,6 +80,8 @@ def _quiet_fork_server():
     if "forkserver" not in multiprocessing.get_all_start_methods() \
             or threading.current_thread() is not threading.main_thread():
         return "spawn"
+    from multiprocessing import forkserver
+
     import dask
     from distributed.utils import get_mp_context
     with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
