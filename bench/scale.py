@@ -183,8 +183,10 @@ def main():
 def estimate(args, paths, profile):
     """How long this run takes, from one capture replayed here now (the machine's speed and load
     as they are): whole-process rounds ~3.6 replays of all captures each, the task part ~2.5, the
-    large capture ~4 of its size, fuzz ~50 s of shrinking (three campaigns) and ~8 s per 1000 cases
-    (mostly waiting on ptys)."""
+    large capture three replays at ~0.28 of the captures' rate (every command, most judged one by
+    one) and its writing (~3.5 times as long as replaying as much), fuzz ~50 s of shrinking
+    (three campaigns) and ~8 s per 1000 cases (mostly waiting on ptys). Calibrated on the run of
+    2026-12-19 (estimated 16 min, took 28: the large capture's writing was not counted)."""
     t0 = time.perf_counter()
     replay_task(paths[0], profile, None)
     one = time.perf_counter() - t0
@@ -192,7 +194,7 @@ def estimate(args, paths, profile):
     mb_per_s = os.path.getsize(paths[0]) / 1e6 / one
     parts = {"whole process": 0 if args.no_process else (all_ * 3.6 + 6) * args.rounds + 2 * all_,
              "tasks": 0 if args.no_tasks else all_ * 2.5,
-             "large capture": 0 if args.no_large else 4 * args.large_mb / (mb_per_s * 0.7) + (60 if args.large_mb >= 10 else 2),
+             "large capture": 0 if args.no_large else (3 / 0.28 + 3.5) * args.large_mb / mb_per_s + 5,
              "fuzz": 0 if args.no_fuzz else 50 + 8 * args.fuzz_cases / 1000}  # shrinking: ~50 s
     total = sum(parts.values())
     say(f"this run takes about {total / 60:.0f} min here now ("
