@@ -22,6 +22,7 @@ class CaseFailed(AssertionError):
         self.command = None
         self.step = None
         self.expected = None
+        self.in_doubt = 0.0   # a stall of the host (s) that could explain this failure: judge again
 
 
 class CaseSkipped(Exception):
@@ -75,6 +76,8 @@ class Result:
     failure: dict | None = None
     babbling: bool = False    # the target sent without being asked: the run stops asking
     death: object = None      # transport.supervisor.Death: the target went away during it
+    judged_again: list = field(default_factory=list)  # ms the host stalled, per try in doubt
+    not_judged: bool = False  # skipped: a stall of the host could explain every try's failure
 
     def to_json(self):
         c = self.case
@@ -84,4 +87,5 @@ class Result:
                 "failure": self.failure,
                 **({"death": self.death.site} if self.death is not None else {}),
                 **({"setting": c.setting} if c.setting else {}),
+                **({"judged_again_host_stall_ms": self.judged_again} if self.judged_again else {}),
                 "seconds": round(self.seconds, 4), "frames": [e.to_json() for e in self.exchanges]}

@@ -149,8 +149,9 @@ def behavioural_cases(board: str) -> list[Case]:
     def answered_after(ctx, prefix, what):
         ex = ctx.send(prefix + ctx.frame(R), R)
         frames, _ = ctx.replies(ex, R)
-        check(frames and frames[-1].ok and frames[-1].command == R,
-              f"{what}: no clean {R} answer ({ex.received.hex(' ') or 'nothing'})")
+        ctx.check_answered(frames and frames[-1].ok and frames[-1].command == R, ex,
+                           f"{what}: no clean {R} answer ({ex.received.hex(' ') or 'nothing'})",
+                           missing=not frames)
 
     def garbage_first(ctx):
         answered_after(ctx, GARBAGE, "garbage before STX")
@@ -160,18 +161,22 @@ def behavioural_cases(board: str) -> list[Case]:
 
     def split(ctx):
         raw = ctx.frame(R)
-        for _ in range(3):
-            ctx.link.drain()
-            t0 = time.monotonic()
-            ctx.link.write_ahead(raw[:2])  # recorded with the rest: the report shows both pieces
-            ctx.link.pause(min(0.005, ctx.inter_byte / 4))
-            host_gap = time.monotonic() - t0
-            ex = ctx.send(raw[2:], R, drain=False)
-            # a host stalled past the inter-byte timeout between the pieces (a loaded machine)
-            # is rightly not answered: that is our fault, not the board's; try again
-            if ex.received or host_gap < ctx.inter_byte:
-                break
-        d = ctx.judge(ex, R)
+        ctx.link.drain()
+        pause = min(0.005, ctx.inter_byte / 4)
+        t0 = time.monotonic()
+        ctx.link.write_ahead(raw[:2])  # recorded with the rest: the report shows both pieces
+        ctx.link.pause(pause)
+        host_gap = time.monotonic() - t0
+        ex = ctx.send(raw[2:], R, drain=False)
+        try:
+            d = ctx.judge(ex, R)
+        except CaseFailed as exc:
+            # pieces the host kept apart past the inter-byte timeout (we wrote the second late,
+            # or a board sharing this host read it late) are rightly not answered: our stall,
+            # not the board's fault; the run judges again
+            if not ex.received and max(host_gap, ex.target_stall + pause) >= ctx.inter_byte:
+                exc.in_doubt = max(exc.in_doubt, host_gap - pause, ex.target_stall)
+            raise
         return f"split request answered: {d.raw.hex(' ')}"
     add("FRM-002", "a request written in two pieces is answered", "§2.1", split)
 
@@ -179,8 +184,9 @@ def behavioural_cases(board: str) -> list[Case]:
         raw = ctx.frame(R) + ctx.frame("CG" if board == "drive" else "PF")
         ex = ctx.send(raw, None, frames=2)
         frames, strays = ctx.replies(ex)
-        check(len(frames) == 2 and not strays and all(f.lrc_ok for f in frames),
-              f"two requests back to back: expected two clean answers, got {ex.received.hex(' ') or 'nothing'}")
+        ctx.check_answered(len(frames) == 2 and not strays and all(f.lrc_ok for f in frames), ex,
+                           f"two requests back to back: expected two clean answers, got "
+                           f"{ex.received.hex(' ') or 'nothing'}", missing=len(frames) < 2)
         return "both answered in order"
     add("FRM-003", "two requests back to back get two answers", "§1, §2.1", back_to_back)
 

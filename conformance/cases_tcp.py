@@ -12,10 +12,14 @@ import time
 from tetra_conformance.spec import revisions as spec_revisions
 from tetra_conformance.spec.exchange import Expect, TcpJudge, Timing
 from tetra_conformance.spec.procedures import probe_request, safe_stop
+from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_module import COMMANDS, NAK, SEPARATOR, WRONG_END_MARKER, rewrite_end
 from tetra_conformance.spec.tcp_stream import split_messages
 
+from tetra_conformance.transport.stall import SLACK, doubt
+
 from .case import Case, CaseFailed, CaseSkipped, case_id, check
+from .context import stall_doubt
 from .links import LinkError, TcpLink
 
 SAFE_PARAMS = {  # values that are valid and harmless on a real robot
@@ -55,6 +59,7 @@ class TcpContext:
         self.no_motion = no_motion
         self.judge_ = TcpJudge(grammar, profile)
         self.timeout = self.judge_.timeout
+        self.wait = self.timeout + SLACK   # how long we listen: a late answer is seen as late
         self.probe = probe_request(grammar, "tcp")[1]
         self.unreachable = None   # why the module is gone, once it is
         self.probe_new = True     # liveness also tries a new connection
@@ -63,7 +68,7 @@ class TcpContext:
         self._reachable()
         data = text.encode() if isinstance(text, str) else text
         try:
-            return self.link.exchange(data, self.timeout if expect_answer else 0.3, frames=frames,
+            return self.link.exchange(data, self.wait if expect_answer else 0.3, frames=frames,
                                       drain=drain)
         except OSError as exc:
             raise CaseFailed(f"the connection broke while sending: {exc.strerror or exc}") from None
@@ -77,8 +82,11 @@ class TcpContext:
         `params`, also the variant and the names they ask for)."""
         v = self.judge_.judge(expect or self.judge_.expect_code(code, params), ex.received,
                               Timing(ex.first_byte, ex.max_gap))
-        check(v.ok, f"{code}: " + "; ".join(map(str, v.errors)),
-              getattr(v.errors[0], "rule", None) if v.errors else None)
+        if not v.ok:
+            exc = CaseFailed(f"{code}: " + "; ".join(map(str, v.errors)), v.errors[0].rule)
+            exc.exchange, exc.command = ex, code
+            exc.in_doubt = stall_doubt(ex, v.errors, self.timeout)
+            raise exc
         return v.decoded
 
     def nak(self, ex, what):
@@ -100,30 +108,37 @@ class TcpContext:
     # --- is the module still there? ------------------------------------------------------------
 
     def new_link(self):
-        return TcpLink(*self.link.addr)
+        return TcpLink(*self.link.addr, watch_peer=False)   # (this link's lookup holds for it)
 
     def liveness(self, may_drop=False):
         """A probe on this connection and on a new one. -> what is wrong, or None. A module that
-        does not answer a new connection is gone: later cases say so instead of timing out."""
+        does not answer a new connection is gone: later cases say so instead of timing out.
+        `liveness_doubt`: the stall of the host that could explain what is wrong (0.0: sound);
+        a verdict in doubt changes nothing for the cases after it."""
+        self.liveness_doubt = 0.0
         if self.unreachable:
             return None
-        same = None
+        same, same_doubt = None, 0.0
         try:
-            ex = self.link.exchange(self.probe, self.timeout)
-            if not split_messages(ex.received, "response"):
-                same = (f"no answer to STATUS on the same connection within "
-                        f"{self.timeout * 1e3:.0f} ms" + (f" (got {ex.received[:40]!r})" if ex.received else ""))
+            ex = self.link.exchange(self.probe, self.wait)
+            same, same_doubt = self._unanswered(ex.received, ex.first_byte, ex.waited,
+                                                ex.stall_to_first, ex.target_stall)
+            if same:
+                same += " on the same connection"
         except OSError as exc:
             same = f"the connection broke ({exc.strerror or exc})"
-        fresh = self._probe_new() if self.probe_new else None
+        fresh, fresh_doubt = self._probe_new() if self.probe_new else (None, 0.0)
         if fresh and not same:
             # alive on this connection, not for a new client: said once (an accept loop that
             # stalls would make every later probe wait out its timeout)
-            self.probe_new = False
+            self.liveness_doubt = fresh_doubt
+            self.probe_new = bool(fresh_doubt)   # (in doubt: asked again next time)
             return _Said(f"the module does not answer a new connection after this request: {fresh} "
-                         f"(later cases probe the open connection only)", NEW_CONNECTION_CAUSE)
+                         + ("" if fresh_doubt else "(later cases probe the open connection only)"),
+                         NEW_CONNECTION_CAUSE)
         if fresh:
-            self.unreachable = f"stopped answering: {fresh}"
+            self.liveness_doubt = min(same_doubt, fresh_doubt)
+            self.unreachable = None if self.liveness_doubt else f"stopped answering: {fresh}"
             try:
                 self.link.reconnect()   # the next case may find it back
                 self.unreachable = None if self._probe_link() else self.unreachable
@@ -132,6 +147,7 @@ class TcpContext:
             return f"the server stopped answering after this request: {same}; {fresh}"
         if same:
             if not may_drop:   # (the runner's supervisor reconnects, and records how it went)
+                self.liveness_doubt = same_doubt
                 return (f"the module stopped answering on this connection after this request: "
                         f"{same} (a new connection is answered)")
             try:
@@ -140,28 +156,48 @@ class TcpContext:
                 pass
         return None
 
+    def _unanswered(self, received, first_byte, waited, stall, target_stall):
+        """(what is wrong, the stall that could explain it) of a probe: its answer must be in
+        within the profile's timeout (`first_byte` and `waited` counted from the request, or
+        from the connect for a new client)."""
+        answered = bool(split_messages(received, "response"))
+        if answered and first_byte is not None and first_byte <= self.timeout:
+            return None, 0.0
+        what = f"no answer to STATUS within {self.timeout * 1e3:.0f} ms"
+        if answered:
+            return (what + f" (it came after {first_byte * 1e3:.0f} ms)",
+                    doubt(stall, measured=(first_byte, self.timeout)))
+        return (what + (f" (got {received[:40]!r})" if received else ""),
+                doubt(target_stall, silence=(waited, self.timeout)))
+
     def _probe_link(self):
         try:
-            return bool(split_messages(self.link.exchange(self.probe, self.timeout).received, "response"))
+            return bool(split_messages(self.link.exchange(self.probe, self.wait).received, "response"))
         except OSError:
             return False
 
     def _probe_new(self):
+        """A new client's probe, answered within the timeout of its connect. -> (what is wrong
+        or None, the stall of the host that could explain it)."""
         t0 = time.monotonic()   # a new client's wait counts from its connect
         try:
             link = self.new_link()
         except LinkError as exc:
-            return f"a new connection is refused ({exc})"
+            return f"a new connection is refused ({exc})", 0.0
         try:
-            ex = link.exchange(self.probe, max(0.0, t0 + self.timeout - time.monotonic()))
-            if not split_messages(ex.received, "response"):
-                return (f"a new connection gets no answer to STATUS within {self.timeout * 1e3:.0f} ms "
-                        f"of connecting")
+            ex = link.exchange(self.probe, max(0.0, t0 + self.wait - time.monotonic()))
+            sent = link.t0 + ex.t_sent   # (the exchange's times count from its start)
+            first = sent + ex.first_byte - t0 if ex.first_byte is not None else None
+            waited = sent + ex.waited - t0
+            what, in_doubt = self._unanswered(ex.received, first, waited, ex.stall_to_first,
+                                              ex.target_stall)
+            if what:
+                return f"a new connection: {what} of connecting", in_doubt
         except OSError as exc:
-            return f"a new connection broke ({exc.strerror or exc})"
+            return f"a new connection broke ({exc.strerror or exc})", 0.0
         finally:
             link.close()
-        return None
+        return None, 0.0
 
     def stop_motion(self):
         if self.unreachable:
@@ -182,13 +218,22 @@ def _with_liveness(fn, may_drop=False):
             if not dead:
                 raise
             # (the case's own failure names its defect; what liveness saw is said, not counted)
-            raise CaseFailed(f"{dead}; before that: {exc}", exc.rule, exc.cause) from None
+            # in doubt only when both are: a module gone for sure fails whatever came before
+            raise _failed(f"{dead}; before that: {exc}", min(exc.in_doubt, ctx.liveness_doubt),
+                          exc.rule, exc.cause) from None
         except CaseSkipped:
             raise
         dead = ctx.liveness(may_drop)
-        check(dead is None, dead or "", cause=getattr(dead, "cause", None))
+        if dead:
+            raise _failed(dead, ctx.liveness_doubt, cause=getattr(dead, "cause", None))
         return detail
     return run
+
+
+def _failed(detail, in_doubt, rule=None, cause=None):
+    exc = CaseFailed(detail, rule, cause)
+    exc.in_doubt = in_doubt
+    return exc
 
 
 def tcp_cases(grammar, profile) -> list[Case]:
@@ -366,8 +411,9 @@ def tcp_cases(grammar, profile) -> list[Case]:
             except OSError as exc:
                 raise CaseFailed(f"connection {i + 1} of {CHURN} refused: {exc.strerror or exc}") from None
             s.close()
-        fresh = ctx._probe_new()
-        check(fresh is None, f"after {CHURN} connections opened and closed: {fresh}")
+        fresh, in_doubt = ctx._probe_new()
+        if fresh:
+            raise _failed(f"after {CHURN} connections opened and closed: {fresh}", in_doubt)
         return f"{CHURN} connections opened and closed in {time.monotonic() - t0:.1f} s; the module answers on"
     add("CON-001", f"{CHURN} connections opened and closed one after another: the module still "
         f"answers, and answers a new connection within the timeout", "§8", churn,

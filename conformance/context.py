@@ -5,9 +5,25 @@ from __future__ import annotations
 from tetra_conformance.spec import FramingError, StreamDecoder
 from tetra_conformance.spec.exchange import Expect, SerialJudge, Timing
 from tetra_conformance.spec.procedures import safe_stop, setup_steps
-from tetra_conformance.spec.rules import Rule
+from tetra_conformance.spec.rules import Error, Rule
+from tetra_conformance.transport.stall import SLACK, doubt
 
 from .case import CaseFailed, CaseSkipped, check
+
+
+def stall_doubt(ex, errors, timeout) -> float:
+    """The stall of the host that could explain every error spec found in the exchange `ex`
+    (errors None: it got nothing), or 0.0: a failure such a stall explains is judged again."""
+    def one(e):
+        if getattr(e, "measured", None):   # what stalled before the first byte, or in the gap
+            return doubt(ex.stall_to_first if e.rule is Rule.LATE_ANSWER else ex.gap_stall,
+                         measured=e.measured)
+        if getattr(e, "rule", None) is Rule.NO_ANSWER:  # (part of) the answer never came
+            return doubt(ex.target_stall, silence=(ex.waited, timeout))
+        return 0.0
+    if not errors:
+        return doubt(ex.target_stall, silence=(ex.waited, timeout))
+    return min(one(e) for e in errors)
 
 
 class Context:
@@ -20,7 +36,7 @@ class Context:
         self.no_motion = no_motion
         self.judge_ = SerialJudge(grammar, board, profile)
         self.timeout, self.inter_byte = self.judge_.timeout, self.judge_.inter_byte
-        self.wait = self.timeout + 0.2  # how long we listen: late answers are seen as late
+        self.wait = self.timeout + SLACK  # how long we listen: late answers are seen as late
         link.silence_window = self.timeout
 
     # --- sending ---------------------------------------------------------------------------
@@ -68,17 +84,34 @@ class Context:
             e = Expect("any", code)
         else:
             e = j.expect_flag(code, expect_flag)
+        errors = None
         try:
             check(ex.received, f"no answer to {what} within {self.wait * 1e3:.0f} ms", Rule.NO_ANSWER)
             v = j.judge(e, ex.received, Timing(ex.first_byte, ex.max_gap))
+            errors = v.errors
             check(v.ok, f"{what}: " + "; ".join(v.errors),
                   getattr(v.errors[0], "rule", None) if v.errors else None)
         except CaseFailed as exc:
             if exc.exchange is None:
                 exc.exchange, exc.command, exc.step = ex, code, self.link.step
                 exc.expected = self._expected_text(e)
+                exc.in_doubt = self.in_doubt(ex, errors)
             raise
         return v.decoded
+
+    def in_doubt(self, ex, errors=None) -> float:
+        return stall_doubt(ex, errors, self.timeout)
+
+    def check_answered(self, ok, ex, detail, missing=True):
+        """A case's own check of what came back: a failure with answers `missing` is a silence,
+        judged again when a stall of the host could explain it (Context.in_doubt)."""
+        if ok:
+            return
+        exc = CaseFailed(detail, Rule.NO_ANSWER if missing else None)
+        exc.exchange, exc.step = ex, self.link.step
+        exc.command = ex.command
+        exc.in_doubt = self.in_doubt(ex) if missing else 0.0
+        raise exc
 
     def _expected_text(self, e):
         """What the judge wanted, for the report: the bytes where the answer is fixed."""
@@ -119,15 +152,18 @@ class Context:
         dec = StreamDecoder("reply")
         events = dec.feed(ex.received) + dec.flush()
         frames = [e for e in events if not isinstance(e, FramingError)]
+        errors = None
         try:
             check(ex.received, f"no answer to {what} within {self.wait * 1e3:.0f} ms", Rule.NO_ANSWER)
             errors = j.timing_errors(Timing(ex.first_byte, ex.max_gap))
             check(not errors, f"{what}: " + "; ".join(errors),
                   getattr(errors[0], "rule", None) if errors else None)
+            errors = [Error(Rule.NO_ANSWER if len(frames) < len(answers) else Rule.EXTRA_ANSWER,
+                            None, None, "frames")]
             check(len(frames) == len(answers) and len(events) == len(frames),
                   f"{what}: expected {len(answers)} answer frames (one per piece spec cuts the "
-                  f"bytes into), got {ex.received.hex(' ')}",
-                  Rule.NO_ANSWER if len(frames) < len(answers) else Rule.EXTRA_ANSWER)
+                  f"bytes into), got {ex.received.hex(' ')}", errors[0].rule)
+            errors = []
             for e, f in zip(expects, frames):
                 v = j.judge_frame(e, f.raw)
                 check(v.ok, f"{what}: " + "; ".join(v.errors),
@@ -136,6 +172,7 @@ class Context:
             if exc.exchange is None:
                 exc.exchange, exc.command, exc.step = ex, code, self.link.step
                 exc.expected = "; ".join(self._expected_text(e) for e in expects)
+                exc.in_doubt = self.in_doubt(ex, errors) if errors is None or errors else 0.0
             raise
 
     def expected(self, raw):

@@ -17,6 +17,7 @@ from tetra_conformance.spec.procedures import PARAM_TABLES, probe_request, saved
 from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_module import tcp_grammar
 from tetra_conformance.transport import AddressError, parse_target
+from tetra_conformance.transport.stall import judge_again, judged_again_text, monitor
 from tetra_conformance.transport.supervisor import Lifecycle, Probe, StartError, ask
 
 from .case import FAIL, NONSTRICT, PASS, SKIPPED, CaseFailed, CaseSkipped, Result
@@ -95,11 +96,16 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False, se
                 stop()
             raise TargetError(str(exc)) from None
         ctx.supervisor = sup
+        # (our module as a program of its own is watched as the owner of its port: links.py)
+        served_thread = getattr(getattr(server, "thread", None), "native_id", None)
         if is_ref:
             # The reference device shares this process: keep the collector's full sweeps over
-            # everything already loaded out of its response times.
+            # everything already loaded out of its response times, and count the time its
+            # thread waits for a CPU as the host's stall, not its own (transport/stall.py).
             gc.collect()
             gc.freeze()
+            if served_thread is not None:
+                monitor().watch_thread(served_thread)
             _warm_up(ctx)
         try:
             yield ctx, server
@@ -107,6 +113,8 @@ def open_target(board, target, profile, revision, faults=(), line_rate=False, se
             try:
                 link.close()
             finally:
+                if served_thread is not None:
+                    monitor().forget_thread(served_thread)
                 sup.close()
                 if stop:
                     stop()
@@ -220,14 +228,12 @@ def run_case(ctx, case, server, revision, no_motion=False):
     gone = getattr(ctx, "gone", None) or getattr(ctx, "babbling", None)
     if gone:   # (a babbling target: every case would wait out the drain bound)
         return Result(case, SKIPPED, gone)
-    r = _run_one(ctx, case, server, revision, no_motion)
-    if _host_was_late(r, server):
-        again = _run_one(ctx, case, server, revision, no_motion)
-        if again.verdict == PASS:
-            again.detail += (f" (late once, on time run again: our board shares this "
-                             f"host's CPU; first run: {r.detail})")
-        r = again
     sup = getattr(ctx, "supervisor", None)
+    # a failure a stall of this host could explain is judged again (a program that exited
+    # meanwhile is not: its death is the verdict, asked below)
+    r = _judged_on_sound_evidence(_run_one(ctx, case, server, revision, no_motion),
+                                  lambda: _run_one(ctx, case, server, revision, no_motion),
+                                  lambda: sup is not None and sup.exited())
     # Asked after a case that failed, or that met silence somewhere (a case that expects none
     # passes while a board resets), or whose program exited: a target that answered every
     # request of a case that passed was there at its end.
@@ -319,12 +325,30 @@ def device_label(ctx):
     return "VR " + ".".join(str(v) for v in d.values)
 
 
-def _host_was_late(r, server) -> bool:
-    """A late answer from our own reference board (server given): it runs beside this process
-    on the same CPU, so a loaded host makes it late, not a fault of its. The case runs again
-    once; a board with a timing fault is late again. A device's late answer is its own."""
-    return (server is not None and r.verdict == FAIL and r.failure is not None
-            and r.failure.get("rule") == Rule.LATE_ANSWER)
+def _judged_on_sound_evidence(first, run_again, settled_anyway=lambda: False):
+    """A failure that a stall of this host could explain (a late answer, a silence, an answer
+    in pieces while the harness, or our board beside it, could not run: transport/stall.py) is
+    no verdict on the target: the case runs again, at most AGAIN more times, and the result
+    says so. A target late again with the host quiet still fails; a case in doubt every time
+    is not judged (skipped, with the stalls). `settled_anyway()`: the result stands as it is
+    (the target's program exited)."""
+    tries = [first]
+    r, stalls, settled = judge_again(lambda: tries.pop() if tries else run_again(),
+                                     lambda r: 0.0 if settled_anyway() else _in_doubt(r))
+    if not stalls:
+        return r
+    r.judged_again = [round(s * 1e3, 1) for s in stalls]
+    if not settled:
+        return Result(r.case, SKIPPED, f"not judged: the host stalled on every try "
+                      f"({', '.join(f'{s * 1e3:.0f} ms' for s in stalls)} while waiting); last try: "
+                      f"{r.detail}", r.exchanges, r.seconds, None, judged_again=r.judged_again,
+                      not_judged=True)
+    r.detail += f" ({judged_again_text(stalls)}; first try: {first.detail})"
+    return r
+
+
+def _in_doubt(r) -> float:
+    return (r.failure or {}).get("in_doubt_ms", 0.0) / 1e3 if r.verdict in (FAIL, NONSTRICT) else 0.0
 
 
 def _run_one(ctx, case, server, revision, no_motion):
@@ -375,4 +399,7 @@ def _where(exc, log):
     ex = log[index] if index is not None else None
     return {"rule": exc.rule or "case-check", "step": exc.step or (ex.step if ex else "test"),
             "command": exc.command or (ex.command if ex else None), "frame": index,
-            "expected": exc.expected}
+            "expected": exc.expected,
+            # the stall of the host beside the failing exchange, and the part that could explain it
+            "host_stall_ms": round(ex.host_stall * 1e3, 1) if ex is not None else 0.0,
+            **({"in_doubt_ms": round(exc.in_doubt * 1e3, 1)} if getattr(exc, "in_doubt", 0) else {})}

@@ -84,6 +84,28 @@ def _seeds(name):
     return [b"\x00" + bytes([len(request)]) + request, b"\x01" + bytes([len(answer)]) + answer]
 
 
+def _instrument_what_the_targets_run(atheris):
+    """Coverage for what the targets run: this project (with the decoders generated from the
+    grammar) and the libraries that parse for it (construct, mcap and its decompressors). Not
+    the standard library: atheris.instrument_all() took its 5,000 functions too, some 80 s of
+    CPU before the first input, which a loaded machine turned into many minutes."""
+    import gc
+    import types
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    libs = tuple(f"{os.sep}{name}{os.sep}" for name in ("construct", "mcap", "lz4", "zstandard"))
+    for obj in gc.get_objects():
+        if not isinstance(obj, types.FunctionType):
+            continue
+        where = obj.__code__.co_filename
+        installed = "-packages" in where   # (a virtual environment may sit inside the checkout)
+        if (where.startswith(here) and not installed) or where.startswith("<generated decoder") or (
+                installed and any(lib in where for lib in libs)):
+            try:
+                atheris.instrument_func(obj)
+            except Exception:  # noqa: BLE001 (atheris refuses a few code objects: left as they are)
+                pass
+
+
 def main(argv):
     if len(argv) < 2 or argv[1] not in TARGETS:
         print(__doc__, file=sys.stderr)
@@ -104,7 +126,7 @@ def main(argv):
             target(bytes(base[:rnd.randint(0, len(base))]))
         print("20000 inputs, no foreign exception", file=sys.stderr)
         return 0
-    atheris.instrument_all()  # everything imported above: spec, captures, mcap
+    _instrument_what_the_targets_run(atheris)
     args = argv[2:]
     if not any(not a.startswith("-") for a in args):  # no corpus directory given: start from seeds
         import tempfile

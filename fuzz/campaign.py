@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tetra_conformance.spec.rules import Rule
-from tetra_conformance.spec.tcp_stream import split_messages
 from tetra_conformance.transport import Babbling
+from tetra_conformance.transport.stall import AGAIN, STALL_MIN, doubt, judge_again
 from tetra_conformance.transport.supervisor import SELF_RESET_S, Death
 
 from .inputs import FuzzInput
@@ -47,6 +47,7 @@ class Finding:
     recent: list = field(default_factory=list)  # with defer_shrink: the inputs before it, to shrink later
     deferred: bool = False   # found, not yet shrunk nor confirmed (Campaign.settle does both)
     death: dict | None = None  # target-stopped: how the target went away (Death.to_json())
+    why: str = ""            # why it is not confirmed (listed, not counted), when it is not
 
     @property
     def signature(self):
@@ -63,7 +64,10 @@ class Summary:
     bytes_out: int = 0
     bytes_in: int = 0
     paused: float = 0.0   # seconds the inputs asked to wait (gaps, inter-byte timeouts)
-    unconfirmed: list = field(default_factory=list)  # timing anomalies that did not happen again
+    unconfirmed: list = field(default_factory=list)  # findings no replay showed again (Finding.why)
+    # inputs judged again because a stall of the host could explain what they got:
+    # {"case", "rule", "host_stall_ms": [per try in doubt], "settled": judged on sound evidence}
+    judged_again: list = field(default_factory=list)
     causes: dict = field(default_factory=dict)    # (rule, key) -> [cases failing so, what it means]
     withheld: dict = field(default_factory=dict)  # command -> [inputs not sent, the flag allowing it]
     stopped: str = ""     # why the campaign ended before its budget, if it did
@@ -101,6 +105,8 @@ class Campaign:
         self.progress = progress
         self.end_checks = end_checks  # callables(target, oracle) -> list[Problem], run at the end
         self.stop_on_saturation = stop_on_saturation
+        self.judged_again: list = []  # (Summary.judged_again)
+        self._case_no = 0
 
     # --- one input ----------------------------------------------------------------------------
 
@@ -148,26 +154,38 @@ class Campaign:
         """A TCP input of connections, not bytes: open and close n, then a new client's probe
         must be answered within the timeout of its connect (an accept loop that sleeps, or one
         that never closes a socket, fails it)."""
-        n = int(inp.base or 0)
-        o = self.oracle
-        got, refused = target.connections(n, o.probe, o.timeout)
-        full = FuzzInput(inp.kind, ((o.probe, 0.0),), inp.base)
-        if refused or not split_messages(got, "response"):
-            what = refused or (f"no answer to the probe within {o.timeout * 1e3:.0f} ms of connecting"
-                               + (f" (got {got[:40]!r})" if got else ""))
-            return [_problem(Rule.NO_ANSWER, f"after {n} connection(s) opened and closed one after "
-                             f"another, a new connection: {what}", "new connection")], full, [], \
-                [(0.0, got)] if got else []
-        return [], full, [], [(0.0, got)]
+        from .endchecks import new_connection
+        problems, got = new_connection(target, self.oracle, int(inp.base or 0))
+        full = FuzzInput(inp.kind, ((self.oracle.probe, 0.0),), inp.base)
+        return problems, full, [], [(0.0, got)] if got else []
 
-    def case(self, target, inp, thorough=False):
+    def case(self, target, inp, thorough=False, again=AGAIN, note=False):
         """execute(), then, where nothing came back, ask whether the target is still there:
         -> (problems, written, expectations, pieces, target). A target that answers only after
         its port is reopened is one cause ("stopped answering until reopened") whatever input
         showed it; one that went away (crashed, hung, refused, rebooted: transport.supervisor)
-        is a TARGET_STOPPED finding keyed by its crash site or how it went."""
-        problems, full, exps, pieces = self.execute(target, inp, thorough)
-        if not (any(p.rule in GONE for p in problems) or getattr(target, "closed", False)):
+        is a TARGET_STOPPED finding keyed by its crash site or how it went.
+
+        Problems that a stall of this host could explain (transport/stall.py) are no verdict:
+        the input is sent again on the same target, at most `again` more times (`note`: listed
+        in the summary's `judged_again`); those still in doubt carry the stall
+        (`Problem.stall`) and are never a finding."""
+        tries = []
+
+        def attempt():
+            if tries and not target.simulated:  # the late bytes of the try before land now
+                target.wait(self.oracle.listen)
+                target.exchange((), 0.0)
+            r = self.execute(target, inp, thorough)
+            tries.append((self._in_doubt(r[0], target),) + r[1:])
+            return tries[-1]
+        (problems, full, exps, pieces), stalls, settled = judge_again(
+            attempt, lambda r: _doubt_of(r[0]), again)
+        if stalls and note:
+            self.judged_again.append({"case": self._case_no, "rule": str(tries[0][0][0].rule),
+                                      "host_stall_ms": [round(x * 1e3, 1) for x in stalls],
+                                      "settled": settled})
+        if not (any(p.rule in GONE and not p.stall for p in problems) or getattr(target, "closed", False)):
             return problems, full, exps, pieces, target
         if target.simulated:
             return self._model_gone(target, problems), full, exps, pieces, target
@@ -186,14 +204,33 @@ class Campaign:
                                 death.site, death)] + problems
         return problems, full, exps, pieces, target
 
+    def end_check(self, target, check, again=AGAIN, note=False):
+        """An end check's problems, judged again while a stall of the host could explain them
+        (as case() does for an input)."""
+        problems, stalls, settled = judge_again(
+            lambda: self._in_doubt(check(target, self.oracle), target), _doubt_of, again)
+        if stalls and note:
+            self.judged_again.append({"case": self._case_no, "rule": f"end check {check.__name__}",
+                                      "host_stall_ms": [round(x * 1e3, 1) for x in stalls],
+                                      "settled": settled})
+        return problems
+
     def _alive(self, target) -> bool:
+        """The probe is answered (late or in pieces is still an answer: a finding of its own,
+        not a death); a probe whose silence a stall of the host could explain is sent again,
+        and one in doubt every time counts as answered (no verdict of death on it)."""
         o = self.oracle
         probe = FuzzInput("probe", ((o.probe, 0.0),), None)
-        try:
+
+        def attempt():
             problems, *_ = self.execute(target, probe, thorough=True)
+            return self._in_doubt(problems, target)
+        try:
+            problems, _, settled = judge_again(attempt, _doubt_of)
         except OSError:
             return False
-        return not problems and not getattr(target, "closed", False)
+        return not settled or (not any(p.rule in GONE for p in problems)
+                               and not getattr(target, "closed", False))
 
     def _liveness(self, target) -> str:
         """Our model (simulated time): alive (on the same link) | hung (after reopening it) |
@@ -226,13 +263,68 @@ class Campaign:
 
     def fails_with(self, rule, inp, key=None):
         """The input fails from a fresh target with the same rule and, when given, the same
-        cause class (what was expected, or how the target went away)."""
-        target = self.opener.fresh()
-        try:
-            problems, *_ = self.case(target, inp, thorough=True)
-            return any(p.rule == rule and (key is None or p.key == key) for p in problems)
-        finally:
-            self.opener.release(target)
+        cause class (what was expected, or how the target went away), on evidence no stall of
+        the host leaves in doubt (a try in doubt is made again, from a fresh target)."""
+        return self.replays(lambda target: self.case(target, inp, thorough=True, again=0)[0],
+                            rule, key)[0]
+
+    def replays(self, attempt, rule, key=None):
+        """Run `attempt(fresh target) -> problems` until it shows `rule` (and `key`) on sound
+        evidence or runs clean, at most 1 + AGAIN times. -> (shown, why not)."""
+        def once():
+            try:
+                target = self.opener.fresh()
+            except OSError as exc:   # a device that died stays dead: that shows a crash again
+                return [_problem(Rule.TARGET_STOPPED, f"a fresh target cannot be opened: {exc}", "stopped")]
+            try:
+                return attempt(target)
+            except Babbling as exc:
+                return [_problem(Rule.BABBLING, str(exc))]
+            except OSError as exc:
+                return [_problem(Rule.TARGET_STOPPED, f"the target went away: {exc}", "stopped")]
+            finally:
+                self.opener.release(target)
+
+        def same(problems):
+            return [p for p in problems if p.rule == rule and (key is None or p.key == key)]
+        problems, stalls, settled = judge_again(
+            once, lambda ps: min((p.stall for p in same(ps)), default=0.0))
+        if not settled:
+            return False, (f"every replay from a fresh target showed it only while the host "
+                           f"stalled ({', '.join(f'{x * 1e3:.0f} ms' for x in stalls)} while "
+                           f"waiting)")
+        if any(not p.stall for p in same(problems)):
+            return True, ""
+        return False, "a replay from a fresh target did not show it again"
+
+    def _in_doubt(self, problems, target):
+        """Each timing problem with the stall of the host that could explain it (0.0: sound).
+        Late and in pieces: the value measured against its limit; no answer: the window
+        listened against the timeout."""
+        if target.simulated or not problems:
+            return problems
+        # An input written in pieces is judged by how far apart they went out (one frame, or a
+        # partial one dropped after the inter-byte timeout); a board on this host stalled long
+        # enough reads them otherwise (apart, or both at once), so every verdict on it is in doubt
+        inter_byte = getattr(self.oracle, "inter_byte", None)
+        parted = 0.0
+        if inter_byte and target.write_gaps:
+            stall = target.stall.for_silence(target.local)
+            if stall >= STALL_MIN and any(g < inter_byte <= g + stall or inter_byte <= g <= stall
+                                          for g in target.write_gaps):
+                parted = stall
+        out = []
+        for p in problems:
+            d = parted
+            if p.measured is not None:   # what stalled before the first byte, or in the gap
+                stall = target.stall_to_first.total if p.rule is Rule.LATE_ANSWER else \
+                    target.stall_in_gap(p.measured[0])
+                d = max(d, doubt(stall, measured=p.measured))
+            elif p.rule is Rule.NO_ANSWER:
+                d = max(d, doubt(target.stall.for_silence(target.local),
+                                 silence=(target.waited, self.oracle.timeout)))
+            out.append(replace(p, stall=d) if d else p)
+        return out
 
     # --- the loop -----------------------------------------------------------------------------
 
@@ -256,18 +348,22 @@ class Campaign:
                 inp = self.gen.case(rnd)
                 s.kinds[inp.kind] = s.kinds.get(inp.kind, 0) + 1
                 try:
-                    problems, full, exps, pieces, target = self.case(target, inp)
+                    self._case_no = i
+                    problems, full, exps, pieces, target = self.case(target, inp, note=True)
                     s.paused += sum(p for _, p in full.chunks)
                     if target.leftover and prev is not None and not prev_failed:
                         self._found(s, seen, recent[:-1], prev[0], prev[1],
                                     _problem(Rule.EXTRA_ANSWER, f"{len(target.leftover)} byte(s) came after "
                                              f"the answer had ended: {target.leftover[:24].hex(' ')}"),
                                     [], [(0.0, target.leftover)], target)
-                    for p in problems[:1]:  # the first problem of a case is its finding
+                    sound = [p for p in problems if not p.stall]
+                    for p in sound[:1]:  # the first problem of a case is its finding
                         self._count_cause(s, p)
                         self._found(s, seen, recent, i, inp, p, exps, pieces, target)
                         if p.rule is not Rule.TARGET_STOPPED:
                             target = self.opener.ready(target)   # shrinking may have killed it
+                    if problems and not sound:
+                        self._not_judged(s, i, inp, problems[0], exps, pieces)
                 except Babbling as exc:  # one finding, and stop: every input would wait it out
                     self._found(s, seen, [], i, inp, _problem(Rule.BABBLING, str(exc)), [],
                                 [(0.0, exc.sample)], target, shrinkable=False)
@@ -313,10 +409,16 @@ class Campaign:
                     s.stopped = f"saturated: {sat[0]:.0%} of cases fail the same way (--stop-on-saturation)"
                     break
             for check in () if (babbling or died) else self.end_checks:
-                for p in check(target, self.oracle):
-                    self._found(s, seen, [], s.cases, FuzzInput("end-check", (), check.__name__),
-                                p, [], [], target, shrinkable=False)
+                self._case_no = s.cases
+                end = FuzzInput("end-check", (), check.__name__)
+                for p in self.end_check(target, check, note=True):
+                    if p.stall:
+                        self._not_judged(s, s.cases, end, p, [], [])
+                    else:
+                        self._found(s, seen, [], s.cases, end, p, [], [], target, shrinkable=False,
+                                    replay=lambda t, check=check: self.end_check(t, check, again=0))
         finally:
+            s.judged_again = list(self.judged_again)
             s.seconds = time.monotonic() - t0
             s.bytes_out, s.bytes_in = target.bytes_out, target.bytes_in
             gen = getattr(self.gen, "gen", self.gen)   # (a Tally wraps the generator)
@@ -358,7 +460,26 @@ class Campaign:
         # (a target that went quiet was asked by case(): alive, or reopened and alive again)
         return target
 
-    def _found(self, s, seen, recent, case, inp, problem, exps, pieces, target, shrinkable=True):
+    def _not_judged(self, s, case, inp, problem, exps, pieces):
+        """An input whose every try a stall of the host could explain: no finding, listed once
+        per cause as not confirmed, with the stall."""
+        sig = (problem.rule, problem.key)
+        for f in s.unconfirmed:
+            if f.signature == sig and f.why.startswith("not judged"):
+                f.count += 1
+                return
+        f = Finding(problem.rule, problem.detail, case, inp, len(inp), [e.describe() for e in exps],
+                    [(round(t * 1e3, 3), d.hex(" ")) for t, d in pieces], key=problem.key,
+                    reproduced_alone=False)
+        f.why = (f"not judged: the host stalled {problem.stall * 1e3:.0f} ms while waiting, on every "
+                 f"try ({1 + AGAIN})")
+        s.unconfirmed.append(f)
+
+    def _found(self, s, seen, recent, case, inp, problem, exps, pieces, target, shrinkable=True,
+               replay=None):
+        """A finding, once a replay from a fresh target showed it again (shrunk on the way where
+        it is bytes); one no replay shows is listed as not confirmed, with why. `replay(target)
+        -> problems` replays what is not an input (an end check)."""
         f = Finding(problem.rule, problem.detail, case, inp, len(inp), [e.describe() for e in exps],
                     [(round(t * 1e3, 3), d.hex(" ")) for t, d in pieces], key=problem.key)
         old = seen.get(f.signature)
@@ -380,16 +501,24 @@ class Campaign:
             return
         if shrinkable:
             self._shrink(f, recent)
-            if not f.reproduced_alone and not target.simulated:
-                # On a real link, what no replay shows again may be the host's hiccup: a pty
-                # delivers a byte 100+ ms late when the machine stalls, and the board rightly
-                # drops a frame as timed out. Listed and written, but not counted.
-                del seen[f.signature]
-                s.unconfirmed.append(f)
-                if self.findings_dir:
-                    f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed},
-                                               prefix="unconfirmed-"))
-                return
+            confirmed = f.reproduced_alone or target.simulated
+        elif target.simulated:
+            confirmed = True
+        else:   # not bytes to cut (connections, an end check, a crash of a device): replayed as is
+            confirmed, f.why = self.replays(
+                replay or (lambda t: self.case(t, inp, thorough=True, again=0)[0]), f.rule, f.key)
+            f.reproduced_alone = confirmed
+        if not confirmed:
+            # On a real link, what no replay shows again may be the host's hiccup: a pty
+            # delivers a byte 100+ ms late when the machine stalls, and the board rightly
+            # drops a frame as timed out. Listed and written, but not counted.
+            f.why = f.why or "no replay from a fresh target showed it again"
+            del seen[f.signature]
+            s.unconfirmed.append(f)
+            if self.findings_dir:
+                f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed},
+                                           prefix="unconfirmed-"))
+            return
         s.findings.append(f)
         if self.findings_dir:
             f.path = str(write_finding(self.findings_dir, f, self.meta | {"seed": self.seed}))
@@ -399,7 +528,9 @@ class Campaign:
         if no replay shows it again on a real link (then it is listed as not confirmed)."""
         self._shrink(f, f.recent)
         f.recent, f.deferred = [], False
-        return f.reproduced_alone or self.opener.kind == "model"
+        confirmed = f.reproduced_alone or self.opener.kind == "model"
+        f.why = "" if confirmed else (f.why or "no replay from a fresh target showed it again")
+        return confirmed
 
     def _shrink(self, f, recent):
         rule, key = f.rule, f.key
@@ -407,11 +538,14 @@ class Campaign:
             # it needs what came before: replay the last inputs first, then shrink them all
             seq = FuzzInput("sequence", tuple(c for x in recent + [f.input] for c in x.chunks
                                               if x.kind != "connections"), f.input.base)
-            if self.fails_with(rule, seq, key):
+            shown, why = self.replays(lambda t: self.case(t, seq, thorough=True, again=0)[0], rule, key)
+            if shown:
                 f.input = seq
                 f.original_length = len(seq)
             else:
                 f.reproduced_alone = False
+                f.why = (why if "stalled" in why else
+                         "no replay from a fresh target, alone or after the inputs before it, showed it again")
                 return
         # a real link pays for every try; a try that kills the target pays a restart (or its
         # reset) too
@@ -442,6 +576,11 @@ def _problem(rule, detail, key=""):
     return Problem(rule, detail, key)
 
 
+def _doubt_of(problems) -> float:
+    """The stall that leaves every problem in doubt, or 0.0 (none, or one is sound)."""
+    return min((p.stall for p in problems), default=0.0)
+
+
 def _slug(inp: FuzzInput, limit=28) -> str:
     """The shrunk input, readable in a file name: its printable text, else its first bytes."""
     data = inp.data
@@ -470,6 +609,7 @@ def write_finding(directory: Path, f: Finding, meta: dict, prefix: str = "") -> 
         "length": len(f.input), "original_length": f.original_length,
         "shrink_tries": f.shrink_tries, "reproduced_alone": f.reproduced_alone,
         "confirmed": f.reproduced_alone or f.input.kind == "sequence",
+        **({"not_confirmed_because": f.why} if f.why else {}),
         "expected": f.expected,
         "got": [{"t_ms": t, "hex": h} for t, h in f.got],
         "before": f.before,

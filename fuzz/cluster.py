@@ -97,6 +97,8 @@ def run_shard(shard: Shard, make_parts, seed: int, max_findings: int, meta: dict
     s = campaign.run()
     for f in s.findings + s.unconfirmed:
         f.case += shard.first_case  # the campaign counts from 0: the case of the whole run
+    for j in s.judged_again:
+        j["case"] += shard.first_case
     return ShardResult(shard, s, meta | {"target": shard.target})
 
 
@@ -129,6 +131,7 @@ def merge(results: list[ShardResult]) -> tuple[Summary, dict]:
         for k, v in s.kinds.items():
             total.kinds[k] = total.kinds.get(k, 0) + v
         total.unconfirmed += s.unconfirmed
+        total.judged_again += s.judged_again
         for f in s.findings:  # shards in case order: the first seen is the earliest
             old = seen.get(f.signature)
             if old is None:

@@ -74,12 +74,25 @@ def connections(target, oracle):
     """§8: 1,200 connections opened and closed one after another (a server that never closes
     its sockets dies near 1,000), then a new client must be answered within the timeout."""
     from .campaign import CHURN
-    got, refused = target.connections(CHURN, oracle.probe, oracle.timeout)
+    return new_connection(target, oracle, CHURN)[0]
+
+
+def new_connection(target, oracle, n):
+    """Open and close `n` connections, then a new client's probe must be answered within the
+    timeout of its connect (listened for oracle.listen: an answer after the timeout is late).
+    -> (problems, what came back)."""
+    got, refused = target.connections(n, oracle.probe, oracle.listen)
+    first = getattr(target, "first_answer", None)
+    head = f"after {n} connection(s) opened and closed one after another, a new connection: "
     if refused or not split_messages(got, "response"):
-        what = refused or f"no answer to the probe within {oracle.timeout * 1e3:.0f} ms of connecting"
-        return [Problem(Rule.NO_ANSWER, f"after {CHURN} connections opened and closed one after "
-                                        f"another, a new connection: {what}", "new connection")]
-    return []
+        what = refused or (f"no answer to the probe within {oracle.timeout * 1e3:.0f} ms of connecting"
+                           + (f" (got {got[:40]!r})" if got else ""))
+        return [Problem(Rule.NO_ANSWER, head + what, "new connection")], got
+    if first is not None and first > oracle.timeout:
+        return [Problem(Rule.LATE_ANSWER, head + f"the probe's answer came {first * 1e3:.0f} ms after "
+                        f"connecting, the profile allows {oracle.timeout * 1e3:.0f} ms", "new connection",
+                        measured=(first, oracle.timeout))], got
+    return [], got
 
 
 def end_checks(board, allow_motion, allow_writes=False):

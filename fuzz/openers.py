@@ -22,6 +22,7 @@ from tetra_conformance.conformance.reference_impl.faults import ending_the_proce
 from tetra_conformance.conformance.reference_impl.serial_server import make_board
 from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
 from tetra_conformance.transport import AddressError, parse_target
+from tetra_conformance.transport.stall import monitor
 from tetra_conformance.transport.supervisor import Lifecycle, Probe, StartError
 
 from .targets import ModelTarget, SerialTarget, TargetError, TcpTarget
@@ -242,6 +243,8 @@ class ReferenceTcpOpener(_Watched):
         server, (host, port), stop = start_tcp_thread(state_dir=d.name, **self.kw)
         t = TcpTarget(host, port, server)
         self._stops[id(t)] = stop
+        # our module shares this process: the time its thread waits for a CPU is the host's
+        monitor().watch_thread(server.thread.native_id)
         return t
 
     def supervisor_for(self, target):
@@ -251,6 +254,7 @@ class ReferenceTcpOpener(_Watched):
 
     def release(self, target):
         target.close()
+        monitor().forget_thread(target.reference.thread.native_id)
         self._stops.pop(id(target), lambda: None)()
 
     def close(self, target):

@@ -15,6 +15,7 @@ from tetra_conformance.spec.grammar import GrammarError
 from tetra_conformance.spec.procedures import probe_request
 from tetra_conformance.spec.rules import Rule
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage, split_messages
+from tetra_conformance.transport.stall import SLACK
 
 from .inputs import FuzzInput
 
@@ -32,6 +33,11 @@ class Problem:
     detail: str
     key: str = ""  # what was expected, where that tells findings of one rule apart
     death: object = None  # target-stopped: transport.supervisor.Death, how the target went away
+    # a timing judgement's evidence: (seconds measured, seconds allowed) of a value judged too
+    # long (late, in pieces), and the stall of the host that could explain it (set by the
+    # campaign, transport/stall.py; 0.0: sound evidence)
+    measured: tuple | None = None
+    stall: float = 0.0
 
 
 class SerialOracle:
@@ -42,7 +48,7 @@ class SerialOracle:
         self.timeout, self.inter_byte, self.max_frame_len = j.timeout, j.inter_byte, j.max_frame_len
         self.enabled = j.enabled
         self.probe_code, self.probe = probe_request(grammar, board)
-        self.listen = self.timeout + 0.2
+        self.listen = self.timeout + SLACK
         self._exp_cache: dict = {}
         self._answer_cache: dict = {}
 
@@ -192,7 +198,7 @@ class SerialOracle:
 
 
 def _timing(pieces, write_end, starts, timeout, gap_limit, answered):
-    return [Problem(e.rule, e.text) for e in
+    return [Problem(e.rule, e.text, measured=e.measured) for e in
             piece_errors(pieces, write_end, starts, timeout, gap_limit, answered)]
 
 
@@ -224,9 +230,11 @@ class TcpOracle:
         self.timeout = self.judge_.timeout
         self.piece_gap = self.judge_.piece_gap
         self.probe = probe_request(grammar, "tcp")[1]
-        # wait as long as the profile lets a module take: listening less turns a slow module's
-        # every answer into "no answer" (a real target stops listening once its answers are in)
-        self.listen = self.timeout
+        # wait as long as the profile lets a module take, and SLACK more: listening less turns a
+        # slow module's every answer into "no answer", and a silence judged over just the limit
+        # would be in doubt at the least stall of the host (a real target stops listening once
+        # its answers are in)
+        self.listen = self.timeout + SLACK
 
     def with_probe(self, inp):
         if inp.kind in ("valid", "probe"):

@@ -275,11 +275,12 @@ class SerialJudge:
         if timing.first_byte is not None and timing.first_byte > self.timeout:
             out.append(Error(Rule.LATE_ANSWER, 0, None,
                              f"first byte {timing.first_byte * 1e3:.1f} ms after the request, the "
-                             f"profile allows {self.timeout * 1e3:.0f} ms"))
+                             f"profile allows {self.timeout * 1e3:.0f} ms",
+                             (timing.first_byte, self.timeout)))
         if timing.max_gap > self.inter_byte:
             out.append(Error(Rule.ANSWER_IN_PIECES, None, None,
                              f"{timing.max_gap * 1e3:.1f} ms between two pieces of one answer "
-                             f"(limit {self.inter_byte * 1e3:.0f} ms)"))
+                             f"(limit {self.inter_byte * 1e3:.0f} ms)", (timing.max_gap, self.inter_byte)))
         return out
 
 
@@ -301,14 +302,14 @@ def piece_errors(pieces, write_end, starts, timeout, gap_limit, answered) -> lis
     if first > timeout:
         out.append(Error(Rule.LATE_ANSWER, 0, None,
                          f"first byte {first * 1e3:.1f} ms after the request, the "
-                         f"profile allows {timeout * 1e3:.0f} ms"))
+                         f"profile allows {timeout * 1e3:.0f} ms", (first, timeout)))
     off = 0
     for (t0, d0), (t1, _) in zip(pieces, pieces[1:]):
         off += len(d0)
         if off not in starts and t1 - t0 > gap_limit:
             out.append(Error(Rule.ANSWER_IN_PIECES, off, None,
                              f"{(t1 - t0) * 1e3:.1f} ms between two pieces of "
-                             f"one answer (limit {gap_limit * 1e3:.0f} ms)"))
+                             f"one answer (limit {gap_limit * 1e3:.0f} ms)", (t1 - t0, gap_limit)))
             break
     return out
 
@@ -425,9 +426,14 @@ class TcpJudge:
             return Verdict((Error(Rule.WRONG_ANSWER, 0, None, f"expected the unframed text "
                                   f"{KILL_TEXT!r}, got {answer[:80]!r}"),), None, e)
         errors = []
+        if timing is not None and timing.first_byte is not None and timing.first_byte > self.timeout:
+            errors.append(Error(Rule.LATE_ANSWER, 0, None,
+                                f"first byte {timing.first_byte * 1e3:.0f} ms after the request, the "
+                                f"profile allows {self.timeout * 1e3:.0f} ms", (timing.first_byte, self.timeout)))
         if timing is not None and timing.max_gap > self.piece_gap:
             errors.append(Error(Rule.ANSWER_IN_PIECES, None, None,
-                                f"the answer came in pieces {timing.max_gap * 1e3:.0f} ms apart"))
+                                f"the answer came in pieces {timing.max_gap * 1e3:.0f} ms apart",
+                                (timing.max_gap, self.piece_gap)))
         framer = TcpFramer("response")
         msgs = [m for m in framer.feed(answer) if isinstance(m, TcpMessage)]
         if len(msgs) != 1 or framer.pending.strip():

@@ -65,14 +65,18 @@ class Rule(str, Enum):
 class Error(str):
     """One thing wrong, with where: `rule`, the byte `offset` in the frame (or None), the
     `field` it concerns (or None) and `text` for people. It *is* its text (a str), so a
-    message that joins errors reads as before; code looks at `.rule`."""
-    __slots__ = ("rule", "offset", "field")
+    message that joins errors reads as before; code looks at `.rule`. A timing error also
+    carries `measured`: (seconds measured, seconds the profile allows), so whoever holds the
+    evidence can ask whether a stall of its own host explains it (transport/stall.py)."""
+    __slots__ = ("rule", "offset", "field", "measured")
 
-    def __new__(cls, rule: Rule, offset: int | None, field: str | None, text: str):
+    def __new__(cls, rule: Rule, offset: int | None, field: str | None, text: str,
+                measured: tuple | None = None):
         self = super().__new__(cls, text)
         self.rule = rule
         self.offset = offset
         self.field = field
+        self.measured = measured
         return self
 
     @property
@@ -80,7 +84,7 @@ class Error(str):
         return str.__str__(self)
 
     def __reduce__(self):       # picklable (Dask ships decodes between workers)
-        return (Error, (self.rule, self.offset, self.field, self.text))
+        return (Error, (self.rule, self.offset, self.field, self.text, self.measured))
 
     def to_json(self) -> dict:
         return {"rule": self.rule.value, "offset": self.offset, "field": self.field, "text": self.text}

@@ -19,12 +19,14 @@ CASES = ["DRV-AA-001", "DRV-CX-001", "DRV-FRM-002", "DRV-GEN-001"]
 def runs(tmp_path_factory):
     """The reference, the reference with late answers, the reference at the manual revision."""
     d = tmp_path_factory.mktemp("runs")
-    # a generous timeout: a loaded machine must not make the reference late (the fault answers
-    # 50 ms after whatever the profile allows)
+    # The faulty board is served with a 200 ms timeout, so it answers after 250 ms and is judged
+    # by the default 100 ms: late by 150 ms, far more than a busy host stalls it (the stall
+    # watch judges again what a stall could explain, so the correct runs need no slack)
     slow = d / "slow.toml"
-    slow.write_text('name = "slow"\n[drive]\nresponse_timeout_ms = 300\n')
-    only = [a for c in CASES for a in ("--case", c)] + ["--profile", str(slow)]
-    variants = [[], ["--fault", "late-answer"], ["--revision", "manual", "--label", "bench board"]]
+    slow.write_text('name = "slow"\n[drive]\nresponse_timeout_ms = 200\n')
+    only = [a for c in CASES for a in ("--case", c)]
+    variants = [[], ["--fault", "late-answer", "--reference-profile", str(slow)],
+                ["--revision", "manual", "--label", "bench board"]]
     paths = []
     for i, extra in enumerate(variants):
         p = d / f"run{i + 1}.json"
@@ -63,9 +65,9 @@ def test_matrix_marks_the_regressions_and_groups_the_causes(site):
     assert all(a["data-run"] == "2" for _, a, _ in cells if "regression" in a["class"].split())
     assert "REGRESSION" in "".join(t for _, _, t in dom.find(cls="regmark"))
     groups = dom.find("div", cls="cause")
-    # the fault answers 50 ms after the limit; a loaded machine adds to that, never takes away
-    assert len(groups) == 1 and re.search(r"4 cases: answers arrive after ~3[5-9]\d ms", groups[0][2])
-    assert "the profile allows 300 ms" in groups[0][2]
+    # the board answers 50 ms after its 200 ms; a loaded machine adds to that, never takes away
+    assert len(groups) == 1 and re.search(r"4 cases: answers arrive after ~2[5-9]\d ms", groups[0][2])
+    assert "the profile allows 100 ms" in groups[0][2]
     assert data["runs"][1]["causes"][0]["rule"] == "late-answer"
     # every cell links to its case page
     links = [a["href"] for _, a, _ in dom.find("a") if "cases/" in a.get("href", "")]
@@ -79,7 +81,7 @@ def test_case_page_shows_the_late_exchange_highlighted(site):
     assert failing and "02 44 42 30 30 03 05" in failing[0][2]
     assert "⟨STX⟩DB00⟨ETX⟩ 05" in failing[0][2] and "left=0" in failing[0][2]
     assert "02 30 03 33" in "".join(t for _, _, t in dom.find("td", cls="expected"))
-    assert "within 300 ms" in "".join(t for _, _, t in dom.find("td", cls="expected"))
+    assert "within 100 ms" in "".join(t for _, _, t in dom.find("td", cls="expected"))
     assert [t for _, _, t in dom.find("span", cls="step")] == ["setup"]
     cause = dom.find("div", cls="cause")[-1][2]
     assert "setup" in cause and "DB" in cause and "late-answer" in cause
@@ -91,7 +93,7 @@ def test_run_page_plots_response_times_against_the_limit(site):
     folder, _, _ = site
     dom = Dom(dump_dom(folder / "run2.html"))
     plots = dom.find("svg", cls="plot")
-    assert len(plots) == 1 and "limit 300 ms" in plots[0][2]
+    assert len(plots) == 1 and "limit 100 ms" in plots[0][2]
 
 
 def test_report_rejects_a_file_that_is_not_a_run(tmp_path, capsys):

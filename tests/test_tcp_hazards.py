@@ -39,11 +39,18 @@ def run(ids, faults=(), revision="manual", profile=PROFILE):
     return {r.case.id: r for r in results}
 
 
+def never_failed(r):
+    """Passed, or not judged: every try failed only while the host stalled our module (on a
+    busy machine a correct module starved of CPU answers 1,200 connections late; the suite
+    then says so rather than blame it, as it does for a user)."""
+    return r.verdict == PASS or r.not_judged
+
+
 @pytest.mark.parametrize("fault", sorted(HAZARDS))
 def test_each_hazard_case_passes_clean_and_fails_on_its_fault(fault):
     ids, words = HAZARDS[fault]
     clean = run(ids)
-    assert all(r.verdict == PASS for r in clean.values()), {i: r.detail for i, r in clean.items()}
+    assert all(never_failed(r) for r in clean.values()), {i: r.detail for i, r in clean.items()}
     bad = run(ids, [fault])
     for i, w in zip(ids, words):
         assert bad[i].verdict == FAIL and bad[i].case.level == "MUST", (i, bad[i].detail)

@@ -136,6 +136,11 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
     for w in meta["restore_warnings"]:
         out.print(f"[yellow]warning: {w}[/]", highlight=False)
     _print_causes(out, reports.to_json(results, meta))
+    again = [r for r in results if r.judged_again]
+    if again:   # (transport/stall.py: what a stall of this host could explain is judged again)
+        out.print(f"judged again: {len(again)} case(s) whose verdict a stall of the host could explain "
+                  f"(up to {max(max(r.judged_again) for r in again):.0f} ms while waiting); "
+                  f"{sum(r.not_judged for r in again)} not judged", highlight=False)
     out.print(f"{len(results)} cases: {s['pass']} passed, {s['fail']} failed, "
               f"{s['non-strict']} non-strict, {s['skipped']} skipped"
               + _deaths_line(meta["deaths"]), highlight=False)

@@ -171,7 +171,9 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
             **({"coverage": cov.to_json()} if show_coverage else {}),
             **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
             "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
-            "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case} for f in s.unconfirmed],
+            "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case, "why": f.why,
+                             "count": f.count} for f in s.unconfirmed],
+            "judged_again": s.judged_again,
             "bytes": {"sent": s.bytes_out, "received": s.bytes_in},
             "stopped": s.stopped or None, "restarts": s.restarts,
             "saturation": _saturation_json(s),
@@ -214,9 +216,14 @@ def _print_summary(out, s, seed, board, meta=None):
     sat = s.saturation()
     if sat and sat[0] >= 0.5:
         p(f"  [bold yellow]{sat[0] * 100:.0f} % of cases: {sat[1]} — fix this first[/]")
+    if s.judged_again:
+        settled = sum(1 for j in s.judged_again if j["settled"])
+        p(f"  judged again: {len(s.judged_again)} input(s) whose answer a stall of the host could "
+          f"explain (up to {max(max(j['host_stall_ms']) for j in s.judged_again):.0f} ms while waiting); "
+          f"{settled} judged on sound evidence")
     for f in s.unconfirmed:
-        p(f"  [yellow]not confirmed[/]: {f.rule}: {f.detail} (case {f.case}): a replay, alone "
-          f"and after the inputs before it, did not show it again, so it is not counted"
+        p(f"  [yellow]not confirmed[/]: {f.rule}: {f.detail} (case {f.case}"
+          + (f", x{f.count}" if f.count > 1 else "") + f"): {f.why}, so it is not counted"
           + (f"\n    file: {f.path}" if f.path else ""))
     for f in s.findings:
         p(f"  [red]{f.rule}[/] x{f.count}: {f.detail}" + (f" (input {f.case})" if f.before else ""))
@@ -265,12 +272,12 @@ def _replay(recorded, inp, opener, oracle, ends, board, out):
         target = opener.open()
     except TargetError as exc:
         raise CliError(str(exc)) from None
+    campaign = Campaign(board=board, opener=opener, oracle=oracle, generator=None)
     try:
         if check is not None:
-            problems = check(target, oracle)
+            problems = campaign.end_check(target, check)
         else:
-            problems, *_ = Campaign(board=board, opener=opener, oracle=oracle,
-                                    generator=None).case(target, inp, thorough=True)
+            problems, *_ = campaign.case(target, inp, thorough=True)
     except Babbling as exc:  # a finding of its own: the target answers past all it was asked
         problems = [Problem(Rule.BABBLING, str(exc))]
     except TargetError as exc:
@@ -279,9 +286,13 @@ def _replay(recorded, inp, opener, oracle, ends, board, out):
         opener.close(target)
     site = (recorded.get("death") or {}).get("site") if isinstance(recorded.get("death"), dict) else None
     same = [p for p in problems if p.rule == rule and (site is None or p.key == site)]
-    if same:
+    if same and not same[0].stall:
         out.print(f"reproduced: {rule}: {same[0].detail}", highlight=False, soft_wrap=True)
         return 1
+    if same:   # every try in doubt: the host, not the target, may have made it
+        out.print(f"not judged: {rule} came only while the host stalled ({same[0].stall * 1e3:.0f} ms "
+                  f"while waiting), on every try: {same[0].detail}", highlight=False, soft_wrap=True)
+        return 0
     if site is not None:
         rule = f"{rule} at {site}"
     out.print(f"not reproduced: expected {rule}, got "

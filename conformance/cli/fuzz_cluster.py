@@ -58,7 +58,8 @@ def run_on_cluster(*, parts, board, target, profile, revision, faults, allow_mot
               f"({s.cases / max(s.seconds, 1e-9):,.0f} exec/s), seed {seed}: {len(s.findings)} "
               f"finding(s)", highlight=False)
     for f in s.unconfirmed:
-        out.print(f"  [yellow]not confirmed[/]: {f.rule}: {f.detail} (case {f.case})", highlight=False)
+        out.print(f"  [yellow]not confirmed[/]: {f.rule}: {f.detail} (case {f.case}): {f.why}",
+                  highlight=False)
     for f in s.findings:
         out.print(f"  [red]{f.rule}[/] x{f.count}: {f.detail} (case {f.case}, on {where.get(id(f))})",
                   highlight=False)
@@ -70,7 +71,9 @@ def run_on_cluster(*, parts, board, target, profile, revision, faults, allow_mot
             **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
             "shards": [{"target": sh.target, "first_case": sh.first_case, "cases": sh.cases} for sh in shards],
             "kinds": s.kinds, "bytes": {"sent": s.bytes_out, "received": s.bytes_in},
-            "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case} for f in s.unconfirmed],
+            "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case, "why": f.why}
+                            for f in s.unconfirmed],
+            "judged_again": s.judged_again,
             "findings": [{"rule": f.rule, "detail": f.detail, "count": f.count, "case": f.case,
                           "target": where.get(id(f)), "input_hex": f.input.data.hex(" "),
                           "length": len(f.input), "original_length": f.original_length,

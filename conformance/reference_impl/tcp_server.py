@@ -313,6 +313,7 @@ def start_tcp_thread(host="127.0.0.1", port=0, **robot_kw):
     t = threading.Thread(target=run, daemon=True, name="tcp-module")
     t.start()
     ready.wait(5)
+    server.thread = t   # (a harness in this process counts its waits for a CPU as the host's)
 
     def stop():
         try:

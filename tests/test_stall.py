@@ -1,0 +1,206 @@
+"""The harness's own stalls (transport/stall.py): the watchdog's record on an injected clock,
+the one rule that says whether a stall leaves a timing judgement in doubt, the bounded retry,
+and the real watchdog seeing its process stopped."""
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from hypothesis import given, strategies as st
+
+from tetra_conformance.transport.stall import (AGAIN, EXTEND, STALL_MIN, Watch, could_explain, doubt,
+                                                judge_again, judged_again_text, on_this_host,
+                                                silence_deadline)
+
+
+class Clock:
+    def __init__(self, now=100.0):
+        self.now = now
+
+    def __call__(self):
+        return self.now
+
+
+class Waits:
+    """A fake of the kernel's per-thread run-queue waits (ns), by schedstat path."""
+
+    def __init__(self):
+        self.ns = {}
+
+    def waited(self, path):
+        for key, ns in self.ns.items():
+            if key in path:
+                return ns
+        return None
+
+    def total(self, paths):
+        got = [w for w in map(self.waited, paths) if w is not None]
+        return sum(got) if got else None
+
+
+def test_a_stopped_process_is_a_stall_of_the_harness_where_it_overlaps():
+    clock = Clock()
+    w = Watch(period=0.01, clock=clock, schedstat=False)
+    w.tick()                      # due at 100.01
+    clock.now = 100.01005
+    w.tick()                      # on time (50 us late: timer noise)
+    clock.now = 100.30005         # due at 100.02005: 280 ms late
+    w.tick()
+    assert w.stopped(99.0, 101.0) == pytest.approx(0.28, abs=1e-6)
+    assert w.stopped(100.1, 100.2) == pytest.approx(0.1, abs=1e-6)   # the part inside
+    assert w.stopped(100.31, 101.0) == 0.0                           # after it: nothing
+    assert w.stopped(99.0, 100.01) == 0.0                            # before it: nothing
+
+
+def test_the_watchdogs_own_wait_for_a_cpu_is_not_a_stop():
+    """Late because it waited for a CPU (counted per thread, where it matters), not stopped."""
+    clock = Clock()
+    w = Watch(period=0.01, clock=clock, schedstat=False)
+    w.tick()
+    clock.now = 100.06
+    w.tick(cpu_wait=0.05)
+    assert w.stopped(99.0, 101.0) == 0.0
+
+
+def test_a_tick_overdue_right_now_counts_before_the_watchdog_has_run():
+    """The asker can wake from a stop before the watchdog thread does: the overdue tick counts."""
+    clock = Clock()
+    w = Watch(period=0.01, clock=clock, schedstat=False)
+    w.tick()
+    clock.now = 100.21
+    assert w.stopped(100.0, 100.21) == pytest.approx(0.2, abs=1e-6)
+
+
+def test_between_two_marks_our_threads_and_a_watched_target_count_what_they_waited_for_a_cpu():
+    clock, waits = Clock(), Waits()
+    tid = threading.get_native_id()
+    waits.ns = {f"/task/{tid}/": 1_000_000, "/proc/42/": 5_000_000}
+    w = Watch(period=0.01, clock=clock, schedstat=waits)
+    w._threads_of = lambda pid: [f"/proc/{pid}/task/42/schedstat"]
+    w.watch_process(42)
+    a = w.mark()
+    clock.now = 100.2
+    waits.ns = {f"/task/{tid}/": 31_000_000, "/proc/42/": 155_000_000}  # 30 ms and 150 ms
+    b = w.mark()
+    stall = w.between(a, b)
+    assert stall.harness == pytest.approx(0.03) and stall.target == pytest.approx(0.15)
+    assert stall.for_silence(local=True) == pytest.approx(0.18)
+    assert stall.for_silence(local=False) == pytest.approx(0.15)   # a device elsewhere: its own only
+    w.forget_process(42)
+    assert w.between(b, w.mark()).target == 0.0
+
+
+def test_a_silence_is_listened_for_as_long_as_the_host_stalled_the_target_at_most_extend_times():
+    clock, waits = Clock(), Waits()
+    w = Watch(period=0.01, clock=clock, schedstat=waits)
+    w._threads_of = lambda pid: ["/proc/42/task/42/schedstat"]
+    waits.ns = {"/proc/42/": 0}
+    w.watch_process(42)
+    written = w.mark()
+    clock.now, waits.ns = 100.3, {"/proc/42/": 120_000_000}   # 120 ms of the 300 stalled
+    assert silence_deadline(w, written, 0.3, local=True) == pytest.approx(100.42)
+    waits.ns = {"/proc/42/": 10 * 10 ** 9}
+    assert silence_deadline(w, written, 0.3, local=True) == pytest.approx(100.0 + 0.3 * EXTEND)
+    waits.ns = {"/proc/42/": 10_000_000}                       # 10 ms: noise, no longer
+    assert silence_deadline(w, written, 0.3, local=True) == pytest.approx(100.3)
+
+
+def test_old_stops_are_forgotten():
+    clock = Clock()
+    w = Watch(period=0.01, clock=clock, keep=10.0, schedstat=False)
+    w.note(100.0, 100.5)
+    w.note(200.0, 200.4)
+    assert w.stopped(0, 1000) == pytest.approx(0.4)
+    assert len(w._spans) == 1
+
+
+@given(st.floats(0, 2), st.floats(0.001, 2), st.floats(0.001, 2))
+def test_a_stall_explains_a_value_only_if_the_value_less_the_stall_is_within_the_limit(stall, measured, limit):
+    assert could_explain(stall, measured, limit) == (stall >= STALL_MIN and measured - stall <= limit)
+    # a silence over a window: in doubt only if the stall left the target less than the limit
+    assert could_explain(stall, measured, limit, silence=True) == (stall >= STALL_MIN and measured - stall < limit)
+    # whatever the stall, a value over the limit by more than the stall stays a failure
+    if measured > limit + stall:
+        assert not could_explain(stall, measured, limit) and doubt(stall, measured=(measured, limit)) == 0.0
+
+
+def test_the_issue_figures():
+    assert doubt(0.18, measured=(0.251, 0.100)) == 0.18      # a 251 ms answer while stalled 180 ms
+    assert doubt(0.03, measured=(0.151, 0.100)) == 0.0       # late by 51 ms, stalled 30: late
+    assert doubt(0.25, silence=(0.300, 0.100)) == 0.25       # 300 ms of silence, 250 of them stalled
+    assert doubt(0.10, silence=(0.300, 0.100)) == 0.0        # 200 ms of quiet host: a silence
+    assert doubt(0.01, measured=(0.101, 0.100)) == 0.0       # under STALL_MIN: noise explains nothing
+    assert judged_again_text([0.18]) == "judged again: the host stalled 180 ms while waiting"
+
+
+def test_judging_again_is_bounded_and_stops_at_sound_evidence():
+    tries = iter([0.2, 0.3, 0.0, 0.4])
+    result, stalls, settled = judge_again(lambda: next(tries), lambda s: s)
+    assert (result, stalls, settled) == (0.0, [0.2, 0.3], True)
+    calls = []
+    result, stalls, settled = judge_again(lambda: calls.append(1) or 0.5, lambda s: s)
+    assert len(calls) == 1 + AGAIN and not settled and stalls == [0.5] * (1 + AGAIN)
+
+
+CHILD = """
+import sys, time
+from tetra_conformance.transport.stall import monitor
+w = monitor()
+t0 = time.monotonic()
+print("ready", flush=True)
+sys.stdin.readline()
+t1 = time.monotonic()
+print(w.stopped(t0, t1), t1 - t0, flush=True)
+"""
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs SIGSTOP")
+def test_the_watchdog_sees_its_process_stopped():
+    """A real process, stopped for 300 ms by SIGSTOP (as a loaded or paused host stops it): its
+    watchdog counts at least that much lost; the stop is known to be at least 300 ms long."""
+    child = subprocess.Popen([sys.executable, "-c", CHILD], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        os.kill(child.pid, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(child.pid, signal.SIGCONT)
+        child.stdin.write("\n")
+        child.stdin.flush()
+        lost, span = map(float, child.stdout.readline().split())
+    finally:
+        child.kill()
+        child.wait()
+    assert 0.3 - 0.011 <= lost <= span   # (its 10 ms tick may have been just due at the stop)
+
+
+def test_where_a_target_runs():
+    for where in ("/dev/pts/3", "loop://", "socket://127.0.0.1:7000", "127.0.0.1", "::1", "localhost"):
+        assert on_this_host(where), where
+    for where in ("/dev/ttyUSB0", "rfc2217://10.0.0.5:4000", "192.168.0.10", "robot.local"):
+        assert not on_this_host(where), where
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_the_process_serving_a_pty_or_a_loopback_port_is_found():
+    from tetra_conformance.transport.peers import port_owner, pty_owner
+    board = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", "drive", "--pty"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    module = subprocess.Popen([sys.executable, "-m", "tetra_conformance", "serve", "tcp", "--port", "0"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        path = board.stdout.readline().strip()
+        port = int(module.stdout.readline().strip().rsplit(":", 1)[1])
+        assert pty_owner(path) == board.pid and port_owner(port) == module.pid
+        master, slave = os.openpty()
+        try:
+            assert pty_owner(os.ttyname(slave)) is None   # ours: our own stalls already count
+        finally:
+            os.close(master), os.close(slave)
+    finally:
+        for p in (board, module):
+            p.kill()
+            p.wait()

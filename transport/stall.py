@@ -1,0 +1,360 @@
+"""The harness's own stalls: how long this host kept us (and a target we share it with) from
+running while we waited, so that a timing judgement such a stall could explain is judged again
+instead of being blamed on the target.
+
+Two measures, taken between two `mark()`s around what is judged (an exchange, its first byte):
+
+- the time the thread that waits for the answer, and the target when it shares this host (our
+  board or module served by a thread of this process, or a process on this host: the holder of
+  the pty's master side, the owner of a loopback port, transport/peers.py), waited for a CPU.
+  Linux counts it per thread (`/proc/.../schedstat`: time runnable but not running), so it is
+  exact and counts only what wanted to run, on the answer's way;
+- a watchdog thread, ticking every PERIOD on the monotonic clock, notes how late each tick ran
+  *beyond its own wait for a CPU*: time the whole process was stopped (SIGSTOP, a paused
+  machine), or a thread of ours held the GIL. A judgement counts the longest such stop it
+  overlaps (elsewhere than Linux, the whole lateness: the only measure there is).
+
+    watch = monitor()                       # the process's one watch (started on first use)
+    m0 = watch.mark(); ...; m1 = watch.mark()
+    stall = watch.between(m0, m1)           # Stall(harness=s, target=s)
+    could_explain(stall.total, 0.251, 0.100)    # a 251 ms answer, 100 ms allowed: in doubt?
+
+`could_explain` is the one rule for whether a stall leaves a timing judgement in doubt,
+`judge_again` the one bounded retry, and `silence_deadline` how far a silence is listened for:
+spec still gives every verdict, the stall decides only whether the evidence was good enough.
+"""
+from __future__ import annotations
+
+import bisect
+import os
+import threading
+import time
+from typing import Callable, NamedTuple
+
+PERIOD = 0.01      # s between watchdog ticks: well under the shortest limit judged (50 ms)
+FLOOR = 0.002      # a stop shorter than this is timer noise
+STALL_MIN = 0.02   # a stall shorter than this explains no verdict (scheduler noise on a busy host)
+AGAIN = 2          # a judgement in doubt is made again at most this many more times
+KEEP_S = 900.0     # stops are remembered this long (a judgement asks about its own window)
+# A silence is judged over a window this much longer than the profile's limit (a late answer is
+# then seen as late, not as none), and over time the host let the target run: the window grows
+# by what the host stalled the target meanwhile, up to EXTEND times its length in all.
+SLACK = 0.2
+EXTEND = 4.0
+LINUX_SCHEDSTAT = os.path.exists("/proc/thread-self/schedstat")
+
+
+class Stall(NamedTuple):
+    harness: float = 0.0  # s this process could not run (its threads waited for a CPU, or it was stopped)
+    target: float = 0.0   # s a target process on this host waited for a CPU
+
+    @property
+    def total(self) -> float:
+        return self.harness + self.target
+
+    def for_silence(self, local: bool) -> float:
+        """What may have kept the target from answering: all of it for a target on this host,
+        only its own process's waits for one elsewhere (the harness reads late what came while
+        it stalled: a late answer, not a missing one)."""
+        return self.total if local else self.target
+
+
+class Mark(NamedTuple):
+    t: float            # monotonic s
+    reader: tuple = ()  # ((thread id, ns it has waited for a CPU),): the thread that marks
+    peers: tuple = ()   # ((thread or process id, ns waited), ...): the watched target's
+
+
+def could_explain(stall: float, measured: float, limit: float, silence: bool = False) -> bool:
+    """Could a stall of `stall` s have made this timing judgement fail?
+
+    A value measured too long (`measured` > `limit`: a late first byte, a gap inside an
+    answer): the stall may have stretched it, so in doubt when it would be within the limit
+    without the stall. A silence over a window of `measured` s (no answer, a new connection
+    not answered): the target may have had less than `limit` s to answer."""
+    if stall < STALL_MIN:
+        return False
+    if silence:
+        return measured - stall < limit
+    return measured - stall <= limit
+
+
+def doubt(stall: float, *, measured: tuple | None = None, silence: tuple | None = None) -> float:
+    """The stall (s) that leaves one timing judgement in doubt, or 0.0 when it is sound.
+    measured: (value, limit) of a value judged too long (spec's timing errors carry it);
+    silence: (window listened, limit) of a judged silence."""
+    if measured is not None:
+        return stall if could_explain(stall, *measured) else 0.0
+    if silence is not None:
+        return stall if could_explain(stall, *silence, silence=True) else 0.0
+    return 0.0
+
+
+def judge_again(attempt: Callable, in_doubt: Callable, again: int = AGAIN):
+    """Run `attempt()` until its result is not in doubt, at most 1 + `again` times.
+    `in_doubt(result)` -> the stall (s) that leaves it in doubt, or 0 / None.
+    -> (last result, [the stall of each try in doubt], settled: False when every try was)."""
+    stalls = []
+    result = None
+    for _ in range(1 + again):
+        result = attempt()
+        stall = in_doubt(result)
+        if not stall:
+            return result, stalls, True
+        stalls.append(stall)
+    return result, stalls, False
+
+
+def judged_again_text(stalls) -> str:
+    """'judged again: the host stalled 180 ms while waiting' (one figure per try in doubt)."""
+    return "judged again: the host stalled " + ", then ".join(f"{s * 1e3:.0f} ms" for s in stalls) + \
+        " while waiting"
+
+
+def silence_deadline(watch: "Watch", written: Mark, window: float, local: bool) -> float:
+    """When to stop listening for an answer that has not come, `window` s after `written`:
+    later by what the host stalled the target since (so the target had the window of time
+    to answer), at most EXTEND x `window` after `written`."""
+    lost = watch.between(written, watch.mark()).for_silence(local) if window > 0 else 0.0
+    return written.t + window + min(lost if lost >= STALL_MIN else 0.0, (EXTEND - 1) * window)
+
+
+def on_this_host(where: str) -> bool:
+    """Does a target at `where` (a serial device or pyserial URL, or a TCP host) share this
+    host's CPUs? A pseudo-terminal, loop:// or a loopback address does; a real port or another
+    machine does not."""
+    w = where.strip()
+    if w.startswith("loop://"):
+        return True
+    if "://" in w:   # socket://host:port, rfc2217://host:port
+        return _loopback(w.split("://", 1)[1].partition("/")[0].rsplit(":", 1)[0])
+    if w.startswith("/") or os.path.exists(w):
+        return os.path.realpath(w).startswith("/dev/pts/")
+    return _loopback(w)
+
+
+def _loopback(host: str) -> bool:
+    import ipaddress
+    host = host.strip("[]")
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Schedstat:
+    """ns threads have waited on a run queue (Linux: field 2 of /proc/.../schedstat), read
+    with one pread per thread on a descriptor kept open."""
+
+    def __init__(self):
+        self._fds: dict[str, int] = {}
+
+    def waited(self, path) -> int | None:
+        fd = self._fds.get(path)
+        try:
+            if fd is None:
+                fd = self._fds[path] = os.open(path, os.O_RDONLY)
+            return int(os.pread(fd, 128, 0).split()[1])
+        except (OSError, IndexError, ValueError):
+            fd = self._fds.pop(path, None)   # a thread that ended
+            if fd is not None:
+                os.close(fd)
+            return None
+
+    def total(self, paths) -> int | None:
+        got = [w for w in map(self.waited, paths) if w is not None]
+        return sum(got) if got else None
+
+
+class Watch:
+    """Stops as spans (start, end, seconds), kept in order of their end; marks read the
+    kernel's run-queue waits."""
+
+    def __init__(self, period: float = PERIOD, clock=time.monotonic, floor: float = FLOOR,
+                 keep: float = KEEP_S, schedstat=None):
+        """schedstat: what reads threads' waits for a CPU (a Schedstat; tests give their own),
+        None for the kernel's where it has them, False for none."""
+        self.period, self.clock, self.floor, self.keep = period, clock, floor, keep
+        if schedstat is None:
+            schedstat = Schedstat() if LINUX_SCHEDSTAT else False
+        self.schedstat = schedstat
+        self._watchdog_stat = Schedstat() if schedstat else None   # (its own, in its thread)
+        self._ends: list[float] = []
+        self._spans: list[tuple] = []
+        self._lock = threading.Lock()
+        self._pids: dict[int, list] = {}     # watched process -> its threads' schedstat paths
+        self._started: dict[int, int] = {}   # watched process -> when it started (pid reuse)
+        self._peers: dict[tuple, int | None] = {}  # (where, port) -> the process serving it
+        self._due = None
+        self._tick_wait = None               # the watchdog's own run-queue wait at its last tick
+        self._thread = None
+
+    # --- the watchdog -------------------------------------------------------------------------
+
+    def note(self, start: float, end: float, seconds: float | None = None) -> None:
+        """A stop: `seconds` (default: all of it) lost inside [start, end] (tests inject them)."""
+        with self._lock:
+            i = bisect.bisect_right(self._ends, end)
+            self._ends.insert(i, end)
+            self._spans.insert(i, (start, end, end - start if seconds is None else seconds))
+            if self._ends[0] < end - self.keep:
+                cut = bisect.bisect_left(self._ends, end - self.keep)
+                del self._ends[:cut], self._spans[:cut]
+
+    def tick(self, cpu_wait: float = 0.0) -> None:
+        """One look: how late this tick ran beyond `cpu_wait`, the watchdog's own wait for a
+        CPU since the last tick (that wait is counted where it matters, per thread)."""
+        now = self.clock()
+        if self._due is not None:
+            stopped = now - self._due - cpu_wait
+            if stopped > self.floor:
+                self.note(now - stopped, now)
+        self._due = now + self.period
+
+    def _own_cpu_wait(self) -> float:
+        if not self._watchdog_stat:
+            return 0.0
+        w = self._watchdog_stat.waited("/proc/thread-self/schedstat")
+        before, self._tick_wait = self._tick_wait, w
+        return (w - before) / 1e9 if w is not None and before is not None else 0.0
+
+    def start(self) -> "Watch":
+        if self._thread is None:
+            self.tick()
+            self._thread = threading.Thread(target=self._loop, name="stall-watch", daemon=True)
+            self._thread.start()
+        return self
+
+    def _loop(self):
+        self._own_cpu_wait()
+        while True:
+            time.sleep(max(0.0, self._due - self.clock()))
+            self.tick(self._own_cpu_wait())
+
+    # --- what is watched ------------------------------------------------------------------------
+
+    def watch_process(self, pid: int) -> None:
+        """A target on this host: its threads' waits for a CPU count as the host's stalls."""
+        from .peers import started
+        self._started[pid] = started(pid)
+        self._pids[pid] = self._threads_of(pid)
+
+    def forget_process(self, pid: int) -> None:
+        self._pids.pop(pid, None)
+        self._started.pop(pid, None)
+
+    def _same_process(self, pid) -> bool:
+        from .peers import started
+        return pid < 0 or (self._started.get(pid) is not None and started(pid) == self._started[pid])
+
+    def watch_thread(self, native_id: int) -> None:
+        """A target served by a thread of this process (our reference board or module)."""
+        self._pids[-native_id] = [f"/proc/self/task/{native_id}/schedstat"]
+
+    def forget_thread(self, native_id: int) -> None:
+        self._pids.pop(-native_id, None)
+
+    def watch_peer(self, where: str, port: int | None = None) -> int | None:
+        """Watch the process on this host that serves a target, if there is one: the holder of
+        a pty's master side, the owner of a loopback port (`where` a host, with `port`; or a
+        socket:// URL). A device elsewhere has none. -> its pid, or None. Looked up once per
+        target (transport/peers.py reads /proc) and watched while it lives."""
+        from .peers import port_owner, pty_owner
+        key = (where, port)
+        cached = self._peers.get(key)
+        if cached is None or cached not in self._pids:   # (a pty or a port is used again later)
+            pid = None
+            if self.schedstat:   # (where /proc tells who serves it)
+                if port is None and "://" in where:
+                    host, _, p = where.split("://", 1)[1].partition("/")[0].rpartition(":")
+                    where, port = host, int(p) if p.isdigit() else None
+                if port is not None:
+                    pid = port_owner(port) if _loopback(where) else None
+                else:
+                    pid = pty_owner(where)
+            self._peers[key] = pid
+        pid = self._peers[key]
+        if pid is not None and pid not in self._pids:
+            self.watch_process(pid)
+        return pid
+
+    @staticmethod
+    def _threads_of(pid):
+        if pid < 0:   # a thread of ours (watch_thread)
+            return [f"/proc/self/task/{-pid}/schedstat"]
+        try:
+            return [f"/proc/{pid}/task/{t}/schedstat" for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError:
+            return []
+
+    # --- asking -------------------------------------------------------------------------------
+
+    def mark(self) -> Mark:
+        """Now, and what the calling thread (the one that waits for the answer) and the
+        watched target (its process, or its thread here) have waited for a CPU so far. Other
+        threads of ours (a progress bar's) are not on the way of an answer: not counted."""
+        now = self.clock()
+        stat = self.schedstat
+        if not stat:
+            return Mark(now)
+        me = threading.get_native_id()
+        w = stat.waited(f"/proc/self/task/{me}/schedstat")
+        reader = ((me, w),) if w is not None else ()
+        peers = []
+        for pid, paths in list(self._pids.items()):
+            waited = stat.total(paths)
+            if waited is None:   # its threads changed, or it ended (and its pid may be another's)
+                paths = self._threads_of(pid) if self._same_process(pid) else []
+                self._pids[pid] = paths
+                waited = stat.total(paths)
+                if waited is None:
+                    self.forget_process(pid)
+                    continue
+            peers.append((pid, waited))
+        return Mark(now, reader, tuple(peers))
+
+    def between(self, a: Mark, b: Mark) -> Stall:
+        """The stall between two marks: the reader's waits for a CPU plus the longest stop of
+        the whole process overlapping [a, b]; the watched target's waits for a CPU (each
+        counted over what both marks saw of it)."""
+        def waited(x, y):
+            before = dict(x)
+            return max(0, sum(ns - before[k] for k, ns in y if k in before)) / 1e9
+        return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers))
+
+    def stopped(self, t0: float, t1: float) -> float:
+        """The longest stop of the whole process overlapping [t0, t1] (its overlapping part).
+        A tick that is overdue right now counts too: the asker may have woken from a stop
+        before the watchdog thread has."""
+        with self._lock:
+            spans = self._spans[bisect.bisect_left(self._ends, t0):]
+        if self._due is not None:
+            now = self.clock()
+            if now - self._due > self.floor:
+                spans.append((self._due, now, now - self._due))
+        longest = 0.0
+        for start, end, seconds in spans:
+            if start >= t1:
+                continue
+            width = end - start
+            overlap = min(end, t1) - max(start, t0)
+            if overlap > 0:
+                longest = max(longest, seconds * overlap / width if width > 0 else seconds)
+        return longest
+
+
+_watch: Watch | None = None
+_watch_pid = None
+_start_lock = threading.Lock()
+
+
+def monitor() -> Watch:
+    """This process's watch, started on first use (and again in a forked child)."""
+    global _watch, _watch_pid
+    if _watch is None or _watch_pid != os.getpid():
+        with _start_lock:
+            if _watch is None or _watch_pid != os.getpid():
+                _watch, _watch_pid = Watch().start(), os.getpid()
+    return _watch
