@@ -221,6 +221,9 @@ class SerialLink(Link):
         except TransportError as exc:
             raise LinkError(str(exc)) from None
         self.url = address.url
+        self.local = on_this_host(address.url)
+        if self.local:
+            self.stalls.watch_peer(address.url)   # the process serving it now
 
 
 class _TcpCounter:
@@ -274,3 +277,6 @@ class TcpLink(Link):
             self.stream = TcpStream(*self.addr)
         except TransportError as exc:
             raise LinkError(str(exc)) from None
+        self.local = on_this_host(address.host)
+        if self.local:
+            self.stalls.watch_peer(*self.addr)   # the process serving it now

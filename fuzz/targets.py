@@ -296,6 +296,9 @@ class SerialTarget(_RealTarget):
         except TransportError as exc:
             raise TargetError(str(exc)) from None
         self.url = address.url
+        self.local = on_this_host(address.url)
+        if self.local:
+            monitor().watch_peer(address.url)   # the process serving it now
 
 
 class TcpTarget(_RealTarget):
@@ -334,6 +337,9 @@ class TcpTarget(_RealTarget):
             self.stream = TcpStream(*self.addr)
         except TransportError as exc:
             raise TargetError(str(exc)) from None
+        self.local = on_this_host(address.host)
+        if self.local:
+            monitor().watch_peer(*self.addr)   # the process serving it now
 
     def connections(self, n, probe, timeout):
         """Open and close `n` connections one after another, then send `probe` on a new one and

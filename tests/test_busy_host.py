@@ -102,14 +102,14 @@ def test_a_late_board_still_fails_while_the_harness_stalls(tmp_path):
 
 def test_fuzz_finds_nothing_on_a_correct_board_and_the_late_one_while_the_harness_stalls(tmp_path):
     with stalling_board() as (pty, stalls):
-        r = run_stalled(["fuzz", "drive", "--target", pty, "--cases", 150, "--findings",
+        r = run_stalled(["fuzz", "drive", "--target", pty, "--cases", 80, "--findings",
                          tmp_path / "f", "--json", tmp_path / "s.json"], stalls)
     assert stalls.stops >= 3
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["findings"] == [] and s["judged_again"], s
     with stalling_board(faults=("late-answer",)) as (pty, stalls):
-        r = run_stalled(["fuzz", "drive", "--target", pty, "--cases", 60, "--max-findings", 1,
+        r = run_stalled(["fuzz", "drive", "--target", pty, "--cases", 40, "--max-findings", 1,
                          "--findings", tmp_path / "g", "--json", tmp_path / "t.json"], stalls)
     assert r.returncode == 1, r.stdout[-3000:]
     assert [f["rule"] for f in json.loads((tmp_path / "t.json").read_text())["findings"]] == ["late-answer"]

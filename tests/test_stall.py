@@ -204,3 +204,89 @@ def test_the_process_serving_a_pty_or_a_loopback_port_is_found():
         for p in (board, module):
             p.kill()
             p.wait()
+
+
+class DropProxy:
+    """A TCP proxy on 127.0.0.1 in front of our module that drops the requests `drop(connection
+    number, request number)` names (and calls `on_drop` as it drops one): a module that does not
+    answer, on real sockets."""
+
+    def __init__(self, upstream, drop, on_drop=lambda: None):
+        import socket
+        self.upstream, self.drop, self.on_drop = upstream, drop, on_drop
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.connections = 0
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self):
+        import socket
+        while True:
+            try:
+                client, _ = self.sock.accept()
+            except OSError:
+                return
+            n, self.connections = self.connections, self.connections + 1
+            up = socket.create_connection(self.upstream)
+            threading.Thread(target=self._pump, args=(client, up, n), daemon=True).start()
+            threading.Thread(target=self._pump, args=(up, client, None), daemon=True).start()
+
+    def _pump(self, src, dst, n):
+        i = 0
+        try:
+            while data := src.recv(65536):
+                if n is not None and self.drop(n, i):
+                    self.on_drop()
+                else:
+                    dst.sendall(data)
+                i += 1
+        except OSError:
+            pass
+        for s in (src, dst):
+            try:
+                s.close()
+            except OSError:
+                pass
+
+    def close(self):
+        self.sock.close()
+
+
+def _supervised_module(tmp_path, drop, on_drop=lambda: None):
+    from tetra_conformance.conformance.reference_impl.tcp_server import start_tcp_thread
+    from tetra_conformance.transport.supervisor import Probe, Supervisor
+    _, (host, port), stop = start_tcp_thread(state_dir=str(tmp_path), quiet=True)
+    proxy = DropProxy((host, port), drop, on_drop)
+    probe = Probe.for_board("tcp")
+    probe.timeout = 0.3   # (the module answers in ms; the default allows 2 s)
+    sup = Supervisor("tcp", probe, target=f"127.0.0.1:{proxy.port}")
+    sup.start()
+    return sup, proxy, stop
+
+
+def test_the_supervisor_asks_again_a_probe_unanswered_while_the_host_stalled(tmp_path):
+    """transport.supervisor judges a target gone only on sound evidence: a probe left unanswered
+    while this host stalled (here: 250 ms noted on the process's watch as the request is dropped)
+    is asked again on the same link; no death. The same link silent on every try, host stalled
+    or not, is still a death (stopped until reopened: a new connection is answered)."""
+    from tetra_conformance.transport import TcpStream
+    from tetra_conformance.transport.stall import monitor
+
+    def stalled():
+        now = time.monotonic()
+        monitor().note(now, now + 0.25)
+    sup, proxy, stop = _supervised_module(tmp_path, lambda conn, req: (conn, req) == (0, 0), stalled)
+    stream = TcpStream("127.0.0.1", proxy.port)
+    try:
+        assert sup.diagnose(stream) is None
+        assert proxy.connections == 1   # asked again on its link, not reopened
+    finally:
+        stream.close(), proxy.close(), stop()
+
+    sup, proxy, stop = _supervised_module(tmp_path / "2", lambda conn, req: conn == 0)
+    stream = TcpStream("127.0.0.1", proxy.port)
+    try:
+        death = sup.diagnose(stream)
+        assert death is not None and death.how == "stopped-until-reopened", death
+    finally:
+        stream.close(), proxy.close(), stop()

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 
 from .address import Address, AddressError, parse_target
 from .crash_report import CrashReport, read_crash_report, report_excerpt
+from .stall import doubt, judge_again, monitor
 from .streams import Babbling, SerialStream, TcpStream, TransportError
 
 HOWS = ("crashed", "hung", "refused", "stopped-until-reopened", "rebooted")
@@ -525,8 +526,24 @@ class Supervisor:
                 pass
 
     def _answers(self, stream) -> bool:
-        return self.probe.answered(ask(stream, self.probe.request, self.probe.timeout,
-                                       self.probe.complete))
+        """The probe is answered on `stream`. A silence that a stall of this host could explain
+        (the harness, or a target sharing its CPUs, kept from running: transport/stall.py) is
+        asked again, at most stall.AGAIN more times, before it counts: a busy host makes no
+        death, nor a "stopped until reopened"."""
+        watch = monitor()
+
+        def attempt():   # (ask takes no last look past its deadline: a stall of ours counts
+            m0 = watch.mark()   # for a target anywhere)
+            got = ask(stream, self.probe.request, self.probe.timeout, self.probe.complete)
+            m1 = watch.mark()
+            return got, m1.t - m0.t, watch.between(m0, m1).total
+
+        def in_doubt(tried):
+            got, waited, stall = tried
+            return 0.0 if self.probe.answered(got) or stream.closed else \
+                doubt(stall, silence=(waited, self.probe.timeout))
+        (got, _, _), _, _ = judge_again(attempt, in_doubt)
+        return self.probe.answered(got)
 
     # --- watching ------------------------------------------------------------------------------
 
