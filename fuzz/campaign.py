@@ -504,7 +504,13 @@ class Campaign:
             confirmed = f.reproduced_alone or target.simulated
         elif target.simulated:
             confirmed = True
-        else:   # not bytes to cut (connections, an end check, a crash of a device): replayed as is
+        elif problem.rule is Rule.TARGET_STOPPED and not self.opener.restartable and \
+                problem.death is not None and not problem.death.recovered:
+            # a device gone for good cannot be replayed from a fresh start: the supervisor's
+            # diagnosis is the replay (its probes over restart_wait, each asked again while
+            # the host stalled: transport/supervisor.py), and it stays gone
+            confirmed = True
+        else:   # not bytes to cut (connections, an end check): replayed as is
             confirmed, f.why = self.replays(
                 replay or (lambda t: self.case(t, inp, thorough=True, again=0)[0]), f.rule, f.key)
             f.reproduced_alone = confirmed
