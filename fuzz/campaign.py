@@ -55,6 +55,17 @@ class Finding:
 
 
 @dataclass
+class CaseDone:
+    """One case as it ended: its number, input, the problems found (the first is its finding),
+    what was written (with the probe) and the answer's (seconds, bytes) pieces."""
+    index: int
+    input: FuzzInput
+    problems: list
+    written: FuzzInput
+    pieces: list
+
+
+@dataclass
 class Summary:
     cases: int = 0
     seconds: float = 0.0
@@ -88,8 +99,13 @@ class Summary:
 class Campaign:
     def __init__(self, *, board, opener, oracle, generator, seed=0, cases=2000, duration=None,
                  findings_dir=None, max_findings=10, meta=None, progress=None, end_checks=(),
-                 stop_on_saturation=False, defer_shrink=False):
+                 stop_on_saturation=False, defer_shrink=False, on_case=None, resume=None):
         self.board = board
+        # on_case(CaseDone, summary, recent inputs, target): told as each case ends, once the
+        # campaign has restarted or recovered its target (the results database listens here)
+        self.on_case = on_case
+        self.last_done = None
+        self.resume = resume          # a fuzz.resume.ResumePoint: go on where a killed run was
         # A shard of a sharded campaign finds, and leaves shrinking to one task per cause after
         # the merge: shrinking costs most of a campaign's time, and every shard finds each cause
         self.defer_shrink = defer_shrink
@@ -339,6 +355,9 @@ class Campaign:
         died = babbling = False
         try:
             i = 0
+            if self.resume is not None:
+                i, prev, prev_failed = self.resume.restore(self, rnd, s, seen, recent, target)
+                t0 -= self.resume.elapsed
             while True:
                 if self.duration is not None:
                     if time.monotonic() - t0 >= self.duration:
@@ -374,6 +393,7 @@ class Campaign:
                 del recent[:-PRIOR_INPUTS]
                 i += 1
                 s.cases = i
+                self.last_done = CaseDone(i - 1, inp, problems, full, pieces)
                 if problems and problems[0].rule is Rule.TARGET_STOPPED:
                     death = problems[0].death
                     if death is not None and death.recovered:   # rebooted: back by itself
@@ -397,6 +417,8 @@ class Campaign:
                                     [(0.0, exc.sample)], target, shrinkable=False)
                         babbling = True
                         break
+                if self.on_case is not None:
+                    self.on_case(self.last_done, s, recent, target)
                 now = time.monotonic()
                 if self.progress and ((i & 63) == 0 or now - last_progress > 0.5):
                     last_progress = now

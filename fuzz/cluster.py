@@ -45,16 +45,25 @@ def plan(cases: int, targets: list[str], workers: int | None) -> list[Shard]:
 
 class FromCase:
     """A generator that starts at case `first`: the draws of the cases before it are made and
-    dropped, so the random stream is where a single campaign's is at that case."""
+    dropped, so the random stream is where a single campaign's is at that case. The last
+    `keep` inputs dropped are kept (`kept`): a resumed campaign's inputs before its first."""
 
-    def __init__(self, gen, first: int):
+    def __init__(self, gen, first: int, keep: int = 0):
         self.gen = gen
         self.skip = first
+        self.keep = keep
+        self.kept = []
+
+    def fast_forward(self, rnd):
+        while self.skip:
+            inp = self.gen.case(rnd)
+            self.skip -= 1
+            if self.skip < self.keep:
+                self.kept.append(inp)
+        return self.kept
 
     def case(self, rnd):
-        while self.skip:
-            self.gen.case(rnd)
-            self.skip -= 1
+        self.fast_forward(rnd)
         return self.gen.case(rnd)
 
     def __getattr__(self, name):

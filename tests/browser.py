@@ -27,6 +27,17 @@ def dump_dom(path) -> str:
     return out.stdout
 
 
+def dump_url(url, scripts=True, budget_ms=2500) -> str:
+    """An http page as rendered after `budget_ms` of (virtual) time: its scripts have run."""
+    args = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+            "--no-first-run", f"--virtual-time-budget={budget_ms}", "--dump-dom", url]
+    if not scripts:
+        args.insert(-2, "--disable-javascript")
+    out = subprocess.run(args, capture_output=True, text=True, timeout=90)
+    assert out.returncode == 0 and "<body" in out.stdout, out.stderr[-2000:]
+    return out.stdout
+
+
 class Dom(HTMLParser):
     """Elements of a rendered page as (tag, attrs, text) with the text they contain."""
 

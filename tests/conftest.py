@@ -1,5 +1,8 @@
+import atexit
 import json
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -8,6 +11,13 @@ from hypothesis import HealthCheck, settings
 REPO = Path(__file__).resolve().parent.parent
 # The manual's and the field's byte-exact frames, kept in the repository with their sources.
 VECTORS = REPO / "spec" / "vectors" / "seed-examples.json"
+
+# Runs the tests make (check, fuzz, replay, clientcheck, in-process or as processes) are recorded
+# in one results database per test process, in a folder of its own: never in the repository's
+# ./tetra-results.sqlite, nor in a database the user's TETRA_DB names.
+_RESULTS_DIR = tempfile.mkdtemp(prefix="tetra-test-results-")
+os.environ["TETRA_DB"] = os.path.join(_RESULTS_DIR, "results.sqlite")
+atexit.register(shutil.rmtree, _RESULTS_DIR, True)
 
 settings.register_profile("ci", max_examples=60, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])

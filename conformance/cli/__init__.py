@@ -66,13 +66,13 @@ def cli():
 
 
 _MODULES = ("decode", "spec_cmd", "serve", "check", "faults", "fuzz", "captures", "clientcheck",
-            "profiles", "profile_cmd", "report", "export_cmd")
+            "profiles", "profile_cmd", "report", "export_cmd", "runs")
 # The module each command is defined in; a command not named here makes every module load.
 _HOME = {"decode": "decode", "encode": "decode", "spec": "spec_cmd", "serve": "serve",
          "faults": "serve", "check": "check", "fuzz": "fuzz", "record": "captures",
          "replay": "captures", "import": "captures", "clientcheck": "clientcheck",
          "profiles": "profiles", "profile": "profile_cmd", "report": "report", "coverage": "report",
-         "export": "export_cmd"}
+         "export": "export_cmd", "runs": "runs", "web": "runs"}
 
 
 def _register(only: str | None = None):

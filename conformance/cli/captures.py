@@ -17,6 +17,7 @@ from . import cli
 from .cluster_opts import cluster_options, expand_captures, replay_on_cluster_for_cli, slice_option
 from .common import (CliError, OutputPath, lifecycle_from, open_profile, profile_option, revision_option,
                      start_options)
+from .recording import recorded
 
 
 def _new_output(path, force):
@@ -227,8 +228,9 @@ def _record(board, device, use_pty, upstream, listen, output, force, decoded, li
 @revision_option
 @cluster_options
 @slice_option
+@recorded("replay")
 def replay(files, json_path, junit_path, html_path, show, profile_path, revision, workers, scheduler,
-           dashboard, slice_mb):
+           dashboard, slice_mb, rec):
     """Replay captures (files, folders of .mcap, globs) against the grammar and report every
     violation: one row per bad frame with every rule it broke.
 
@@ -245,21 +247,27 @@ def replay(files, json_path, junit_path, html_path, show, profile_path, revision
         replay_on_cluster_for_cli(files, profile, revision, workers, scheduler, dashboard, bool(html_path),
                                   slice_mb)
     reports, worst = [], 0
-    for path in files:
+    rec.begin({"target": str(files[0]) if len(files) == 1 else f"{len(files)} captures: {', '.join(map(str, files))}",
+               "profile": profile.name,
+               "revision": revision}, total=len(files))
+    for i, path in enumerate(files):
         try:
             rep = replay_one(path)
         except CaptureError as exc:
             click.echo(f"error: {exc}", err=True)
             worst = 2
             reports.append({"file": path, "error": str(exc)})
+            rec.replay_file(i, path, None, str(exc))
             continue
         reports.append(rep)
+        rec.replay_file(i, path, rep)
         _print_report(out, rep, show)
         if rep.stopped is not None:
             worst = 2
         elif rep.violations:
             worst = max(worst, 1)
     total = replay_report.summary(reports)
+    rec.replay_summary(total)
     if len(files) > 1:
         rules = ", ".join(f"{k} {v}" for k, v in total["violations_per_rule"].items()) or "none"
         out.print(f"[bold]all {total['files']} files[/]: {total['requests']} requests, "

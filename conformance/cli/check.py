@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 from rich.console import Console
@@ -12,11 +13,12 @@ from rich.table import Table
 from . import cli
 from .common import (CliError, HtmlDir, OutputPath, check_serial_target, lifecycle_from,
                      lifecycle_options, open_profile, profile_option, revision_option)
+from .recording import recorded
 from .serve import fault_option
 
 
 @cli.command()
-@click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
+@click.argument("board", type=click.Choice(["power", "drive", "tcp"]), required=False)
 @click.option("--target", default="reference", show_default=True,
               help="reference, a serial device or pyserial URL, or HOST:PORT (tcp).")
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML report.")
@@ -37,15 +39,22 @@ from .serve import fault_option
 @fault_option
 @profile_option
 @revision_option
+@recorded("check", web=True, outputs=("--json", "--junit", "--html"),
+          resumable=("board", "target", "label", "baseline_path", "no_motion", "line_rate", "only",
+                     "faults", "profile_path", "revision", "reference_profile", "target_cmd",
+                     "start_timeout", "restart_cmd", "restart_wait"))
 def check(board, target, junit_path, json_path, html_path, label, baseline_path, no_motion, line_rate,
           only, reference_profile, verbose, target_cmd, start_timeout, restart_cmd, restart_wait,
-          faults, profile_path, revision):
+          faults, profile_path, revision, rec):
     """Run the conformance suite for BOARD against a target (default: our reference board).
 
     A target that crashes, hangs or reboots fails the case it died in, with how (and, from a
     program started with --target-cmd, what it said: a sanitizer's error and its file:line);
     it is restarted (--target-cmd, --restart-cmd) and the later cases run, else they are
     skipped with the reason.
+
+    Each case is recorded in the results database as it ends (`tetra-conform runs`); `--resume
+    ID` runs the cases an interrupted run did not reach.
 
     Exit 0 no MUST case failed (with --baseline: nothing regressed), 1 failures (regressions),
     2 bad arguments or a target that cannot be reached."""
@@ -88,6 +97,7 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
     sec = profile.board(board)
     meta["limits"] = {"response_timeout_ms": sec.get("response_timeout_ms", 1000 if board == "tcp" else 100),
                       "inter_byte_timeout_ms": sec.get("inter_byte_timeout_ms", 50)}
+    cases = rec.check_cases(cases, meta)  # the results database (a resumed run: the cases left)
     restore_log = {}
     t_start = time.monotonic()
     try:
@@ -110,8 +120,8 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
                     after = "restarted" if d.restarted else "back" if d.recovered else "not restarted"
                     console.print(f"{case.id}: {escape(d.text)} ({after})", highlight=False,
                                   style="red", soft_wrap=True)
-            results, restored = run_cases(ctx, cases, server, revision, no_motion, progress,
-                                          restore_log)
+            results, restored = run_cases(ctx, cases, server, revision, no_motion,
+                                          rec.check_progress(progress), restore_log)
             meta["bytes"] = {"sent": ctx.link.bytes_sent, "received": ctx.link.bytes_received}
     except TargetError as exc:
         raise CliError(f"target {meta['target']}: {exc}") from None
@@ -120,6 +130,9 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
     meta["restore_warnings"] = restore_log.get("warnings", [])
     meta["restore_frames"] = [e.to_json() for e in restore_log.get("frames", [])]
     meta["duration_s"] = round(time.monotonic() - t_start, 3)
+    results, meta = rec.check_whole(results, meta)
+    report = reports.to_json(results, meta)
+    rec.check_report(report)  # the database's copy of the run is this report
 
     if verbose:
         _print_table(results)
@@ -127,7 +140,7 @@ def check(board, target, junit_path, json_path, html_path, label, baseline_path,
         _print_lines(results)
     s = reports.summary(results)
     if json_path:
-        reports.write_json(json_path, results, meta)
+        Path(json_path).write_text(json.dumps(report, indent=1))
     if junit_path:
         reports.write_junit(junit_path, results, meta)
     if html_path:

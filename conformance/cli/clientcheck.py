@@ -8,6 +8,7 @@ import click
 
 from . import cli
 from .common import CliError, OutputPath, open_profile, profile_option
+from .recording import recorded
 from .serve import fault_option
 
 
@@ -20,7 +21,8 @@ from .serve import fault_option
 @fault_option
 @profile_option
 @click.argument("command", nargs=-1, required=True, type=click.UNPROCESSED)
-def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, command):
+@recorded("clientcheck")
+def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, command, rec):
     """Start a reference BOARD, run COMMAND with {port} replaced by its pty path (or HOST:PORT),
     and report every frame the client sent that breaks the protocol.
 
@@ -45,6 +47,8 @@ def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, c
         stop = server.shutdown
         where = server.path
     argv = [a.replace("{port}", where) for a in command]
+    rec.begin({"board": board, "target": " ".join(command)[:500], "profile": profile.name,
+               "revision": profile.revision, "faults": list(faults)}, total=1)
     client = {"argv": argv, "exit": None, "timed_out": False, "timeout": timeout}
     try:
         proc = subprocess.Popen(argv)
@@ -65,6 +69,7 @@ def clientcheck(board, report_path, junit_path, timeout, faults, profile_path, c
         stop()
     checker.finish(report_path, client)
     failures = client_failures(checker, client)
+    rec.clientcheck_result(checker, client, failures)
     echo_findings(checker)
     if junit_path:
         _write_junit(junit_path, board, checker, failures)

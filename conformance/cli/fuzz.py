@@ -13,6 +13,7 @@ from . import cli
 from .cluster_opts import fuzz_cluster_options
 from .common import (CliError, OutputPath, grammar_errors, lifecycle_from, lifecycle_options, open_profile,
                      profile_option, revision_option)
+from .recording import recorded
 from .serve import fault_option
 
 
@@ -47,7 +48,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 
 
 @cli.command()
-@click.argument("board", type=click.Choice(["power", "drive", "tcp"]))
+@click.argument("board", type=click.Choice(["power", "drive", "tcp"]), required=False)
 @click.option("--target", default="reference", show_default=True,
               help="reference (our board on a pty / our module on a local port), model (our board "
                    "in-process, simulated time), a serial device or pyserial URL, or HOST:PORT.")
@@ -77,13 +78,22 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @revision_option
 @grammar_errors
 @fuzz_cluster_options
+@recorded("fuzz", web=True, outputs=("--json", "--html", "--coverage"),
+          resumable=("board", "target", "cases", "duration", "seed", "findings_dir", "max_findings",
+                     "allow_motion", "allow_writes", "line_rate", "stop_on_saturation", "faults",
+                     "profile_path", "revision", "target_cmd", "start_timeout", "restart_cmd",
+                     "restart_wait"))
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
          show_coverage, replay_path, allow_motion, allow_writes, line_rate, stop_on_saturation,
          target_cmd, start_timeout, restart_cmd, restart_wait, faults, profile_path, revision,
-         workers=None, scheduler=None, dashboard=False):
+         rec, workers=None, scheduler=None, dashboard=False):
     """Fuzz BOARD: grammar-made inputs and mutations, every answer checked against the grammar.
     A target that dies is a finding (one per crash site, or per way it went away); with
     --target-cmd or --restart-cmd it is restarted and the campaign goes on.
+
+    Each case is recorded in the results database as it ends (`tetra-conform runs`); `--resume
+    ID` goes on with an interrupted campaign from its first unfinished case.
+
     Exit 0 nothing found, 1 findings (or a reproduced finding), 2 bad input or target."""
     from tetra_conformance.conformance.reference_impl.faults import FaultError, check_faults
     from tetra_conformance.fuzz.campaign import Campaign, read_finding, replay_command
@@ -116,6 +126,8 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
                        "--workers/--scheduler")
     if (workers or scheduler) and recorded is None:  # sharded over a Dask cluster
         from .fuzz_cluster import run_on_cluster
+        rec.sharded({"board": board, "target": target, "faults": list(faults), "profile": profile.name,
+                     "revision": revision, "seed": seed}, cases)
         return run_on_cluster(
             parts=_parts, board=board, target=target, profile=profile, revision=revision,
             faults=faults, allow_motion=allow_motion, allow_writes=allow_writes, line_rate=line_rate,
@@ -148,46 +160,66 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
         except GrammarError as exc:  # the file names a command this board does not have
             raise CliError(f"{replay_path}: {exc}") from None
 
+    # the results database listens to every case; a resumed campaign goes on where it was
+    on_case, point = rec.fuzz_begin(dict(meta, seed=seed), cases, duration, model=target == "model")
     with Progress(TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
                   transient=True) as bar:
         task = bar.add_task("starting")
+        if point is not None and point.rebuilt:
+            opener = _rebuilt(point, bar, task, opener, _parts(board, target, profile, revision, faults,
+                                                               allow_motion, allow_writes, line_rate),
+                              board, seed)
 
         def progress(s, elapsed):
             bar.update(task, description=_progress_line(s, elapsed, cases, duration))
         campaign = Campaign(board=board, opener=opener, oracle=oracle, generator=gen, seed=seed,
                             cases=cases, duration=duration, findings_dir=findings_dir,
                             max_findings=max_findings, meta=meta, progress=progress, end_checks=ends,
-                            stop_on_saturation=stop_on_saturation)
+                            stop_on_saturation=stop_on_saturation, on_case=on_case, resume=point)
         try:
             s = campaign.run()
         except TargetError as exc:  # only its first connection: later losses are findings
             raise CliError(f"target {target}: {exc}") from None
+    summary = {
+        **({"coverage": cov.to_json()} if show_coverage else {}),
+        **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
+        "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
+        "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case, "why": f.why,
+                         "count": f.count} for f in s.unconfirmed],
+        "judged_again": s.judged_again,
+        "bytes": {"sent": s.bytes_out, "received": s.bytes_in},
+        "stopped": s.stopped or None, "restarts": s.restarts,
+        "saturation": _saturation_json(s),
+        "withheld": {code: {"inputs": n, "allowed_by": flag} for code, (n, flag) in s.withheld.items()}}
+    rec.fuzz_report(s, summary, campaign)  # the database keeps this; its findings are rows
     _print_summary(out, s, seed, board, meta)
     if show_coverage:
         from .report import print_coverage
         print_coverage(cov.to_json(), out)
     if json_path:
-        Path(json_path).write_text(json.dumps({
-            **({"coverage": cov.to_json()} if show_coverage else {}),
-            **meta, "seed": seed, "cases": s.cases, "seconds": round(s.seconds, 3),
-            "exec_per_s": round(s.exec_per_s, 1), "kinds": s.kinds,
-            "unconfirmed": [{"rule": f.rule, "detail": f.detail, "case": f.case, "why": f.why,
-                             "count": f.count} for f in s.unconfirmed],
-            "judged_again": s.judged_again,
-            "bytes": {"sent": s.bytes_out, "received": s.bytes_in},
-            "stopped": s.stopped or None, "restarts": s.restarts,
-            "saturation": _saturation_json(s),
-            "withheld": {code: {"inputs": n, "allowed_by": flag} for code, (n, flag) in s.withheld.items()},
-            "findings": [{"rule": f.rule, "detail": f.detail, "count": f.count, "case": f.case,
-                          "input_hex": f.input.data.hex(" "), "length": len(f.input),
-                          "original_length": f.original_length, "file": f.path,
-                          **({"death": f.death} if f.death else {}),
-                          "replay": replay_command(board, f.path, meta) if f.path else None}
-                         for f in s.findings]}, indent=1))
+        Path(json_path).write_text(json.dumps({**summary, "findings": [
+            {"rule": f.rule, "detail": f.detail, "count": f.count, "case": f.case,
+             "input_hex": f.input.data.hex(" "), "length": len(f.input),
+             "original_length": f.original_length, "file": f.path,
+             **({"death": f.death} if f.death else {}),
+             "replay": replay_command(board, f.path, meta) if f.path else None}
+            for f in s.findings]}, indent=1))
     if html_path:
         from tetra_conformance.conformance.fuzz_report import write_html
         write_html(html_path, s, meta, gen.counts, seed)
     return 1 if s.findings else 0
+
+
+def _rebuilt(point, bar, task, opener, parts, board, seed):
+    """A resumed campaign on the model: the model brought to where the killed campaign left it
+    (fuzz/resume.py), and handed to the campaign that goes on."""
+    from tetra_conformance.fuzz.resume import HandOver, rebuild_model
+    _, oracle, gen, _ = parts
+    n = point.first_case
+
+    def progress(s, elapsed):
+        bar.update(task, description=f"rebuilding the model's state: case {s.cases:,} of {n:,}")
+    return HandOver(opener, rebuild_model(board, opener, oracle, gen, seed, n, progress))
 
 
 def _progress_line(s, elapsed, total, duration):

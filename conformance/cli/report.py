@@ -19,8 +19,44 @@ def _load(path):
         raise CliError(str(exc)) from None
 
 
+def _from_db(db_path, ids):
+    """Check runs of the results database as their reports; no ids: the last two finished
+    runs of each board and target (oldest first: the newer is compared with the one before)."""
+    from tetra_conformance.conformance.resultsdb import DBError, ResultsDB
+    from tetra_conformance.conformance.resultsdb.check_runs import export
+    from tetra_conformance.conformance.resultsdb.read import latest_check_runs
+    bad = [i for i in ids if not i.isdigit()]
+    if bad:
+        raise CliError(f"with --db, RUNS are run ids (`tetra-conform runs` lists them), not {bad[0]!r}")
+    try:
+        db = ResultsDB(db_path, create=False)
+        try:
+            chosen = [int(i) for i in ids] or latest_check_runs(db)
+            if not chosen:
+                raise CliError(f"{db_path}: no finished check run to report")
+            return [f"{db_path} run {i}" for i in chosen], \
+                [_checked(export(db, i), f"{db_path} run {i}") for i in chosen]
+        finally:
+            db.close()
+    except DBError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _checked(data, where):
+    """A run read from the database, held to the shape a --json file is (conformance/run_file.py)."""
+    from tetra_conformance.conformance.run_file import check_run
+    from tetra_conformance.spec.schema import SchemaError
+    try:
+        return check_run(data)
+    except SchemaError as exc:
+        raise CliError(f"{where}: not a check run as this tool writes one: {exc}") from None
+
+
 @cli.command()
-@click.argument("runs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("runs", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("--db", "db_path", type=click.Path(dir_okay=False),
+              help="Take the runs from this results database: RUNS are run ids (default: the last "
+                   "two finished check runs of each board and target).")
 @click.option("--html", "html_path", type=HtmlDir(),
               help="Folder for the site (index.html inside), or NAME.html (pages in NAME_files/).")
 @click.option("--baseline", "baseline_path", type=click.Path(dir_okay=False),
@@ -28,15 +64,21 @@ def _load(path):
 @click.option("--junit", "junit_path", type=OutputPath(), help="JUnit XML: one suite per run.")
 @click.option("--json", "json_path", type=OutputPath(),
               help="JSON: per run its name, causes, regressions and fixes.")
-def report(runs, html_path, baseline_path, junit_path, json_path):
-    """Compare runs of `check` (their --json reports) as a matrix of cases × runs.
+def report(runs, db_path, html_path, baseline_path, junit_path, json_path):
+    """Compare runs of `check` (their --json reports, or runs of the results database with
+    --db) as a matrix of cases × runs.
 
     Exit 0 nothing regressed (a single run without --baseline: no MUST case failed), 1 a
     regression (a failure), 2 a file that is not a check report or a bad argument."""
     from tetra_conformance.conformance.report_site import compare, write_site
     from tetra_conformance.conformance import causes
 
-    data = [_load(p) for p in runs]
+    if db_path:
+        runs, data = _from_db(db_path, runs)
+    elif not runs:
+        raise click.UsageError("Missing argument 'RUNS...' (or --db FILE).", click.get_current_context())
+    else:
+        data = [_load(p) for p in runs]
     baseline = _load(baseline_path) if baseline_path else None
     if html_path:
         site = write_site(html_path, data, baseline)
