@@ -259,3 +259,39 @@ def test_export_of_a_long_campaign_matches_its_json(tmp_path):
     d = ResultsDB(db)
     assert fuzz_export(d, 1) == json.loads(js.read_text())
     assert get_run(d, 1)["done"] == 100000
+
+
+def test_the_pages_escape_what_a_hostile_device_left_in_the_database(tmp_path):
+    from tetra_conformance.conformance.web import pages
+    evil = "<script>alert(1)</script><img src=x onerror=alert(2)>"
+    d = ResultsDB(tmp_path / "evil.sqlite")
+    w = RunWriter.begin(d, "fuzz", {"board": "drive", "target": evil, "label": evil, "seed": 1}, total=2)
+    w.case_row(0, ("0", evil, None, "fail", "wrong-answer", evil, evil, None, evil, 0.0, 0.1, 1.0, None))
+    w.finding(0, {"status": "confirmed", "rule": evil, "cause": evil, "detail": evil, "case_index": 0,
+                  "input": evil.encode(), "replay": evil, "file": evil, "data": {"x": evil}})
+    w.update(progress={"causes": [[evil, 1]], "findings": 1}, current=evil, error=evil)
+    w.flush()
+    d.write(lambda c: c.execute("UPDATE runs SET command = ?", (evil,)))
+    run = get_run(d, w.id)
+    for page in (pages.index_page(d), pages.run_page(d, w.id), pages.run_live(d, run)):
+        assert "<script>alert" not in page and "<img src=x" not in page
+        assert "&lt;script&gt;alert(1)&lt;/script&gt;" in page
+    d.close()
+
+
+def test_an_address_in_use_for_the_live_page_is_one_line_before_the_run(tmp_path, capsys):
+    import socket
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    port = s.getsockname()[1]
+    try:
+        assert main(["check", "drive", "--case", "DRV-AA-001", "--db", str(tmp_path / "p.sqlite"),
+                     "--web", f"127.0.0.1:{port}"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == f"error: --web: the page server did not start: 127.0.0.1:{port}: Address already in use"
+        assert _rows(tmp_path / "p.sqlite", "SELECT COUNT(*) FROM runs") == [(0,)]
+        assert main(["check", "drive", "--web", "nowhere"]) == 2
+        assert "--web nowhere: expected HOST:PORT" in capsys.readouterr().err
+    finally:
+        s.close()

@@ -134,13 +134,11 @@ class Recording:
             raise CliError(f"{self.db.path}: run {run_id} is {run['status']}: only an interrupted "
                            f"run can be resumed")
         ctx = click.get_current_context()
-        given = [p.opts[0] for p in ctx.command.params if p.name in resumable and
-                 ctx.get_parameter_source(p.name) == click.core.ParameterSource.COMMANDLINE]
         opts = run.get("options") or {}
-        if any(p.name == "board" and kw.get("board") not in (None, opts.get("board"))
-               for p in ctx.command.params):
+        if kw.get("board") not in (None, opts.get("board")):
             raise CliError(f"run {run_id} is of the {opts.get('board')} board, not {kw['board']}")
-        given = [g for g in given if not g.isidentifier() or g != "board"]
+        given = [p.opts[0] for p in ctx.command.params if p.name in resumable and p.name != "board"
+                 and ctx.get_parameter_source(p.name) == click.core.ParameterSource.COMMANDLINE]
         if given:
             raise CliError(f"--resume {run_id} repeats the run's recorded options: give only "
                            f"outputs ({', '.join(sorted(outputs))}) with it, not {', '.join(given)}")
