@@ -38,6 +38,10 @@ def start_child(db_path, host, port):
             break
     if not line.startswith("serving "):
         err = ""
+        try:
+            proc.wait(5 if not line else 0.1)   # (its stdout ended: it is exiting)
+        except subprocess.TimeoutExpired:
+            pass
         if proc.poll() is not None:
             errors.seek(0)
             err = errors.read().strip().splitlines()
