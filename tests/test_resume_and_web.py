@@ -72,7 +72,7 @@ def test_a_killed_campaign_resumed_equals_the_uninterrupted_one(tmp_path, capsys
     run, done = _kill_when(proc, killed, 400)
     assert 400 <= done < int(n)
     assert main(["runs", "--db", killed]) == 0
-    assert f"interrupted" in capsys.readouterr().out
+    assert "interrupted" in capsys.readouterr().out
     assert main(["fuzz", "--resume", str(run), "--db", killed, "--json", str(tmp_path / "resumed.json")]) == 1
     assert main([*CAMPAIGN, "--cases", n, "--db", whole, "--findings", findings,
                  "--json", str(tmp_path / "whole.json")]) == 1

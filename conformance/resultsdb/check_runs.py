@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import json
 
-from tetra_conformance.spec import untrusted_json
-
 from ..causes import cause_key
+from .read import json_value
 from .store import DBError
 
 CASE_KEYS = ("id", "title", "section", "level", "board", "command", "motion", "revisions",
@@ -62,15 +61,6 @@ def run_fields(report: dict) -> dict:
 
 # --- back ---------------------------------------------------------------------------------------
 
-def _json(db, text, where):
-    if text is None:
-        return None
-    try:
-        return untrusted_json.loads(text)
-    except (untrusted_json.JsonInputError, TypeError) as exc:
-        raise DBError(f"{db.path}: {where} is not JSON ({exc})") from None
-
-
 def frames_of(db, run_id, case_seq):
     rows = db.query("SELECT n, direction, step, command, t, data, first_byte_ms, last_byte_ms, "
                     "max_gap_ms, extra FROM exchanges WHERE run = ? AND case_seq IS ? "
@@ -87,7 +77,7 @@ def _frames(db, rows, where):
             f["sent"] = blob.hex(" ")
             f["t"] = t
             if extra:
-                more = _json(db, extra, f"{where} exchange {n}")
+                more = json_value(db, extra, f"{where} exchange {n}")
                 if isinstance(more, dict):
                     f.update(more)
         else:
@@ -152,7 +142,7 @@ def cases_of(db, run_id):
                 and isinstance(seconds, (int, float, type(None)))):
             raise DBError(f"{db.path}: run {run_id} case {seq}: a value of a type this tool does "
                           f"not write there")
-        extra = _json(db, extra, f"run {run_id} case {seq}") or {}
+        extra = json_value(db, extra, f"run {run_id} case {seq}") or {}
         if not isinstance(extra, dict):
             raise DBError(f"{db.path}: run {run_id} case {seq}: extra is not an object")
         c = {"id": cid, "title": title, "level": level, "verdict": verdict, "detail": detail,

@@ -10,8 +10,7 @@ from __future__ import annotations
 import json
 import time
 
-from tetra_conformance.spec import untrusted_json
-
+from .read import json_value
 from .store import DBError
 
 COMMIT_EVERY_MODEL_S = 0.05   # the in-process model runs thousands of cases a second
@@ -137,21 +136,12 @@ def progress_of(s) -> dict:
 
 # --- back ---------------------------------------------------------------------------------------
 
-def _json(db, text, where):
-    if text is None:
-        return None
-    try:
-        return untrusted_json.loads(text)
-    except (untrusted_json.JsonInputError, TypeError) as exc:
-        raise DBError(f"{db.path}: {where} is not JSON ({exc})") from None
-
-
 def recorded_findings(db, run_id) -> list[tuple[int, str, dict]]:
     """(n, status, the finding as fuzz/resume.py wrote it), in the order found."""
     out = []
     for n, status, data in db.query("SELECT n, status, data FROM findings WHERE run = ? ORDER BY n",
                                     (run_id,)):
-        d = _json(db, data, f"run {run_id} finding {n}")
+        d = json_value(db, data, f"run {run_id} finding {n}")
         if not isinstance(d, dict):
             raise DBError(f"{db.path}: run {run_id} finding {n} holds no finding")
         out.append((n, status, d))
@@ -165,7 +155,7 @@ def export(db, run_id) -> dict:
         raise DBError(f"{db.path}: no run {run_id}")
     if row[0][0] != "fuzz":
         raise DBError(f"{db.path}: run {run_id} is a {row[0][0]} run, not a fuzz campaign")
-    out = _json(db, row[0][1], f"run {run_id} summary") or {}
+    out = json_value(db, row[0][1], f"run {run_id} summary") or {}
     if not isinstance(out, dict):
         raise DBError(f"{db.path}: run {run_id} summary is not an object")
     found = []
@@ -173,7 +163,7 @@ def export(db, run_id) -> dict:
             "SELECT n, rule, detail, count, case_index, input, file, replay FROM findings "
             "WHERE run = ? AND status = 'confirmed' ORDER BY n", (run_id,)):
         data = bytes(data or b"")
-        d = _json(db, db.query("SELECT data FROM findings WHERE run = ? AND n = ?", (run_id, n))[0][0],
+        d = json_value(db, db.query("SELECT data FROM findings WHERE run = ? AND n = ?", (run_id, n))[0][0],
                   f"run {run_id} finding {n}") or {}
         found.append({"rule": rule, "detail": detail, "count": count, "case": case,
                       "input_hex": data.hex(" "), "length": len(data),

@@ -19,7 +19,8 @@ TYPES = {"id": (int,), "done": NUMBER, "total": NUMBER, "seed": NUMBER, "exit_co
          "elapsed_s": NUMBER, "resumed": NUMBER, "pid": NUMBER, "heartbeat": NUMBER}
 
 
-def _json(db, text, where):
+def json_value(db, text, where):
+    """A JSON column's value, or DBError naming the file and the place."""
     if text is None:
         return None
     if not isinstance(text, str):
@@ -35,7 +36,7 @@ def _row(db, names, values) -> dict:
     rid = d.get("id")
     for k, v in d.items():
         if k in JSON_COLUMNS:
-            d[k] = _json(db, v, f"run {rid} {k}")
+            d[k] = json_value(db, v, f"run {rid} {k}")
         elif not isinstance(v, TYPES.get(k, TEXT)):
             raise DBError(f"{db.path}: run {rid}: {k} holds a {type(v).__name__}, not what this "
                           f"tool writes there")
