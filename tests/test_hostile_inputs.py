@@ -585,6 +585,113 @@ def test_board_state_file(tmp_path_factory, data):
         assert str(exc).startswith(str(d)) and "\n" not in str(exc)
 
 
+# --- the results database ------------------------------------------------------------------------
+
+def _results_db(d):
+    """A real results database: a check run (the late-answer run file, row by row as check
+    writes it) and a fuzz campaign with a finding."""
+    from tetra_conformance.conformance.resultsdb import ResultsDB, RunWriter
+    from tetra_conformance.conformance.resultsdb.check_runs import case_row, exchange_rows, run_fields
+    path = d / "seed.sqlite"
+    db = ResultsDB(path)
+    w = RunWriter.begin(db, "check", RUN, total=len(RUN["cases"]))
+    for i, c in enumerate(RUN["cases"]):
+        row, ex = case_row(c, 0.1 * i)
+        w.case(i, row, ex)
+    w.run_exchanges(exchange_rows(RUN.get("restore_frames") or []))
+    w.finish("done", 1, **run_fields(RUN))
+    f = RunWriter.begin(db, "fuzz", {"board": "drive", "target": "model", "seed": 5}, total=10)
+    for i in range(10):
+        f.case_row(i, (str(i), "valid", None, "fail" if i == 4 else "pass", "wrong-answer" if i == 4 else None,
+                       None, None, None, "XB", 0.0, 0.001, 0.2, None),
+                   ((0, "sent", "test", "XB", 0.0, SERIAL_HEX[0], None, None, None, None),
+                    (0, "received", "test", "XB", 0.0, b"0", 0.2, 0.2, 0.0, None)))
+    f.finding(0, {"status": "confirmed", "rule": "wrong-answer", "cause": "flag", "detail": "got 0x30",
+                  "case_index": 4, "count": 3, "input": b"XB10450", "expected": ["flag 0x32"],
+                  "got": [[0.2, "02 30 03 33"]], "replay": "tetra-conform fuzz drive --replay x.json",
+                  "file": "x.json", "data": {"original_length": 22}})
+    f.update(state={"next_case": 10}, progress={"causes": [["wrong-answer", 3]], "findings": 1})
+    f.finish("done", 1, summary={"cases": 10})
+    db.close()
+    return path.read_bytes()
+
+
+_SEED_DB = {}
+
+
+def _seed_db(tmp_path_factory):
+    if "bytes" not in _SEED_DB:
+        _SEED_DB["bytes"] = _results_db(tmp_path_factory.mktemp("seed"))
+    return _SEED_DB["bytes"]
+
+
+def _read_db(path, entry):
+    for argv in (["runs", "--db", path], ["runs", "show", "1", "--db", path],
+                 ["runs", "show", "2", "--db", path, "--json"], ["report", "--db", path, "1"]):
+        check(entry, argv)
+
+
+@HALF
+@given(st.data())
+def test_results_db_file(tmp_path_factory, data):
+    """The database's bytes mutated: every reader (and a run writing into it) ends in 0/1/2."""
+    d = tmp_path_factory.mktemp("db")
+    path = _write(d, "r.sqlite", data.draw(mutated(_seed_db(tmp_path_factory), 8)))
+    _read_db(path, "results db")
+    if data.draw(st.integers(0, 7)) == 0:   # a run written into it (an in-process campaign)
+        check("results db write", ["fuzz", "drive", "--target", "model", "--cases", "5", "--db", path,
+                                   "--findings", d / "f"], seconds=30.0)
+
+
+DB_CELLS = [("runs", c) for c in ("kind", "board", "target", "label", "faults", "status", "total", "done",
+                                  "summary", "extra", "options", "state", "progress", "elapsed_s", "pid",
+                                  "heartbeat", "started", "seed")] + \
+    [("cases", c) for c in ("id", "verdict", "detail", "extra", "seconds", "seq", "response_ms")] + \
+    [("exchanges", c) for c in ("data", "extra", "first_byte_ms", "n", "direction", "case_seq")] + \
+    [("findings", c) for c in ("rule", "input", "data", "count", "detail", "n")]
+db_value = st.one_of(st.none(), st.integers(-2**63, 2**63 - 1), st.floats(), st.binary(max_size=64),
+                     st.text(max_size=40), st.sampled_from(["x" * 200_000, "{", "[" * 5000, "9" * 5000,
+                                                            '{"next_case": "many"}', '["a", 1]', "<script>"]),
+                     hostile_value.map(lambda v: json.dumps(v, allow_nan=True)))
+
+
+@HALF
+@given(st.lists(st.tuples(st.sampled_from(DB_CELLS), db_value), min_size=1, max_size=4))
+def test_results_db_hostile_values(tmp_path_factory, cells):
+    """Values of any type where the tool wrote others: the readers, the live pages and --resume
+    say which run and column, in one line."""
+    import sqlite3
+    from tetra_conformance.conformance.resultsdb import DBError, ResultsDB
+    from tetra_conformance.conformance.web import pages
+    d = tmp_path_factory.mktemp("db")
+    path = _write(d, "r.sqlite", _seed_db(tmp_path_factory))
+    c = sqlite3.connect(path)
+    for (table, col), value in cells:
+        try:
+            c.execute(f"UPDATE {table} SET {col} = ? WHERE rowid = (SELECT MIN(rowid) FROM {table})", (value,))
+        except sqlite3.IntegrityError:   # (a NOT NULL of our schema; a hostile file need not have it)
+            pass
+    c.commit()
+    c.close()
+    _read_db(path, "results db values")
+    check("results db resume", ["fuzz", "--resume", "2", "--db", path])
+    try:
+        db = ResultsDB(path, create=False)
+    except DBError:
+        return
+    try:
+        for page in (lambda: pages.index_page(db), lambda: pages.run_page(db, 1),
+                     lambda: pages.run_page(db, 2), lambda: pages.check_case_page(db, 1, 0)):
+            try:
+                text = page()
+            except DBError as exc:
+                assert "\n" not in str(exc)
+            else:
+                assert text is None or "<script>" not in text
+    finally:
+        db.close()
+
+
 # --- every command that reads a file is mutated here ----------------------------------------------
 
 # (command, option) -> the tests above that mutate what it reads. `*` is any command: --profile
@@ -608,6 +715,8 @@ READERS = {
     ("coverage", "inputs"): ["test_coverage_run_file", "test_coverage_capture",
                              "test_coverage_capture_metadata"],
     ("profile diff", "a"): ["test_profile_diff_file"], ("profile diff", "b"): ["test_profile_diff_file"],
+    # --db goes through one opener (conformance/resultsdb/store.py) under every command
+    ("*", "db_path"): ["test_results_db_file", "test_results_db_hostile_values"],
 }
 # Options of a file type that name what a command writes, not what it reads.
 WRITTEN = {("record", "output"), ("import", "output"), ("fuzz", "findings_dir"), ("export pcapng", "output")}

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 
 from ..causes import cause_key
-from .read import json_value
+from .read import BLOB, INT, NUM, OR_NULL, STR, json_value, typed
 from .store import DBError
 
 CASE_KEYS = ("id", "title", "section", "level", "board", "command", "motion", "revisions",
@@ -70,9 +70,10 @@ def frames_of(db, run_id, case_seq):
 
 def _frames(db, rows, where):
     out = {}
-    for n, direction, step, command, t, data, first, last, gap, extra in rows:
+    for row in rows:
+        n, direction, step, command, t, blob, first, last, gap, extra = typed(
+            db, f"{where} exchange", row, FRAME_KINDS)
         f = out.setdefault(n, {"sent": "", "received": "", "step": step, "command": command})
-        blob = bytes(data) if isinstance(data, (bytes, memoryview)) else str(data).encode("latin-1")
         if direction == "sent":
             f["sent"] = blob.hex(" ")
             f["t"] = t
@@ -84,6 +85,11 @@ def _frames(db, rows, where):
             f["received"] = blob.hex(" ")
             f.update(first_byte_ms=first, last_byte_ms=last, max_gap_ms=gap)
     return [_frame_order(out[n]) for n in sorted(out)]
+
+
+FRAME_KINDS = (("n", INT), ("direction", STR), ("step", STR + OR_NULL), ("command", STR + OR_NULL),
+               ("t", NUM + OR_NULL), ("data", BLOB), ("first_byte_ms", NUM + OR_NULL),
+               ("last_byte_ms", NUM + OR_NULL), ("max_gap_ms", NUM + OR_NULL), ("extra", STR + OR_NULL))
 
 
 def _frame_order(f):
@@ -113,7 +119,14 @@ def export(db, run_id) -> dict:
     out["cases"] = cases_of(db, run_id)
     if out["summary"] is None:   # a run that never ended: its summary from what it recorded
         out["summary"] = summarise(out["cases"])
-    return out
+    # held to the shape a --json file is held to before anything reads it (a damaged or
+    # hostile file may hold any value anywhere)
+    from tetra_conformance.spec.schema import SchemaError
+    from ..run_file import check_run
+    try:
+        return check_run(out)
+    except SchemaError as exc:
+        raise DBError(f"{db.path}: run {run_id} is not a check run as this tool writes one: {exc}") from None
 
 
 def _place_restore(out):
@@ -134,14 +147,11 @@ def cases_of(db, run_id):
     for r in db.query("SELECT case_seq, n, direction, step, command, t, data, first_byte_ms, "
                       "last_byte_ms, max_gap_ms, extra FROM exchanges WHERE run = ? AND case_seq "
                       "IS NOT NULL ORDER BY case_seq, n, direction DESC", (run_id,)):
-        frames.setdefault(r[0], []).append(r[1:])
+        frames.setdefault(typed(db, f"run {run_id} exchange", r[:1], (("case_seq", INT),))[0], []).append(r[1:])
     out = []
-    for seq, cid, title, level, verdict, detail, seconds, command, extra in rows:
-        if not (isinstance(cid, str) and isinstance(verdict, str)
-                and all(isinstance(v, (str, type(None))) for v in (title, level, detail, command))
-                and isinstance(seconds, (int, float, type(None)))):
-            raise DBError(f"{db.path}: run {run_id} case {seq}: a value of a type this tool does "
-                          f"not write there")
+    for row in rows:
+        seq, cid, title, level, verdict, detail, seconds, command, extra = typed(
+            db, f"run {run_id} case", row, CASE_KINDS)
         extra = json_value(db, extra, f"run {run_id} case {seq}") or {}
         if not isinstance(extra, dict):
             raise DBError(f"{db.path}: run {run_id} case {seq}: extra is not an object")
@@ -151,6 +161,11 @@ def cases_of(db, run_id):
         out.append({**{k: c[k] for k in CASE_KEYS if k in c},
                     **{k: v for k, v in c.items() if k not in CASE_KEYS}})
     return out
+
+
+CASE_KINDS = (("seq", INT), ("id", STR), ("title", STR + OR_NULL), ("level", STR + OR_NULL),
+              ("verdict", STR), ("detail", STR + OR_NULL), ("seconds", NUM + OR_NULL),
+              ("command", STR + OR_NULL), ("extra", STR + OR_NULL))
 
 
 def summarise(cases):

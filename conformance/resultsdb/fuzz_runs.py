@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import time
 
-from .read import json_value
+from .read import INT, STR, json_value, typed
 from .store import DBError
 
 COMMIT_EVERY_MODEL_S = 0.05   # the in-process model runs thousands of cases a second
@@ -139,8 +139,9 @@ def progress_of(s) -> dict:
 def recorded_findings(db, run_id) -> list[tuple[int, str, dict]]:
     """(n, status, the finding as fuzz/resume.py wrote it), in the order found."""
     out = []
-    for n, status, data in db.query("SELECT n, status, data FROM findings WHERE run = ? ORDER BY n",
-                                    (run_id,)):
+    for row in db.query("SELECT n, status, data FROM findings WHERE run = ? ORDER BY n", (run_id,)):
+        n, status, data = typed(db, f"run {run_id} finding", row, (("n", INT), ("status", STR),
+                                                                    ("data", STR)))
         d = json_value(db, data, f"run {run_id} finding {n}")
         if not isinstance(d, dict):
             raise DBError(f"{db.path}: run {run_id} finding {n} holds no finding")
@@ -158,16 +159,16 @@ def export(db, run_id) -> dict:
     out = json_value(db, row[0][1], f"run {run_id} summary") or {}
     if not isinstance(out, dict):
         raise DBError(f"{db.path}: run {run_id} summary is not an object")
+    from .read import findings as read_findings
     found = []
-    for n, rule, detail, count, case, data, file, replay in db.query(
-            "SELECT n, rule, detail, count, case_index, input, file, replay FROM findings "
-            "WHERE run = ? AND status = 'confirmed' ORDER BY n", (run_id,)):
-        data = bytes(data or b"")
-        d = json_value(db, db.query("SELECT data FROM findings WHERE run = ? AND n = ?", (run_id, n))[0][0],
-                  f"run {run_id} finding {n}") or {}
-        found.append({"rule": rule, "detail": detail, "count": count, "case": case,
-                      "input_hex": data.hex(" "), "length": len(data),
+    for f in read_findings(db, run_id, limit=10 ** 9):
+        if f["status"] != "confirmed":
+            continue
+        d = json_value(db, db.query("SELECT data FROM findings WHERE run = ? AND n = ?",
+                                    (run_id, f["n"]))[0][0], f"run {run_id} finding {f['n']}") or {}
+        found.append({"rule": f["rule"], "detail": f["detail"], "count": f["count"], "case": f["case"],
+                      "input_hex": f["input"].hex(" "), "length": len(f["input"]),
                       "original_length": d.get("original_length") if isinstance(d, dict) else None,
-                      "file": file, "replay": replay})
+                      "file": f["file"], "replay": f["replay"]})
     out["findings"] = found
     return out

@@ -19,6 +19,20 @@ TYPES = {"id": (int,), "done": NUMBER, "total": NUMBER, "seed": NUMBER, "exit_co
          "elapsed_s": NUMBER, "resumed": NUMBER, "pid": NUMBER, "heartbeat": NUMBER}
 
 
+INT, NUM, STR, BLOB = (int,), (int, float), (str,), (bytes,)
+OR_NULL = (type(None),)
+
+
+def typed(db, where, row, kinds):
+    """`row` held to `kinds` ((name, types) per value): a value of another type (a hostile or
+    damaged file) is a DBError naming the run and the column."""
+    for v, (name, kind) in zip(row, kinds):
+        if not isinstance(v, kind) or isinstance(v, bool):
+            raise DBError(f"{db.path}: {where}: {name} holds a {type(v).__name__}, not what this "
+                          f"tool writes there")
+    return row
+
+
 def json_value(db, text, where):
     """A JSON column's value, or DBError naming the file and the place."""
     if text is None:
@@ -114,14 +128,18 @@ def _num(v):
 
 def findings(db, run_id, limit=200) -> list[dict]:
     out = []
-    for n, status, rule, cause, detail, case, count, data, replay, file in db.query(
-            "SELECT n, status, rule, cause, detail, case_index, count, input, replay, file "
-            "FROM findings WHERE run = ? ORDER BY n LIMIT ?", (run_id, limit)):
-        blob = bytes(data) if isinstance(data, (bytes, memoryview)) else (str(data).encode("utf-8", "replace") if data is not None else b"")
-        out.append({"n": n, "status": str(status), "rule": str(rule), "cause": cause,
-                    "detail": None if detail is None else str(detail), "case": case,
-                    "count": count, "input": blob, "replay": replay, "file": file})
+    for row in db.query("SELECT n, status, rule, cause, detail, case_index, count, input, replay, file "
+                        "FROM findings WHERE run = ? ORDER BY n LIMIT ?", (run_id, limit)):
+        n, status, rule, cause, detail, case, count, data, replay, file = typed(
+            db, f"run {run_id} finding", row, FINDING_KINDS)
+        out.append({"n": n, "status": status, "rule": rule, "cause": cause, "detail": detail,
+                    "case": case, "count": count, "input": data or b"", "replay": replay, "file": file})
     return out
+
+
+FINDING_KINDS = (("n", INT), ("status", STR), ("rule", STR), ("cause", STR + OR_NULL),
+                 ("detail", STR + OR_NULL), ("case_index", INT + OR_NULL), ("count", INT),
+                 ("input", BLOB + OR_NULL), ("replay", STR + OR_NULL), ("file", STR + OR_NULL))
 
 
 def causes_so_far(db, run_id, limit=20) -> list[tuple[str, int]]:

@@ -187,8 +187,10 @@ def _findings(found) -> str:
 
 
 def _check_cases(db, rid) -> str:
-    rows = db.query("SELECT seq, id, verdict, detail FROM cases WHERE run = ? ORDER BY "
-                    "verdict = 'pass', seq", (rid,))
+    rows = [read.typed(db, f"run {rid} case", r, (("seq", read.INT), ("id", read.STR),
+                                                   ("verdict", read.STR), ("detail", read.STR + read.OR_NULL)))
+            for r in db.query("SELECT seq, id, verdict, detail FROM cases WHERE run = ? ORDER BY "
+                              "verdict = 'pass', seq", (rid,))]
     body = "".join(
         f"<tr><td class=id><a href='/runs/{rid}/cases/{int(seq)}'>{E(str(cid))}</a></td>"
         f"<td class='v {E(str(v).replace('-', ''))}'>{E(str(v))}</td><td class=small>"
@@ -199,7 +201,8 @@ def _check_cases(db, rid) -> str:
 def check_case_page(db, run_id, seq):
     """A check case's page: the report site's own (conformance/report_site.py)."""
     run = check_export(db, run_id)
-    seqs = [r[0] for r in db.query("SELECT seq FROM cases WHERE run = ? ORDER BY seq", (run_id,))]
+    seqs = [read.typed(db, f"run {run_id} case", r, (("seq", read.INT),))[0]
+            for r in db.query("SELECT seq FROM cases WHERE run = ? ORDER BY seq", (run_id,))]
     if seq not in seqs:
         return None
     case = run["cases"][seqs.index(seq)]
