@@ -146,6 +146,19 @@ def _wrong_type(path):
     d.close()
 
 
+def _set_run(sql):
+    def make(path):
+        d = ResultsDB(path)
+        RunWriter.begin(d, "check", {"board": "drive", "target": "reference"}, total=1)
+        d.write(lambda c: c.execute(sql))
+        d.close()
+    return make
+
+
+_fractional_count = _set_run("UPDATE runs SET done = 1.5")        # counts are whole numbers
+_infinite_time = _set_run("UPDATE runs SET elapsed_s = 9e999")    # SQLite keeps inf; we never write it
+
+
 def _missing_column(path):
     c = sqlite3.connect(path)
     c.execute(f"PRAGMA application_id = {schema.APPLICATION_ID}")
@@ -164,16 +177,19 @@ def _missing_column(path):
     (_corrupt, "malformed"),
     (_bad_json, "run 1 summary is not JSON"),
     (_wrong_type, "run 1: board holds a bytes"),
+    (_fractional_count, "run 1: done holds a float"),
+    (_infinite_time, "run 1: elapsed_s holds a non-finite float (inf)"),
     (_missing_column, "the table 'cases' lacks the column(s) id, title"),
 ])
 def test_a_hostile_corrupt_or_newer_database_is_one_line_and_exit_2(tmp_path, capsys, make, says):
     path = tmp_path / "bad.sqlite"
     make(path)
     before = path.read_bytes()
-    readers = [["runs", "--db", str(path)], ["runs", "show", "1", "--db", str(path)],
-               ["report", "--db", str(path), "1"]]
+    readers = [["runs", "--db", str(path)], ["runs", "show", "1", "--db", str(path)]]
+    if make not in (_fractional_count, _infinite_time):   # (report reads a run's cases, not these)
+        readers.append(["report", "--db", str(path), "1"])
     # a bad value in one run's row is that run's problem: a new run is still written
-    writers = [] if make in (_bad_json, _wrong_type) else \
+    writers = [] if make in (_bad_json, _wrong_type, _fractional_count, _infinite_time) else \
         [["check", "drive", "--case", "DRV-AA-001", "--db", str(path)]]
     for argv in readers + writers:
         assert main(argv) == 2, argv

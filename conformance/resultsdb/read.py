@@ -3,6 +3,8 @@ Every value comes from a file that may have been written by anything, so each is
 its type here and JSON columns go through the bounded reader."""
 from __future__ import annotations
 
+import math
+
 from tetra_conformance.spec import untrusted_json
 
 from .liveness import effective_status
@@ -14,22 +16,35 @@ LIST_COLUMNS = ("id", "kind", "board", "target", "label", "profile", "revision",
                 "pid_start", "heartbeat", "progress")
 JSON_COLUMNS = {"faults", "summary", "progress", "options", "state", "extra"}
 TEXT = (str, type(None))
+WHOLE = (int, type(None))
 NUMBER = (int, float, type(None))
-TYPES = {"id": (int,), "done": NUMBER, "total": NUMBER, "seed": NUMBER, "exit_code": NUMBER,
-         "elapsed_s": NUMBER, "resumed": NUMBER, "pid": NUMBER, "heartbeat": NUMBER}
+TYPES = {"id": (int,), "done": WHOLE, "total": WHOLE, "seed": WHOLE, "exit_code": WHOLE,
+         "elapsed_s": NUMBER, "resumed": WHOLE, "pid": WHOLE, "heartbeat": NUMBER}
 
 
 INT, NUM, STR, BLOB = (int,), (int, float), (str,), (bytes,)
 OR_NULL = (type(None),)
 
 
+def _foreign(v, kind) -> bool:
+    """True where `v` is not what this tool writes into a column of `kind`: another type, a
+    bool, or a float that is not finite (SQLite keeps inf; nothing here writes it)."""
+    return (not isinstance(v, kind) or isinstance(v, bool)
+            or (isinstance(v, float) and not math.isfinite(v)))
+
+
+def _refused(db, where, name, v) -> DBError:
+    what = f"a non-finite float ({v})" if isinstance(v, float) and not math.isfinite(v) \
+        else f"a {type(v).__name__}"
+    return DBError(f"{db.path}: {where}: {name} holds {what}, not what this tool writes there")
+
+
 def typed(db, where, row, kinds):
     """`row` held to `kinds` ((name, types) per value): a value of another type (a hostile or
     damaged file) is a DBError naming the run and the column."""
     for v, (name, kind) in zip(row, kinds):
-        if not isinstance(v, kind) or isinstance(v, bool):
-            raise DBError(f"{db.path}: {where}: {name} holds a {type(v).__name__}, not what this "
-                          f"tool writes there")
+        if _foreign(v, kind):
+            raise _refused(db, where, name, v)
     return row
 
 
@@ -51,9 +66,8 @@ def _row(db, names, values) -> dict:
     for k, v in d.items():
         if k in JSON_COLUMNS:
             d[k] = json_value(db, v, f"run {rid} {k}")
-        elif not isinstance(v, TYPES.get(k, TEXT)):
-            raise DBError(f"{db.path}: run {rid}: {k} holds a {type(v).__name__}, not what this "
-                          f"tool writes there")
+        elif _foreign(v, TYPES.get(k, TEXT)):
+            raise _refused(db, f"run {rid}", k, v)
     if not isinstance(d.get("faults"), (list, type(None))):
         raise DBError(f"{db.path}: run {rid}: faults is not a list")
     for k in ("summary", "progress", "options", "state", "extra"):
