@@ -237,6 +237,27 @@ def test_two_writers_at_once_both_land(tmp_path):
     assert _rows(path, "SELECT status FROM runs") == [("done",), ("done",)]
 
 
+def test_two_runs_starting_on_one_new_file_both_open_it(tmp_path):
+    """Two runs started at once on a file that does not exist yet: the second sees it empty,
+    then the first makes the tables while the second waits for the lock. It reads them as the
+    first's instead of making them again ("table runs already exists" was its exit 2)."""
+    path = tmp_path / "new.sqlite"
+    first = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+    first.execute("PRAGMA journal_mode = WAL")
+    first.execute("BEGIN IMMEDIATE")
+    schema.create(first)                  # made, not yet committed: the second still sees none
+    made = threading.Timer(0.3, lambda: first.execute("COMMIT"))
+    made.start()
+    try:
+        second = ResultsDB(path)
+        RunWriter.begin(second, "check", {"board": "drive"}, total=1)
+        second.close()
+    finally:
+        made.join()
+        first.close()
+    assert _rows(path, "SELECT kind FROM runs") == [("check",)]
+
+
 def test_a_busy_lock_is_waited_for_then_given_up_with_one_line(tmp_path):
     path = tmp_path / "busy.sqlite"
     a, b = ResultsDB(path), ResultsDB(path)

@@ -77,8 +77,12 @@ class ResultsDB:
             if not create:
                 raise DBError(f"{self.path}: an empty file, not a results database")
             self._set_wal()
-            self.write(schema.create)
-            return
+            if self.write(_create_unless_made):
+                return
+            # another run made the file between our look and our lock: read it as theirs
+            app = c.execute("PRAGMA application_id").fetchone()[0]
+            version = c.execute("PRAGMA user_version").fetchone()[0]
+            objects = c.execute("SELECT type, name FROM sqlite_master").fetchall()
         if app != schema.APPLICATION_ID:
             what = f"application_id 0x{app & 0xFFFFFFFF:08x}" if app else \
                 f"tables {', '.join(sorted(n for _, n in objects)[:5])}"
@@ -186,6 +190,15 @@ class ResultsDB:
             self.conn.close()
         except sqlite3.Error:
             pass
+
+
+def _create_unless_made(c) -> bool:
+    """The tables made under the write lock, unless another run (two started on one new file at
+    once) made them first: True where this one did."""
+    if c.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()[0]:
+        return False
+    schema.create(c)
+    return True
 
 
 def _busy(exc) -> bool:
