@@ -107,7 +107,11 @@ def test_an_interrupted_check_runs_the_cases_it_did_not_reach(tmp_path, capsys):
     report = json.loads((tmp_path / "r.json").read_text())
     ids = [c["id"] for c in report["cases"]]
     assert len(ids) == 8 and ids == sorted(ids, key=lambda i: (not i.startswith("DRV-AA"), i))
-    assert all(c["failure"]["rule"] == "late-answer" for c in report["cases"] if c["verdict"] == "fail")
+    # the recorded fault came back with the resume: its answers are late (on a loaded machine a
+    # 150 ms delay may also outrun the 300 ms wait for the whole answer: no-answer, same cause)
+    assert report["faults"] == ["late-answer"]
+    rules = {c["failure"]["rule"] for c in report["cases"] if c["verdict"] == "fail"}
+    assert rules and rules <= {"late-answer", "no-answer"}, rules
     d = ResultsDB(db)
     assert check_export(d, run) == report
     d.close()
