@@ -100,6 +100,10 @@ class _KeepLast:
     def close(self, target):
         self.last = target
 
+    def __getattr__(self, name):
+        # the rest of the opener's interface (diagnose, ready, restart, ...) is the opener's own
+        return getattr(self.opener, name)
+
 
 class HandOver(_KeepLast):
     """The opener of a resumed campaign: its first target is the one rebuilt for it."""
