@@ -247,9 +247,13 @@ class Recording:
         except DBError as exc:
             raise CliError(str(exc)) from None
         fresh = {r.case.id for r in results}
-        every = results_from([c for c in old["cases"] if c["id"] not in fresh]) + results
+        every = results_from([c for c in old["cases"] if c["id"] not in fresh],
+                             old.get("deaths") or ()) + results
         every.sort(key=lambda r: self.seq.get(r.case.id, len(self.seq)))
         merged = dict(meta)
+        # the deaths of the whole run: the recorded session's where its report got written (a
+        # killed session's cases keep only their death's site), then this session's
+        merged["deaths"] = list(old.get("deaths") or []) + list(meta.get("deaths") or [])
         for k in ("started", "label"):
             if old.get(k) is not None:
                 merged[k] = old[k]

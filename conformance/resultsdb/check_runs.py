@@ -180,15 +180,33 @@ def recorded_ids(db, run_id) -> set:
     return {r[0] for r in db.query("SELECT id FROM cases WHERE run = ?", (run_id,))}
 
 
-def results_from(cases: list[dict]):
+class RecordedDeath:
+    """A target's death as a recorded run reported it (`deaths` of its report): what a Result,
+    its report and its JUnit entry read of a live supervisor's Death."""
+
+    def __init__(self, data: dict):
+        self.data = data
+        for k in ("how", "text", "site", "recovered", "restarted", "stderr_tail", "stdout_tail",
+                  "exit_status", "signal", "case", "silent_s"):
+            setattr(self, k, data.get(k))
+        self.stderr_tail = self.stderr_tail or ""
+        self.how = self.how or "died"   # a killed session's case keeps only the site
+
+    def to_json(self) -> dict:
+        return dict(self.data)
+
+
+def results_from(cases: list[dict], deaths=()):
     """Result objects of recorded cases (a resumed run's report covers its earlier cases too);
-    their to_json() is what was recorded."""
+    their to_json() is what was recorded: the host's stalls on each exchange, the tries judged
+    again, and a death (its entry in the run's `deaths`)."""
     from ..case import Case, Result
     from ..links import Exchange
 
     def ms(v):
         return None if v is None else v / 1e3
 
+    by_case = {d.get("case"): d for d in deaths if isinstance(d, dict)}
     out = []
     for c in cases:
         case = Case(c["id"], c.get("title") or "", c.get("section") or "", c.get("level") or "",
@@ -198,7 +216,12 @@ def results_from(cases: list[dict]):
         ex = [Exchange(bytes.fromhex(f.get("sent") or ""), bytes.fromhex(f.get("received") or ""),
                        f.get("t") or 0.0, ms(f.get("first_byte_ms")), ms(f.get("last_byte_ms")),
                        ms(f.get("max_gap_ms")) or 0.0, f.get("step") or "test", f.get("command"),
-                       tuple(f.get("pieces") or ())) for f in c.get("frames") or []]
+                       tuple(f.get("pieces") or ()), host_stall=ms(f.get("host_stall_ms")) or 0.0)
+              for f in c.get("frames") or []]
+        judged_again = list(c.get("judged_again_host_stall_ms") or [])
+        died = by_case.get(c["id"]) if "death" in c else None
         out.append(Result(case, c["verdict"], c.get("detail") or "", ex, c.get("seconds") or 0.0,
-                          c.get("failure")))
+                          c.get("failure"), death=RecordedDeath(died or {"site": c["death"]})
+                          if "death" in c else None, judged_again=judged_again,
+                          not_judged=bool(judged_again) and c["verdict"] == "skipped"))
     return out
