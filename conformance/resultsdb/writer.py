@@ -34,6 +34,14 @@ def dumps(value) -> str | None:
     return None if value is None else json.dumps(value, separators=(",", ":"), default=str)
 
 
+def text_safe(value):
+    """A value SQLite can store: a str holding what UTF-8 cannot encode (a command line's
+    undecodable byte arrives as a lone surrogate, '\\udcff') keeps it as a backslash escape."""
+    if isinstance(value, str):
+        return value.encode("utf-8", "backslashreplace").decode("utf-8")
+    return value
+
+
 class RunWriter:
     def __init__(self, db, run_id: int, elapsed0: float = 0.0, commit_every_s: float = 0.0,
                  warn=None):
@@ -63,6 +71,7 @@ class RunWriter:
                     heartbeat=time.time(), started=meta.get("started") or now_iso(),
                     extra=dumps({"limits": meta["limits"]}) if meta.get("limits") else None,
                     command=shlex.join(argv if argv is not None else ["tetra-conform", *sys.argv[1:]]))
+        cols = {k: text_safe(v) for k, v in cols.items()}
         names = ", ".join(cols)
         marks = ", ".join("?" for _ in cols)
         run_id = db.write(lambda c: c.execute(f"INSERT INTO runs ({names}) VALUES ({marks})",
@@ -136,7 +145,7 @@ class RunWriter:
         """Run columns to write with the next commit (JSON columns given as values)."""
         for k, v in cols.items():
             self._run[k] = dumps(v) if k in ("state", "progress", "summary", "extra", "faults",
-                                             "options") else v
+                                             "options") else text_safe(v)
 
     def due(self) -> bool:
         return time.monotonic() - self._last_commit >= self.commit_every_s
