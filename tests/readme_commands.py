@@ -14,6 +14,9 @@ from a user, and why. A comment `<!-- readme-test: ... -->` holds one directive 
                                    (README_TEST=full) runs the line as printed
     slow TEXT: WHY                 run in the long mode only
     save FILE                      (before a block) the block is a file the later blocks read
+    script: WHY                    (before a block) its lines run as one shell script, as a user
+                                   types them into one terminal (jobs started with `&`, files
+                                   waited for); each line's exit code is still held to its comment
 
 A comment with `global` after `readme-test` applies to every block; others to the next block.
 A line's expected exit code is in its comment, `(exit 1)`; without one it is 0. Notation that is
@@ -49,6 +52,7 @@ class Block:
     line_no: int                     # of the opening fence, 1-based
     rules: list[Rule] = field(default_factory=list)
     save_as: str | None = None
+    script: str | None = None        # why it runs as one script, where it does
 
     @property
     def name(self) -> str:
@@ -74,6 +78,9 @@ def parse_directives(body: str) -> tuple[list[Rule], str | None]:
         kind, _, rest = line.partition(" ")
         if kind == "save":
             save_as = rest.strip()
+            continue
+        if kind == "script:":
+            rules.append(Rule("script", "", "", rest.strip()))
             continue
         if kind not in ("skip", "as", "background", "quick", "slow"):
             raise ValueError(f"README directive {line!r}: unknown kind {kind!r}")
@@ -125,7 +132,9 @@ def read_blocks(readme: Path) -> list[Block]:
             (global_rules if is_global else pending).extend(rules)
             pending_save = save or pending_save
         marks = [mk for mk in marks if mk[0] > start + 1]
-        blocks.append(Block(m.group(1), body, start + 1, list(global_rules) + pending, pending_save))
+        script = next((r.why for r in pending if r.kind == "script"), None)
+        rules = [r for r in list(global_rules) + pending if r.kind != "script"]
+        blocks.append(Block(m.group(1), body, start + 1, rules, pending_save, script))
         pending, pending_save = [], None
     return blocks
 

@@ -111,15 +111,33 @@ def _run_in_background(text, cwd):
                          stderr=subprocess.STDOUT, stdin=subprocess.PIPE, text=True,
                          start_new_session=True)
     try:
-        first = p.stdout.readline()  # bounded: the server prints its address first
-        time.sleep(0.5)
+        said = _until_quiet(p.stdout, first_within=60, quiet_for=1.0)
         p.send_signal(signal.SIGINT)
         out, _ = p.communicate(timeout=30)
-        return p.returncode, first + out, ""
+        return p.returncode, said + out, ""
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+def _until_quiet(stream, first_within, quiet_for):
+    """What a server says as it starts: its first line (within `first_within` s), then lines
+    until it has been quiet for `quiet_for` s (it is up: a user would now use it)."""
+    import selectors
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)
+    out, deadline = "", time.monotonic() + first_within
+    while time.monotonic() < deadline:
+        if not sel.select(timeout=quiet_for if out else deadline - time.monotonic()):
+            break  # quiet (or never spoke: the exit code will say)
+        line = stream.readline()
+        if not line:
+            break
+        out += line
+        deadline = time.monotonic() + first_within
+    sel.close()
+    return out
 
 
 @pytest.mark.parametrize("block", SHELL, ids=[b.name for b in SHELL])
@@ -127,6 +145,11 @@ def test_every_command_of_the_block_runs_as_printed(block, tmp_path):
     work = _copy_of_the_repository(tmp_path / "clone")
     _saved_files_before(block, work)
     boards = _Boards(tmp_path / "boards")
+    if block.script:
+        try:
+            return _run_as_one_script(block, work, boards)
+        finally:
+            boards.close()
     ran, skipped = 0, []
     try:
         for cmd, why in commands(block, FULL):
@@ -142,6 +165,28 @@ def test_every_command_of_the_block_runs_as_printed(block, tmp_path):
     finally:
         boards.close()
     assert ran or skipped
+
+
+def _run_as_one_script(block, work, boards):
+    """The block as one terminal session: each line, then its exit code checked; jobs started
+    with `&` are ended when the script ends."""
+    lines = ["trap 'kill $(jobs -p) 2>/dev/null' EXIT"]
+    for cmd, _ in commands(block, FULL):
+        if cmd is None:
+            continue
+        text = boards.fill(cmd.text)
+        lines.append(text)
+        if not text.rstrip().endswith("&"):
+            lines.append(f'rc=$?; if [ $rc -ne {cmd.exit_code} ]; then echo "README line {cmd.line_no}: '
+                         f'exit $rc, expected {cmd.exit_code}: {cmd.printed!r}" >&2; exit 100; fi')
+    try:
+        r = subprocess.run(["bash", "-c", "\n".join(lines)], cwd=work, env=_env(), capture_output=True,
+                           text=True, timeout=LINE_TIMEOUT, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"README block at line {block.line_no} ran past {LINE_TIMEOUT} s")
+    said = f"README block at line {block.line_no}:\n{(r.stdout + r.stderr)[-3000:]}"
+    assert "Traceback (most recent call last)" not in r.stdout + r.stderr, said
+    assert r.returncode == 0, said
 
 
 @pytest.mark.parametrize("block", PYTHON, ids=[b.name for b in PYTHON])
