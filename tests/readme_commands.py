@@ -18,6 +18,8 @@ from a user, and why. A comment `<!-- readme-test: ... -->` holds one directive 
                                    types them into one terminal (jobs started with `&`, files
                                    waited for); each line's exit code is still held to its comment
 
+TEXT ending in `$` matches only the end of a line (the line as it runs, its comment dropped):
+`quick "check drive$" => ...` changes `tetra-conform check drive` and no longer line.
 A comment with `global` after `readme-test` applies to every block; others to the next block.
 A line's expected exit code is in its comment, `(exit 1)`; without one it is 0. Notation that is
 not shell (`[--json]`: an optional argument) is dropped before running.
@@ -42,7 +44,14 @@ class Rule:
     why: str = ""
 
     def applies(self, line: str) -> bool:
+        if self.text.endswith("$"):  # only where the line ends with it (`check drive$`)
+            return line.endswith(self.text[:-1])
         return self.text in line
+
+    def rewrite(self, line: str) -> str:
+        if self.text.endswith("$"):
+            return line[:len(line) - len(self.text) + 1] + self.new
+        return line.replace(self.text, self.new)
 
 
 @dataclass
@@ -139,8 +148,10 @@ def read_blocks(readme: Path) -> list[Block]:
     return blocks
 
 
-def commands(block: Block, full: bool) -> list[tuple[Command | None, str]]:
-    """(command, None) to run, or (None, why) for a line that is skipped, in README order."""
+def commands(block: Block, full: bool, used: set | None = None) -> list[tuple[Command | None, str]]:
+    """(command, None) to run, or (None, why) for a line that is skipped, in README order.
+    `used` collects the indices of the block's rules that changed or skipped a line."""
+    used = set() if used is None else used
     out = []
     for k, line in enumerate(block.lines):
         printed = line.strip()
@@ -150,13 +161,16 @@ def commands(block: Block, full: bool) -> list[tuple[Command | None, str]]:
         m = EXIT.search(comment)
         expected = int(m.group(1)) if m else 0
         run = OPTIONAL.sub("", code).strip()
-        for r in block.rules:
+        for i, r in enumerate(block.rules):
             if (r.kind == "as" or (r.kind == "quick" and not full)) and r.applies(run):
-                run = run.replace(r.text, r.new)
+                run = r.rewrite(run)
+                used.add(i)
         # a skip looks at the line as it would run: what an `as` stood in for is not skipped
         skip = next((r for r in block.rules if (r.kind == "skip" or (r.kind == "slow" and not full))
                      and r.applies(run)), None)
+        used.update(i for i, r in enumerate(block.rules) if r.kind == "background" and r.applies(printed))
         if skip:
+            used.add(block.rules.index(skip))
             out.append((None, f"{printed}: {skip.why}"))
             continue
         background = any(r.kind == "background" and r.applies(printed) for r in block.rules)

@@ -209,8 +209,12 @@ def test_python_snippets_run_from_outside_the_checkout(block, tmp_path):
 def test_the_directives_name_lines_that_exist():
     """A directive of a block that matches none of its lines is stale: the README changed
     under it (a global one need not match every block)."""
-    stale = [f"{b.name}: {rule.kind} {rule.text!r}" for b in BLOCKS for rule in b.rules
-             if rule not in GLOBAL_RULES and not any(rule.text in line for line in b.lines)]
+    stale = []
+    for b in BLOCKS:
+        used: set = set()
+        commands(b, True, used), commands(b, False, used)
+        stale += [f"{b.name}: {rule.kind} {rule.text!r}" for i, rule in enumerate(b.rules)
+                  if rule not in GLOBAL_RULES and i not in used]
     assert not stale, stale
 
 
@@ -226,3 +230,14 @@ def test_the_exit_code_a_line_promises_is_read_from_its_comment(tmp_path):
     readme.write_text("```sh\nfalse   # fails (exit 1)\ntrue [--json]\n```\n")
     (fails, _), (passes, _) = commands(read_blocks(readme)[0], full=False)
     assert (fails.exit_code, fails.text) == (1, "false") and (passes.exit_code, passes.text) == (0, "true")
+
+
+def test_a_text_ending_in_dollar_changes_only_the_line_that_ends_with_it(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text('<!-- readme-test:\nquick "fuzz drive$" => "fuzz drive --cases 9": shorter\n-->\n'
+                      "```sh\ntetra-conform fuzz drive     # 2000 inputs\ntetra-conform fuzz drive --seed 1\n```\n")
+    block = read_blocks(readme)[0]
+    assert [c.text for c, _ in commands(block, full=False)] == \
+        ["tetra-conform fuzz drive --cases 9", "tetra-conform fuzz drive --seed 1"]
+    assert [c.text for c, _ in commands(block, full=True)] == \
+        ["tetra-conform fuzz drive", "tetra-conform fuzz drive --seed 1"]
