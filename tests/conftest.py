@@ -1,6 +1,7 @@
 import atexit
 import json
 import os
+import signal
 import shutil
 import tempfile
 from pathlib import Path
@@ -24,6 +25,12 @@ settings.register_profile("ci", max_examples=60, deadline=None,
 settings.register_profile("dev", max_examples=100, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+# A suite started as a shell's background job (`.ci/run &`) ignores SIGINT, and a program it
+# starts would inherit that: the tests that stop a command with Ctrl-C would see it run on.
+# A handled signal is reset to the default on exec, an ignored one is not.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

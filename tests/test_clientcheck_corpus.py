@@ -14,6 +14,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -101,13 +102,25 @@ def test_serve_strict_on_a_pyserial_url_says_the_rule_was_not_checked(tmp_path):
     try:
         listener.settimeout(60)
         conn, _ = listener.accept()  # the board's end connects; this end is the client
-        conn.settimeout(10)
         g = serial_grammar()
-        for _ in range(2):
-            conn.sendall(g.encode_request("CG", [], "drive"))
-            got = b""
-            while len(got) < len(g.encode_reply(g.lookup("CG", "drive"))):
+        request, size = g.encode_request("CG", [], "drive"), len(g.encode_reply(g.lookup("CG", "drive")))
+        # pyserial's open of socket:// discards what arrived before it finished (its input
+        # buffer reset): the first request is sent again until the board, now open, answers
+        conn.settimeout(1)
+        got, deadline = b"", time.monotonic() + 60
+        while len(got) < size and time.monotonic() < deadline:
+            if not got:
+                conn.sendall(request)
+            try:
                 got += conn.recv(16)
+            except TimeoutError:
+                continue
+        assert len(got) >= size, "the board never answered CG"
+        conn.settimeout(10)
+        conn.sendall(request)
+        got = b""
+        while len(got) < size:
+            got += conn.recv(16)
         conn.close()
     finally:
         listener.close()

@@ -109,7 +109,7 @@ def _run_in_background(text, cwd):
     """A server: it must say it is up (its first line) and end with exit 0 on Ctrl-C."""
     p = subprocess.Popen(["bash", "-c", f"exec {text}"], cwd=cwd, env=_env(), stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, stdin=subprocess.PIPE, text=True,
-                         start_new_session=True, preexec_fn=_ctrl_c_as_in_a_terminal)
+                         start_new_session=True)
     try:
         said = _until_quiet(p.stdout, first_within=60, quiet_for=1.0)
         p.send_signal(signal.SIGINT)
@@ -119,12 +119,6 @@ def _run_in_background(text, cwd):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
-
-
-def _ctrl_c_as_in_a_terminal():
-    """A shell's background job (`cmd &`, as CI may start this suite) ignores SIGINT, and its
-    children inherit that: a server typed into a terminal does not."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _until_quiet(stream, first_within, quiet_for):

@@ -70,6 +70,9 @@ class Stream:
         """Write from a thread of its own while another thread reads (write_reading)."""
         self._write(data)
 
+    def cancel_write(self) -> None:
+        """End a write_concurrently that cannot go on (the caller is leaving: Ctrl-C)."""
+
     def drain(self, quiet: float = 0.0, max_bytes: int = DRAIN_MAX_BYTES,
               max_s: float = DRAIN_MAX_S) -> bytes:
         """Take what is waiting (and, with `quiet`, what more comes until that much silence).
@@ -117,8 +120,13 @@ def write_reading(stream: Stream, data: bytes, take) -> None:
             chunk = stream.read(0.01)
             if chunk:
                 take(chunk)
-    finally:
-        writer.join()
+    except BaseException:
+        # Leaving (Ctrl-C, SIGTERM) while the write is blocked: the board, no longer read,
+        # reads no more either, so waiting for the writer would wait for ever.
+        stream.cancel_write()
+        writer.join(1.0)
+        raise
+    writer.join()
     if failed:
         raise failed[0]
 
@@ -138,6 +146,11 @@ class SerialStream(Stream):
 
     def _write_nowait(self, data):
         self.port.write(data)
+
+    def cancel_write(self):
+        cancel = getattr(self.port, "cancel_write", None)  # (posix ports; not every URL handler)
+        if cancel is not None:
+            cancel()
 
     def read(self, timeout: float) -> bytes:
         """What the port has, waiting up to `timeout` for the first byte. Setting pyserial's
