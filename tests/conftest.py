@@ -1,8 +1,8 @@
 import atexit
 import json
 import os
-import signal
 import shutil
+import signal
 import tempfile
 from pathlib import Path
 
