@@ -17,6 +17,8 @@ from a user, and why. A comment `<!-- readme-test: ... -->` holds one directive 
     script: WHY                    (before a block) its lines run as one shell script, as a user
                                    types them into one terminal (jobs started with `&`, files
                                    waited for); each line's exit code is still held to its comment
+    continues: WHY                 (before a block) it goes on in the folder of the block before it
+                                   (it reads what that block made): one test runs both, in order
 
 TEXT ending in `$` matches only the end of a line (the line as it runs, its comment dropped):
 `quick "check drive$" => ...` changes `tetra-conform check drive` and no longer line.
@@ -62,6 +64,7 @@ class Block:
     rules: list[Rule] = field(default_factory=list)
     save_as: str | None = None
     script: str | None = None        # why it runs as one script, where it does
+    continues: str | None = None     # why it runs on in the previous block's folder, where it does
 
     @property
     def name(self) -> str:
@@ -88,8 +91,8 @@ def parse_directives(body: str) -> tuple[list[Rule], str | None]:
         if kind == "save":
             save_as = rest.strip()
             continue
-        if kind == "script:":
-            rules.append(Rule("script", "", "", rest.strip()))
+        if kind in ("script:", "continues:"):
+            rules.append(Rule(kind[:-1], "", "", rest.strip()))
             continue
         if kind not in ("skip", "as", "background", "quick", "slow"):
             raise ValueError(f"README directive {line!r}: unknown kind {kind!r}")
@@ -142,8 +145,9 @@ def read_blocks(readme: Path) -> list[Block]:
             pending_save = save or pending_save
         marks = [mk for mk in marks if mk[0] > start + 1]
         script = next((r.why for r in pending if r.kind == "script"), None)
-        rules = [r for r in list(global_rules) + pending if r.kind != "script"]
-        blocks.append(Block(m.group(1), body, start + 1, rules, pending_save, script))
+        continues = next((r.why for r in pending if r.kind == "continues"), None)
+        rules = [r for r in list(global_rules) + pending if r.kind not in ("script", "continues")]
+        blocks.append(Block(m.group(1), body, start + 1, rules, pending_save, script, continues))
         pending, pending_save = [], None
     return blocks
 
@@ -190,3 +194,16 @@ def _split_comment(line: str) -> tuple[str, str, str]:
         elif ch == "#" and (i == 0 or line[i - 1].isspace()):
             return line[:i].rstrip(), "#", line[i + 1:]
     return line, "", ""
+
+
+def sessions(blocks: list[Block]) -> list[list[Block]]:
+    """The shell blocks, each with the blocks that continue it (`continues`), in README order."""
+    out: list[list[Block]] = []
+    for b in blocks:
+        if b.lang not in ("sh", "bash"):
+            continue
+        if b.continues and out:
+            out[-1].append(b)
+        else:
+            out.append([b])
+    return out

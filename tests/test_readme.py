@@ -19,13 +19,14 @@ from pathlib import Path
 
 import pytest
 
-from readme_commands import Command, commands, global_rules, read_blocks
+from readme_commands import Command, commands, global_rules, read_blocks, sessions
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 FULL = os.environ.get("README_TEST") == "full"
 BLOCKS = read_blocks(README)
 SHELL = [b for b in BLOCKS if b.lang in ("sh", "bash")]
+SESSIONS = sessions(BLOCKS)   # a block and the blocks that go on in its folder
 PYTHON = [b for b in BLOCKS if b.lang == "python"]
 GLOBAL_RULES = global_rules(README)
 LINE_TIMEOUT = 600 if FULL else 300
@@ -140,8 +141,9 @@ def _until_quiet(stream, first_within, quiet_for):
     return out
 
 
-@pytest.mark.parametrize("block", SHELL, ids=[b.name for b in SHELL])
-def test_every_command_of_the_block_runs_as_printed(block, tmp_path):
+@pytest.mark.parametrize("session", SESSIONS, ids=[s[0].name for s in SESSIONS])
+def test_every_command_of_the_block_runs_as_printed(session, tmp_path):
+    block = session[0]
     work = _copy_of_the_repository(tmp_path / "clone")
     _saved_files_before(block, work)
     boards = _Boards(tmp_path / "boards")
@@ -152,7 +154,7 @@ def test_every_command_of_the_block_runs_as_printed(block, tmp_path):
             boards.close()
     ran, skipped = 0, []
     try:
-        for cmd, why in commands(block, FULL):
+        for cmd, why in (c for b in session for c in commands(b, FULL)):
             if cmd is None:
                 skipped.append(why)
                 continue

@@ -204,7 +204,10 @@ def web(db_path, listen, parent):
         click.echo(f"serving http://{'[' + h + ']' if ':' in h else h}:{p}/", nl=True)
         import sys
         sys.stdout.flush()
-    serve(app, sock, parent, ready)
+    try:
+        serve(app, sock, parent, ready)
+    except KeyboardInterrupt:  # (and SIGTERM): stopping a page server is how it ends
+        pass
     return 0
 
 
