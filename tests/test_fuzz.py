@@ -4,6 +4,7 @@ targets, and hardware safety (no motion, no writes unless allowed)."""
 import contextlib
 import io
 import json
+import os
 import random
 import subprocess
 import sys
@@ -51,7 +52,13 @@ def test_a_default_campaign_against_the_clean_reference_finds_nothing(board, tmp
                                                  if not p.name.startswith("unconfirmed-")]
 
 
-MATRIX = [(f.name, b) for f in FAULTS for b in f.boards]
+# A fault both serial boards have is built once, in the board code they share: by default each
+# such fault runs on one of them, in turn (both boards stay covered); TETRA_FUZZ_EVERY_BOARD=1
+# runs every fault on every board it has.
+EVERY_BOARD = os.environ.get("TETRA_FUZZ_EVERY_BOARD") == "1"
+_SHARED = [f.name for f in FAULTS if len(f.boards) > 1]
+MATRIX = [(f.name, b) for f in FAULTS for b in f.boards
+          if EVERY_BOARD or len(f.boards) == 1 or b == f.boards[_SHARED.index(f.name) % len(f.boards)]]
 # A new connection that waits a second for its accept (the profile allows 1000 ms) comes out as
 # a late answer, no answer, or a stopped target, or on time, by a few ms either way (the first
 # input after connecting is timed from its write, the sleep from the connect): the replay need
