@@ -120,15 +120,25 @@ def write_reading(stream: Stream, data: bytes, take) -> None:
             chunk = stream.read(0.01)
             if chunk:
                 take(chunk)
+    except KeyboardInterrupt:  # (and SIGTERM): the command is leaving
+        _stop_writing(stream, writer)
+        raise
     except BaseException:
-        # Leaving (Ctrl-C, SIGTERM) while the write is blocked: the board, no longer read,
-        # reads no more either, so waiting for the writer would wait for ever.
-        stream.cancel_write()
-        writer.join(1.0)
+        writer.join()
         raise
     writer.join()
     if failed:
         raise failed[0]
+
+
+def _stop_writing(stream: Stream, writer) -> None:
+    """The board, no longer read, reads no more either: a write blocked on it would be waited
+    for for ever. Cancelled only while it is still blocked: a cancel that finds no write to end
+    is kept by pyserial and would cut short the next one (a restore after Ctrl-C)."""
+    writer.join(0.1)
+    if writer.is_alive():
+        stream.cancel_write()
+        writer.join(1.0)
 
 
 class SerialStream(Stream):
