@@ -165,20 +165,22 @@ def commands(block: Block, full: bool, used: set | None = None) -> list[tuple[Co
         m = EXIT.search(comment)
         expected = int(m.group(1)) if m else 0
         run = OPTIONAL.sub("", code).strip()
+        changed = set()
         for i, r in enumerate(block.rules):
             if (r.kind == "as" or (r.kind == "quick" and not full)) and r.applies(run):
+                if r.rewrite(run) != run:
+                    changed.add(i)
                 run = r.rewrite(run)
-                used.add(i)
         # a skip looks at the line as it would run: what an `as` stood in for is not skipped
         skip = next((r for r in block.rules if (r.kind == "skip" or (r.kind == "slow" and not full))
                      and r.applies(run)), None)
-        used.update(i for i, r in enumerate(block.rules) if r.kind == "background" and r.applies(printed))
         if skip:
             used.add(block.rules.index(skip))
             out.append((None, f"{printed}: {skip.why}"))
             continue
-        background = any(r.kind == "background" and r.applies(printed) for r in block.rules)
-        out.append((Command(run, printed, expected, background, block.line_no + 1 + k), None))
+        servers = {i for i, r in enumerate(block.rules) if r.kind == "background" and r.applies(run)}
+        used.update(changed | servers)
+        out.append((Command(run, printed, expected, bool(servers), block.line_no + 1 + k), None))
     return out
 
 
@@ -202,7 +204,10 @@ def sessions(blocks: list[Block]) -> list[list[Block]]:
     for b in blocks:
         if b.lang not in ("sh", "bash"):
             continue
-        if b.continues and out:
+        if b.continues:
+            if not out or out[-1][0].script:
+                raise ValueError(f"README block at line {b.line_no} continues no shell block "
+                                 f"that runs line by line")
             out[-1].append(b)
         else:
             out.append([b])

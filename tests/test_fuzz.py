@@ -53,12 +53,14 @@ def test_a_default_campaign_against_the_clean_reference_finds_nothing(board, tmp
 
 
 # A fault both serial boards have is built once, in the board code they share: by default each
-# such fault runs on one of them, in turn (both boards stay covered); TETRA_FUZZ_EVERY_BOARD=1
-# runs every fault on every board it has.
+# such fault runs on one of them, in turn (both boards stay covered), and on the TCP module where
+# it has one (its own code); TETRA_FUZZ_EVERY_BOARD=1 runs every fault on every board it has.
 EVERY_BOARD = os.environ.get("TETRA_FUZZ_EVERY_BOARD") == "1"
-_SHARED = [f.name for f in FAULTS if len(f.boards) > 1]
+SERIAL = ("power", "drive")
+_SHARED = [f.name for f in FAULTS if all(b in f.boards for b in SERIAL)]
 MATRIX = [(f.name, b) for f in FAULTS for b in f.boards
-          if EVERY_BOARD or len(f.boards) == 1 or b == f.boards[_SHARED.index(f.name) % len(f.boards)]]
+          if EVERY_BOARD or b not in SERIAL or f.name not in _SHARED
+          or b == SERIAL[_SHARED.index(f.name) % 2]]
 # A new connection that waits a second for its accept (the profile allows 1000 ms) comes out as
 # a late answer, no answer, or a stopped target, or on time, by a few ms either way (the first
 # input after connecting is timed from its write, the sleep from the connect): the replay need

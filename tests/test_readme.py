@@ -145,7 +145,7 @@ def _until_quiet(stream, first_within, quiet_for):
 def test_every_command_of_the_block_runs_as_printed(session, tmp_path):
     block = session[0]
     work = _copy_of_the_repository(tmp_path / "clone")
-    _saved_files_before(block, work)
+    _saved_files_before(session[-1], work)
     boards = _Boards(tmp_path / "boards")
     if block.script:
         try:

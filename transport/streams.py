@@ -73,6 +73,9 @@ class Stream:
     def cancel_write(self) -> None:
         """End a write_concurrently that cannot go on (the caller is leaving: Ctrl-C)."""
 
+    def forget_cancel(self) -> None:
+        """Drop a cancel no write took, so that it cannot cut the next write short."""
+
     def drain(self, quiet: float = 0.0, max_bytes: int = DRAIN_MAX_BYTES,
               max_s: float = DRAIN_MAX_S) -> bytes:
         """Take what is waiting (and, with `quiet`, what more comes until that much silence).
@@ -139,6 +142,7 @@ def _stop_writing(stream: Stream, writer) -> None:
     if writer.is_alive():
         stream.cancel_write()
         writer.join(1.0)
+        stream.forget_cancel()
 
 
 class SerialStream(Stream):
@@ -161,6 +165,15 @@ class SerialStream(Stream):
         cancel = getattr(self.port, "cancel_write", None)  # (posix ports; not every URL handler)
         if cancel is not None:
             cancel()
+
+    def forget_cancel(self):
+        # pyserial keeps a cancel in a pipe until a write reads it
+        pipe = getattr(self.port, "pipe_abort_write_r", None)
+        if pipe is not None:
+            try:
+                os.read(pipe, 1000)
+            except (BlockingIOError, OSError):
+                pass
 
     def read(self, timeout: float) -> bytes:
         """What the port has, waiting up to `timeout` for the first byte. Setting pyserial's
