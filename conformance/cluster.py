@@ -121,7 +121,7 @@ def local_pool(workers: int):
 
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
     ctx = multiprocessing.get_context(method)
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_ends_quietly)
     started = []
     try:
         # every worker now, before any thread of ours runs (the progress bar's): a fork copies
@@ -138,6 +138,13 @@ def local_pool(workers: int):
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _worker_ends_quietly():
+    """A forked worker has this process's SIGTERM handler (cli: raise as Ctrl-C does); the pool
+    ends its workers with SIGTERM, which must end one without a traceback."""
+    import signal
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _pool_pids(pool) -> set:
