@@ -6,10 +6,13 @@ from __future__ import annotations
 import re
 import xml.etree.ElementTree as ET
 
-_NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+_NOT_XML = None   # compiled on first use: ~15 ms, paid by every command that imports this
 
 
 def xml_text(text) -> str:
+    global _NOT_XML
+    if _NOT_XML is None:
+        _NOT_XML = re.compile("[^\t\n\r\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
     return _NOT_XML.sub("\ufffd", str(text))
 
 

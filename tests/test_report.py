@@ -125,3 +125,18 @@ def test_a_case_page_warns_of_a_refused_restore_step(tmp_path):
     assert len(warn) == 1 and "Restore refused" in warn[0][2] and "0x32" in warn[0][2]
     assert len(dom.find("tr", cls="refused")) == 2  # the request row and the answer row of #1
 
+
+
+def test_tool_version_is_the_installed_version_importlib_metadata_gives():
+    # reports.tool_version reads the dist-info itself (importlib.metadata costs ~80 ms of a
+    # short command's start): it must say what importlib.metadata says
+    from importlib.metadata import version
+
+    from tetra_conformance.conformance.reports import _metadata_version, tool_version
+    assert tool_version() == version("tetra-conformance")
+    assert _metadata_version("/nonexistent/METADATA") is None
+
+
+def test_xml_text_replaces_what_xml_cannot_hold():
+    from tetra_conformance.conformance.xml_out import xml_text
+    assert xml_text("a\x00b\ufffe\U0001F600") == "a\ufffdb\ufffd\U0001F600"
