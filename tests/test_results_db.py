@@ -94,6 +94,20 @@ def test_no_db_records_nothing_and_the_default_is_the_working_folder(tmp_path, m
     assert "does not go with --no-db" in capsys.readouterr().err
 
 
+def test_a_replayed_finding_records_nothing_and_makes_no_database(tmp_path, monkeypatch, capsys):
+    # fuzz --replay reproduces one finding: no campaign, no run to list
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("TETRA_DB", raising=False)
+    assert main(["fuzz", "drive", "--target", "model", "--cases", "40", "--seed", "3", "--fault",
+                 "no-range-checks", "--findings", "found", "--no-db"]) == 1
+    finding = next((tmp_path / "found").glob("*.json"))
+    assert main(["fuzz", "drive", "--target", "model", "--replay", str(finding)]) == 1
+    assert "reproduced" in capsys.readouterr().out
+    assert not (tmp_path / "tetra-results.sqlite").exists()
+    assert main(["fuzz", "drive", "--replay", str(finding), "--web"]) == 2
+    assert "--replay records nothing in the results database: --web" in capsys.readouterr().err
+
+
 def _newer(path):
     ResultsDB(path).close()
     c = sqlite3.connect(path)

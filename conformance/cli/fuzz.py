@@ -82,7 +82,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
           resumable=("board", "target", "cases", "duration", "seed", "findings_dir", "max_findings",
                      "allow_motion", "allow_writes", "line_rate", "stop_on_saturation", "faults",
                      "profile_path", "revision", "target_cmd", "start_timeout", "restart_cmd",
-                     "restart_wait"))
+                     "restart_wait"), not_recorded="replay_path")
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
          show_coverage, replay_path, allow_motion, allow_writes, line_rate, stop_on_saturation,
          target_cmd, start_timeout, restart_cmd, restart_wait, faults, profile_path, revision,

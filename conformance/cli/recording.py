@@ -28,8 +28,11 @@ def _web_value(value):
     return host, int(port)
 
 
-def recorded(kind, resumable=(), outputs=(), web=False):
-    """Adds --db/--no-db (and --web, --resume) to a command; its callback gets `rec`."""
+def recorded(kind, resumable=(), outputs=(), web=False, not_recorded=None):
+    """Adds --db/--no-db (and --web, --resume) to a command; its callback gets `rec`.
+    not_recorded: the option (a parameter name) that makes a run of the command one that is
+    not recorded (fuzz --replay: one finding reproduced, no campaign): the database is then not
+    opened, so not created either, as with --no-db."""
     def deco(f):
         if resumable:
             f = click.option("--resume", "resume_id", type=click.IntRange(1), metavar="ID",
@@ -46,6 +49,8 @@ def recorded(kind, resumable=(), outputs=(), web=False):
 
         @functools.wraps(f)
         def wrapper(**kw):
+            if not_recorded and kw.get(not_recorded):
+                _not_recorded(kw, not_recorded)
             rec = Recording.from_options(kind, kw, resumable, outputs)
             try:
                 kw["rec"] = rec
@@ -76,6 +81,15 @@ def recorded(kind, resumable=(), outputs=(), web=False):
                 rec.close()
         return wrapper
     return deco
+
+
+def _not_recorded(kw, why):
+    given = [o for o, k in (("--web", "web_addr"), ("--resume", "resume_id")) if kw.get(k)]
+    option = "--" + why.removesuffix("_path").replace("_", "-")
+    if given:
+        raise CliError(f"{option} records nothing in the results database: {given[0]} does not "
+                       f"go with it")
+    kw["no_db"] = True
 
 
 class Recording:
