@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from tetra_conformance.spec import FramingError, StreamDecoder
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 from tetra_conformance.transport import (WRITE_ALONE, Babbling, SerialStream, TcpStream,
-                                         TransportError, write_reading)
+                                         TransportError, reattach, write_reading)
 from tetra_conformance.transport.stall import monitor, on_this_host, silence_deadline
 
 __all__ = ["Babbling", "Exchange", "Link", "LinkError", "SerialLink", "TcpLink"]
@@ -215,15 +215,11 @@ class SerialLink(Link):
 
     def reattach(self, address):
         """The target was started again at `address` (a new pty, a new port)."""
-        self.stream.close()
         try:
-            self.stream = SerialStream(address.url)
+            self.stream, self.local = reattach(self.stream, address)
         except TransportError as exc:
             raise LinkError(str(exc)) from None
         self.url = address.url
-        self.local = on_this_host(address.url)
-        if self.local:
-            self.stalls.watch_peer(address.url)   # the process serving it now
 
 
 class _TcpCounter:
@@ -268,15 +264,8 @@ class TcpLink(Link):
 
     def reattach(self, address):
         """The target was started again at `address` (a new port)."""
-        try:
-            self.stream.close()
-        except OSError:
-            pass
         self.addr = (address.host, address.port)
         try:
-            self.stream = TcpStream(*self.addr)
+            self.stream, self.local = reattach(self.stream, address)
         except TransportError as exc:
             raise LinkError(str(exc)) from None
-        self.local = on_this_host(address.host)
-        if self.local:
-            self.stalls.watch_peer(*self.addr)   # the process serving it now

@@ -17,7 +17,7 @@ from tetra_conformance.spec.framing import STX_B
 from tetra_conformance.spec.tcp_module import END_MARKER
 from tetra_conformance.spec.tcp_stream import split_messages
 from tetra_conformance.transport import (WRITE_ALONE, Babbling, SerialStream, TcpStream,
-                                         TransportError, write_reading)
+                                         TransportError, reattach, write_reading)
 from tetra_conformance.transport.stall import Stall, monitor, on_this_host, silence_deadline
 
 __all__ = ["Babbling", "ModelTarget", "SerialTarget", "SimClock", "TargetError", "TcpTarget"]
@@ -288,17 +288,10 @@ class SerialTarget(_RealTarget):
     def reattach(self, address):
         """The target was started again at `address` (a new pty or port)."""
         try:
-            self.stream.close()
-        except (OSError, serial.SerialException):
-            pass
-        try:
-            self.stream = SerialStream(address.url)
+            self.stream, self.local = reattach(self.stream, address)
         except TransportError as exc:
             raise TargetError(str(exc)) from None
         self.url = address.url
-        self.local = on_this_host(address.url)
-        if self.local:
-            monitor().watch_peer(address.url)   # the process serving it now
 
 
 class TcpTarget(_RealTarget):
@@ -328,18 +321,11 @@ class TcpTarget(_RealTarget):
 
     def reattach(self, address):
         """The target was started again at `address` (a new port)."""
-        try:
-            self.stream.close()
-        except OSError:
-            pass
         self.addr = (address.host, address.port)
         try:
-            self.stream = TcpStream(*self.addr)
+            self.stream, self.local = reattach(self.stream, address)
         except TransportError as exc:
             raise TargetError(str(exc)) from None
-        self.local = on_this_host(address.host)
-        if self.local:
-            monitor().watch_peer(*self.addr)   # the process serving it now
 
     def connections(self, n, probe, timeout):
         """Open and close `n` connections one after another, then send `probe` on a new one and

@@ -9,10 +9,10 @@ rules, and drain, every drain bounded by bytes and time. `check` (conformance/li
 """
 from .address import Address, AddressError, parse_target
 from .streams import (DRAIN_MAX_BYTES, DRAIN_MAX_S, WRITE_ALONE, Babbling, SerialStream, Stream, TcpStream,
-                      TransportError, UnaskedWatch, open_serial, open_stream, write_all,
+                      TransportError, UnaskedWatch, open_serial, open_stream, reattach, write_all,
                       write_reading)
 
 __all__ = ["Address", "AddressError", "parse_target", "DRAIN_MAX_BYTES", "DRAIN_MAX_S", "WRITE_ALONE",
            "Babbling",
            "SerialStream", "Stream", "TcpStream", "TransportError", "UnaskedWatch", "open_serial",
-           "open_stream", "write_all", "write_reading"]
+           "open_stream", "reattach", "write_all", "write_reading"]

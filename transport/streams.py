@@ -299,6 +299,24 @@ def open_stream(address: Address | str, board: str = "drive") -> Stream:
                          f"the port it serves on")
 
 
+def reattach(old: Stream, address: Address) -> tuple[Stream, bool]:
+    """The target was started again at `address` (a new pty, a new port): `old` closed (it may
+    already be dead), a stream to the new one opened, and the process serving it watched for
+    its stalls when it is on this host. -> (the stream, on this host?); TransportError if the
+    new one cannot be opened."""
+    from .stall import monitor, on_this_host
+    try:
+        old.close()
+    except OSError:   # (serial.SerialException is one)
+        pass
+    stream = open_stream(address)
+    tcp = address.kind == "tcp"
+    local = on_this_host(address.host if tcp else address.url)
+    if local:
+        monitor().watch_peer(*((address.host, address.port) if tcp else (address.url,)))
+    return stream, local
+
+
 class UnaskedWatch:
     """For a recorder: says once when a board sends on and on while the host sends nothing
     ("the target sends without being asked (N bytes in T s)"); forwarding goes on."""
