@@ -235,12 +235,32 @@ class TcpStream(Stream):
         # timeout of `self.sock` at every read, which would cut a long send short.
         if self.closed:
             return
+        self._cancelled = False
         try:
             with self.sock.dup() as sock:
                 sock.settimeout(30.0)
                 sock.sendall(data)
         except OSError:
             self.closed = True
+
+    def cancel_write(self):
+        """Shut the connection (its duplicate's with it): a send blocked on a module that no
+        longer reads ends at once instead of after its 30 s."""
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._cancelled = True
+
+    def forget_cancel(self):
+        """A connection a cancel shut is made again, so that what follows (a restore) reaches
+        the module; if it cannot be, the stream stays closed."""
+        if getattr(self, "_cancelled", False):
+            self._cancelled = False
+            try:
+                self.reopen()
+            except TransportError:
+                self.closed = True
 
     def read(self, timeout: float) -> bytes:
         if self.closed:
