@@ -33,16 +33,28 @@ def captures(tmp_path_factory):
     return [write_traffic(folder / f"c{s}.mcap", s) for s in range(3)]
 
 
+@pytest.fixture(scope="module")
+def whole_reports(captures):
+    """Each capture's whole-file report, replayed once (the examples draw only the cuts)."""
+    reports = {}
+
+    def whole(which):
+        if which not in reports:
+            rep = replay_file(captures[which], PROFILE)
+            assert len(rep.by_rule) >= 4  # a report that can differ
+            reports[which] = as_json(rep)
+        return reports[which]
+    return whole
+
+
 @settings(max_examples=int(os.environ.get("SLICE_EXAMPLES", 25)), deadline=None)
 @given(which=st.integers(0, 2), data=st.data())
-def test_slices_stitch_into_the_whole_file_report_over_random_cuts(captures, which, data):
+def test_slices_stitch_into_the_whole_file_report_over_random_cuts(captures, whole_reports, which, data):
     path = captures[which]
     n = len(plan_slices(str(path), cuts=[0, 1]).offsets)
     assert n >= 8, "the capture must have many chunks to cut"
     cuts = data.draw(st.lists(st.integers(1, n - 1), min_size=1, max_size=n - 1, unique=True))
-    whole = replay_file(path, PROFILE)
-    assert len(whole.by_rule) >= 4  # a report that can differ
-    assert as_json(sliced(path, cuts)) == as_json(whole)
+    assert as_json(sliced(path, cuts)) == whole_reports(which)
 
 
 def test_every_chunk_its_own_slice_with_latencies(captures):
