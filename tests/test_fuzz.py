@@ -11,7 +11,7 @@ import sys
 import types
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, Phase, given, settings, strategies as st
 
 from tetra_conformance.conformance.cli import main
 from tetra_conformance.conformance.reference_impl.faults import FAULTS
@@ -141,9 +141,11 @@ class SplittingServer(machines.TcpServerMachine):
 def test_the_state_machines_catch_a_faulty_model(machine):
     t = machine.TestCase()
     # derandomized: the same sequences every run, so this shows the machine catching the fault
-    # rather than a lucky draw
+    # rather than a lucky draw; not shrunk: that it fails is what is shown (shrinking the
+    # sequence took most of the time)
     t.settings = settings(max_examples=100, stateful_step_count=25, deadline=None, database=None,
-                          derandomize=True, suppress_health_check=list(HealthCheck))
+                          derandomize=True, suppress_health_check=list(HealthCheck),
+                          phases=[Phase.explicit, Phase.reuse, Phase.generate])
     with pytest.raises(Exception):
         t.runTest()
 
