@@ -578,6 +578,8 @@ class Campaign:
         # a real link pays for every try; a try that kills the target pays a restart (or its
         # reset) too
         budget = 150 if self.opener.kind == "model" else 12 if rule is Rule.TARGET_STOPPED else 40
+        if self.meta.get("shrink_budget") is not None:   # (fuzz --shrink-tries)
+            budget = min(budget, int(self.meta["shrink_budget"]))
         original = f.input
         # a smaller input counts only if it fails the same way: same rule, same cause class
         f.input, f.shrink_tries = shrink(f.input, lambda x: self.fails_with(rule, x, key), budget)

@@ -71,8 +71,10 @@ TIMING_AMBIGUOUS = {"accept-sleep"}
 @pytest.mark.parametrize("fault,board", MATRIX, ids=[f"{f}-{b}" for f, b in MATRIX])
 def test_every_fault_gives_a_finding_that_replays_and_was_shrunk(fault, board, tmp_path):
     out = tmp_path / "findings"
-    # a smaller budget than the default: one finding is the point, and each costs shrinking
-    r = cli_here("fuzz", board, "--fault", fault, "--cases", 400, "--max-findings", 1, "--findings", out)
+    # a smaller budget than the default: one finding is the point, and each costs shrinking (a
+    # few tries show it shrinks; on a TCP link that drops answers each try waits out a second)
+    r = cli_here("fuzz", board, "--fault", fault, "--cases", 400, "--max-findings", 1, "--findings", out,
+                 "--shrink-tries", 10)
     assert r.returncode == 1, f"{fault} on {board}: nothing found\n{r.stdout}{r.stderr}"
     files = sorted(out.glob("*.json"))
     assert files

@@ -59,6 +59,9 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
               type=click.Path(file_okay=False), help="Where finding files are written.")
 @click.option("--max-findings", type=click.IntRange(1), default=10, show_default=True,
               help="Stop after this many distinct findings.")
+@click.option("--shrink-tries", type=click.IntRange(0), default=None, metavar="N",
+              help="Try at most N smaller inputs per finding (default: 40 on a real link, 12 when "
+                   "the target stopped, 150 on the model).")
 @click.option("--json", "json_path", type=OutputPath(), help="JSON summary.")
 @click.option("--html", "html_path", type=OutputPath(),
               help="Offline HTML page: findings, findings against executions, commands × mutation kinds.")
@@ -82,8 +85,8 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
           resumable=("board", "target", "cases", "duration", "seed", "findings_dir", "max_findings",
                      "allow_motion", "allow_writes", "line_rate", "stop_on_saturation", "faults",
                      "profile_path", "revision", "target_cmd", "start_timeout", "restart_cmd",
-                     "restart_wait"), not_recorded="replay_path")
-def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_path, html_path,
+                     "restart_wait", "shrink_tries"), not_recorded="replay_path")
+def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, shrink_tries, json_path, html_path,
          show_coverage, replay_path, allow_motion, allow_writes, line_rate, stop_on_saturation,
          target_cmd, start_timeout, restart_cmd, restart_wait, faults, profile_path, revision,
          rec, workers=None, scheduler=None, dashboard=False):
@@ -135,7 +138,8 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
             max_findings=max_findings, json_path=json_path, workers=workers, scheduler=scheduler,
             dashboard=dashboard, out=Console(), console=Console(stderr=True),
             meta={"board": board, "target": target, "faults": list(faults), "profile": profile.name,
-                  "revision": revision, "tool": "tetra-conform fuzz"})
+                  "revision": revision, "tool": "tetra-conform fuzz",
+                  **({"shrink_budget": shrink_tries} if shrink_tries is not None else {})})
     opener, oracle, gen, ends = _parts(board, target, profile, revision, faults, allow_motion,
                                        allow_writes, line_rate, life)
     cov = None
@@ -150,7 +154,8 @@ def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, json_
     meta = {"board": board, "target": target, "faults": list(faults), "profile": profile.name,
             "revision": revision, "tool": "tetra-conform fuzz",
             **({"target_cmd": target_cmd} if target_cmd else {}),
-            **({"restart_cmd": restart_cmd} if restart_cmd else {})}
+            **({"restart_cmd": restart_cmd} if restart_cmd else {}),
+            **({"shrink_budget": shrink_tries} if shrink_tries is not None else {})}
     console = Console(stderr=True)
     out = Console()
     if recorded is not None:
