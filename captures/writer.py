@@ -12,6 +12,8 @@ import time
 
 from mcap.writer import CompressionType, Writer
 
+from tetra_conformance.spec.tool_version import tool_version
+
 from . import layout
 
 try:
@@ -21,12 +23,6 @@ except ImportError:  # pragma: no cover
     _COMPRESSION = CompressionType.NONE
 
 
-def _version():
-    try:
-        from importlib.metadata import version
-        return version("tetra-conformance")
-    except Exception:  # noqa: BLE001  (running from a checkout without install)
-        return "dev"
 
 
 class CaptureWriter:
@@ -35,7 +31,7 @@ class CaptureWriter:
         self.path = str(path)
         self._file = open(self.path, "wb")
         self._mcap = Writer(self._file, compression=_COMPRESSION, chunk_size=chunk_size)
-        self._mcap.start(profile="tetra", library=f"tetra-conformance {_version()}")
+        self._mcap.start(profile="tetra", library=f"tetra-conformance {tool_version()}")
         self._mcap.add_metadata(layout.METADATA_NAME, {
             "board": board, "profile": profile, "revision": revision, "source": source,
             "layout": layout.ENCODING})

@@ -3,47 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from tetra_conformance.spec.tool_version import tool_version  # noqa: F401  (reports carry it)
+
 from .case import FAIL, NONSTRICT, PASS, SKIPPED
 from .xml_out import write_xml
-
-
-def tool_version() -> str:
-    """The installed version, from the package's dist-info on sys.path; importlib.metadata
-    says the same but costs ~80 ms of imports, a third of a short command's start."""
-    import sys
-    for entry in sys.path:
-        try:
-            names = os.listdir(entry or ".")
-        except OSError:
-            continue
-        for name in names:
-            if name.startswith("tetra_conformance-") and name.endswith(".dist-info"):
-                version = _metadata_version(os.path.join(entry or ".", name, "METADATA"))
-                if version:
-                    return version
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("tetra-conformance")
-    except PackageNotFoundError:
-        return "unknown"
-
-
-def _metadata_version(path) -> str | None:
-    try:
-        with open(path, encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("Version:"):
-                    return line.split(":", 1)[1].strip()
-                if not line.strip():   # the headers end here
-                    break
-    except OSError:
-        pass
-    return None
 
 
 def summary(results):

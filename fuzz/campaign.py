@@ -27,6 +27,10 @@ CHURN = 1200         # connections a "connections" input opens and closes (TCP)
 # (a "no-answer" has already waited the whole window)
 LINGERING = {"late-answer", "answer-in-pieces", "malformed-answer", "extra-answer"}  # inputs replayed before a finding that does not reproduce alone
 
+# Smaller inputs tried per finding (fuzz --shrink-tries replaces them): the model's tries cost
+# microseconds; on a real link each is an exchange; where the target stopped each costs a restart.
+SHRINK_TRIES = {"model": 150, "link": 40, "stopped": 12}
+
 
 @dataclass
 class Finding:
@@ -577,9 +581,10 @@ class Campaign:
                 return
         # a real link pays for every try; a try that kills the target pays a restart (or its
         # reset) too
-        budget = 150 if self.opener.kind == "model" else 12 if rule is Rule.TARGET_STOPPED else 40
-        if self.meta.get("shrink_budget") is not None:   # (fuzz --shrink-tries)
-            budget = min(budget, int(self.meta["shrink_budget"]))
+        budget = self.meta.get("shrink_budget")   # (fuzz --shrink-tries)
+        if budget is None:
+            budget = SHRINK_TRIES["model" if self.opener.kind == "model" else
+                                  "stopped" if rule is Rule.TARGET_STOPPED else "link"]
         original = f.input
         # a smaller input counts only if it fails the same way: same rule, same cause class
         f.input, f.shrink_tries = shrink(f.input, lambda x: self.fails_with(rule, x, key), budget)

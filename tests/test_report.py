@@ -127,14 +127,23 @@ def test_a_case_page_warns_of_a_refused_restore_step(tmp_path):
 
 
 
-def test_tool_version_is_the_installed_version_importlib_metadata_gives():
-    # reports.tool_version reads the dist-info itself (importlib.metadata costs ~80 ms of a
-    # short command's start): it must say what importlib.metadata says
-    from importlib.metadata import version
+def test_tool_version_is_read_from_the_first_dist_info_on_the_path(tmp_path, monkeypatch):
+    # spec.tool_version reads the dist-info itself (importlib.metadata costs ~80 ms of a short
+    # command's start): the first tetra_conformance-*.dist-info on sys.path, as importlib finds it
+    from tetra_conformance.spec import tool_version as tv
+    info = tmp_path / "tetra_conformance-9.9.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: tetra-conformance\nVersion: 9.9\n\nbody\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert tv.tool_version() == "9.9"
 
-    from tetra_conformance.conformance.reports import _metadata_version, tool_version
-    assert tool_version() == version("tetra-conformance")
-    assert _metadata_version("/nonexistent/METADATA") is None
+
+def test_tool_version_without_a_dist_info_asks_importlib_metadata(monkeypatch):
+    from tetra_conformance.spec import tool_version as tv
+    monkeypatch.setattr(tv, "DIST_PREFIX", "no-such-package-")
+    monkeypatch.setattr("importlib.metadata.version", lambda name: "7.7")
+    assert tv.tool_version() == "7.7"
+    assert tv._metadata_version("/nonexistent/METADATA") is None
 
 
 def test_xml_text_replaces_what_xml_cannot_hold():

@@ -104,8 +104,10 @@ def test_a_replayed_finding_records_nothing_and_makes_no_database(tmp_path, monk
     assert main(["fuzz", "drive", "--target", "model", "--replay", str(finding)]) == 1
     assert "reproduced" in capsys.readouterr().out
     assert not (tmp_path / "tetra-results.sqlite").exists()
-    assert main(["fuzz", "drive", "--replay", str(finding), "--web"]) == 2
-    assert "--replay records nothing in the results database: --web" in capsys.readouterr().err
+    for option in (["--web"], ["--db", str(tmp_path / "x.sqlite")]):
+        assert main(["fuzz", "drive", "--target", "model", "--replay", str(finding), *option]) == 2
+        assert f"--replay records nothing in the results database: {option[0]}" in capsys.readouterr().err
+    assert not (tmp_path / "x.sqlite").exists()
 
 
 def _newer(path):

@@ -49,6 +49,28 @@ def test_a_tcp_write_to_a_module_that_stopped_reading_ends_and_the_stream_connec
         server.close()
 
 
+def test_a_tcp_writer_scheduled_after_the_cancel_still_gets_a_new_connection():
+    # the writer thread may start only after _stop_writing cancelled (a loaded host): its
+    # failing send must not undo the cancel, or what follows would go nowhere
+    server = socket.create_server(("127.0.0.1", 0))
+    server.settimeout(5)
+    stream = TcpStream("127.0.0.1", server.getsockname()[1])
+    first, _ = server.accept()
+    try:
+        stream.cancel_write()
+        stream.write_concurrently(AA * 1000)      # starts late: the connection is already shut
+        stream.forget_cancel()
+        second, _ = server.accept()
+        with second:
+            stream.write(AA)
+            second.settimeout(5)
+            assert second.recv(16) == AA
+    finally:
+        stream.close()
+        first.close()
+        server.close()
+
+
 def test_a_serial_write_to_a_board_that_stopped_reading_ends_and_the_next_write_is_whole():
     master, slave = os.openpty()
     stream = SerialStream(os.ttyname(slave))

@@ -221,6 +221,9 @@ class TcpStream(Stream):
             raise TransportError(f"cannot connect to {self.addr[0]}:{self.addr[1]}: "
                                  f"{exc.strerror or exc}") from None
         self.closed = False
+        # set by cancel_write, cleared only by a new connection: a writer that starts after the
+        # cancel (scheduled late) must not clear it, or no new connection would be made
+        self._cancelled = False
 
     def _write(self, data):
         if self.closed:
@@ -235,7 +238,6 @@ class TcpStream(Stream):
         # timeout of `self.sock` at every read, which would cut a long send short.
         if self.closed:
             return
-        self._cancelled = False
         try:
             with self.sock.dup() as sock:
                 sock.settimeout(30.0)
@@ -255,8 +257,7 @@ class TcpStream(Stream):
     def forget_cancel(self):
         """A connection a cancel shut is made again, so that what follows (a restore) reaches
         the module; if it cannot be, the stream stays closed."""
-        if getattr(self, "_cancelled", False):
-            self._cancelled = False
+        if self._cancelled:
             try:
                 self.reopen()
             except TransportError:

@@ -9,6 +9,8 @@ import click
 from rich.console import Console
 from rich.progress import Progress, TextColumn, TimeElapsedColumn
 
+from tetra_conformance.fuzz.campaign import SHRINK_TRIES
+
 from . import cli
 from .cluster_opts import fuzz_cluster_options
 from .common import (CliError, OutputPath, grammar_errors, lifecycle_from, lifecycle_options, open_profile,
@@ -60,8 +62,9 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
 @click.option("--max-findings", type=click.IntRange(1), default=10, show_default=True,
               help="Stop after this many distinct findings.")
 @click.option("--shrink-tries", type=click.IntRange(0), default=None, metavar="N",
-              help="Try at most N smaller inputs per finding (default: 40 on a real link, 12 when "
-                   "the target stopped, 150 on the model).")
+              help=f"Try at most N smaller inputs per finding (default: {SHRINK_TRIES['link']} on a "
+                   f"real link, {SHRINK_TRIES['stopped']} when the target stopped, "
+                   f"{SHRINK_TRIES['model']} on the model).")
 @click.option("--json", "json_path", type=OutputPath(), help="JSON summary.")
 @click.option("--html", "html_path", type=OutputPath(),
               help="Offline HTML page: findings, findings against executions, commands × mutation kinds.")
@@ -85,7 +88,7 @@ def _parts(board, target, profile, revision, faults, allow_motion, allow_writes,
           resumable=("board", "target", "cases", "duration", "seed", "findings_dir", "max_findings",
                      "allow_motion", "allow_writes", "line_rate", "stop_on_saturation", "faults",
                      "profile_path", "revision", "target_cmd", "start_timeout", "restart_cmd",
-                     "restart_wait", "shrink_tries"), not_recorded="replay_path")
+                     "restart_wait", "shrink_tries"), not_recorded=("replay_path", "--replay"))
 def fuzz(board, target, cases, duration, seed, findings_dir, max_findings, shrink_tries, json_path, html_path,
          show_coverage, replay_path, allow_motion, allow_writes, line_rate, stop_on_saturation,
          target_cmd, start_timeout, restart_cmd, restart_wait, faults, profile_path, revision,

@@ -30,9 +30,9 @@ def _web_value(value):
 
 def recorded(kind, resumable=(), outputs=(), web=False, not_recorded=None):
     """Adds --db/--no-db (and --web, --resume) to a command; its callback gets `rec`.
-    not_recorded: the option (a parameter name) that makes a run of the command one that is
-    not recorded (fuzz --replay: one finding reproduced, no campaign): the database is then not
-    opened, so not created either, as with --no-db."""
+    not_recorded: (parameter name, option) that makes a run of the command one that is not
+    recorded (fuzz --replay: one finding reproduced, no campaign): the database is then not
+    opened, so not created either, as with --no-db; --db, --web or --resume with it is an error."""
     def deco(f):
         if resumable:
             f = click.option("--resume", "resume_id", type=click.IntRange(1), metavar="ID",
@@ -49,8 +49,8 @@ def recorded(kind, resumable=(), outputs=(), web=False, not_recorded=None):
 
         @functools.wraps(f)
         def wrapper(**kw):
-            if not_recorded and kw.get(not_recorded):
-                _not_recorded(kw, not_recorded)
+            if not_recorded and kw.get(not_recorded[0]):
+                _not_recorded(kw, *not_recorded)
             rec = Recording.from_options(kind, kw, resumable, outputs)
             try:
                 kw["rec"] = rec
@@ -83,9 +83,9 @@ def recorded(kind, resumable=(), outputs=(), web=False, not_recorded=None):
     return deco
 
 
-def _not_recorded(kw, why):
-    given = [o for o, k in (("--web", "web_addr"), ("--resume", "resume_id")) if kw.get(k)]
-    option = "--" + why.removesuffix("_path").replace("_", "-")
+def _not_recorded(kw, why, option):
+    given = [o for o, k in (("--db", "db_path"), ("--web", "web_addr"), ("--resume", "resume_id"))
+             if kw.get(k)]
     if given:
         raise CliError(f"{option} records nothing in the results database: {given[0]} does not "
                        f"go with it")
