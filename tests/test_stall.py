@@ -290,3 +290,35 @@ def test_the_supervisor_asks_again_a_probe_unanswered_while_the_host_stalled(tmp
         assert death is not None and death.how == "stopped-until-reopened", death
     finally:
         stream.close(), proxy.close(), stop()
+
+
+def test_the_kernels_tty_workers_waits_for_a_cpu_count_as_the_hosts_stall(tmp_path):
+    """A pty's bytes go through a kernel worker (kworker/u*), which waits for a CPU like any
+    thread: measured holding an answer back 84 ms while neither reader nor board was runnable.
+    Its waits count (other kernel threads' do not), in silences too, for a device elsewhere."""
+    from tetra_conformance.transport.stall import TtyWorkers
+    proc = tmp_path
+    (proc / "2" / "task" / "2").mkdir(parents=True)
+    (proc / "2" / "task" / "2" / "children").write_text("51 60 61 ")
+    for pid, name in ((51, "kworker/u8:3-events_unbound"), (60, "ksoftirqd/0"), (61, "kworker/u8:4")):
+        (proc / str(pid)).mkdir()
+        (proc / str(pid) / "comm").write_text(name + "\n")
+    clock, waits = Clock(), Waits()
+    waits.ns = {"/51/": 0, "/60/": 0, "/61/": 5_000_000}
+    w = Watch(period=0.01, clock=clock, schedstat=waits)
+    w.watch_tty(TtyWorkers(waits, proc=str(proc)))
+    a = w.mark()
+    clock.now = 100.3
+    waits.ns = {"/51/": 84_000_000, "/60/": 900_000_000, "/61/": 15_000_000}
+    stall = w.between(a, w.mark())
+    assert stall.kernel == pytest.approx(0.094) and stall.harness == 0.0 and stall.target == 0.0
+    assert stall.total == pytest.approx(0.094)
+    assert stall.for_silence(local=False) == pytest.approx(0.094)   # the answer sat in this host's tty layer
+    assert doubt(stall.total, measured=(0.163, 0.100)) == pytest.approx(0.094)   # a 163 ms answer
+
+
+def test_only_a_link_through_a_tty_watches_the_kernels_workers():
+    from tetra_conformance.transport.stall import through_a_tty
+    assert through_a_tty("/dev/pts/3") and through_a_tty("/dev/ttyUSB0") and through_a_tty("COM3")
+    assert not through_a_tty("socket://10.0.0.2:4001") and not through_a_tty("loop://")
+    assert not through_a_tty("rfc2217://localhost:2217")

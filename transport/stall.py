@@ -9,6 +9,11 @@ Two measures, taken between two `mark()`s around what is judged (an exchange, it
   the pty's master side, the owner of a loopback port, transport/peers.py), waited for a CPU.
   Linux counts it per thread (`/proc/.../schedstat`: time runnable but not running), so it is
   exact and counts only what wanted to run, on the answer's way;
+- on a serial line of this host (a pty, a USB adapter), the kernel's own workers that carry
+  its bytes: the tty layer hands every piece written to a kernel thread of the unbound
+  workqueue (`kworker/u*`), which waits for a CPU like any thread. Measured under two CPU
+  burners it held an answer back 84 ms while neither our reader nor our board was runnable,
+  so the first two measures saw nothing (`bench/stall_paths.py` splits an answer's time);
 - a watchdog thread, ticking every PERIOD on the monotonic clock, notes how late each tick ran
   *beyond its own wait for a CPU*: time the whole process was stopped (SIGSTOP, a paused
   machine), or a thread of ours held the GIL. A judgement counts the longest such stop it
@@ -47,22 +52,25 @@ LINUX_SCHEDSTAT = os.path.exists("/proc/thread-self/schedstat")
 class Stall(NamedTuple):
     harness: float = 0.0  # s this process could not run (its threads waited for a CPU, or it was stopped)
     target: float = 0.0   # s a target process on this host waited for a CPU
+    kernel: float = 0.0   # s the kernel's workers carrying a tty's bytes on this host waited for one
 
     @property
     def total(self) -> float:
-        return self.harness + self.target
+        return self.harness + self.target + self.kernel
 
     def for_silence(self, local: bool) -> float:
-        """What may have kept the target from answering: all of it for a target on this host,
-        only its own process's waits for one elsewhere (the harness reads late what came while
-        it stalled: a late answer, not a missing one)."""
-        return self.total if local else self.target
+        """What may have kept the target from answering: all of it for a target on this host;
+        elsewhere its own process's waits for a CPU and the tty layer's on this host (bytes it
+        holds are not readable yet), not the harness's (it reads late what came while it
+        stalled: a late answer, not a missing one)."""
+        return self.total if local else self.target + self.kernel
 
 
 class Mark(NamedTuple):
     t: float            # monotonic s
     reader: tuple = ()  # ((thread id, ns it has waited for a CPU),): the thread that marks
     peers: tuple = ()   # ((thread or process id, ns waited), ...): the watched target's
+    kernel: tuple = ()  # ((kernel thread id, ns waited), ...): the tty layer's workers
 
 
 def could_explain(stall: float, measured: float, limit: float, silence: bool = False) -> bool:
@@ -133,6 +141,12 @@ def on_this_host(where: str) -> bool:
     return _loopback(w)
 
 
+def through_a_tty(where: str) -> bool:
+    """Do a serial target's bytes pass through this host's tty layer (a device path: a pty, a
+    USB adapter), rather than a socket (socket://, rfc2217://) or pyserial's loop://?"""
+    return "://" not in where.strip()
+
+
 def _loopback(host: str) -> bool:
     import ipaddress
     host = host.strip("[]")
@@ -168,6 +182,44 @@ class Schedstat:
         return sum(got) if got else None
 
 
+TTY_WORKER = "kworker/u"   # the unbound workqueue's workers: the tty layer's flip-buffer work runs there
+
+
+class TtyWorkers:
+    """The kernel threads that carry a tty's bytes (the unbound workqueue's workers), found
+    again at every look (the kernel starts and ends them as work comes): kthreadd's children
+    whose name says so, each name read once."""
+
+    def __init__(self, schedstat, proc="/proc"):
+        self.schedstat, self.proc = schedstat, proc
+        self._is_worker: dict[str, bool] = {}
+
+    def waits(self) -> tuple:
+        try:   # every kernel thread: kthreadd (pid 2) starts them all
+            with open(f"{self.proc}/2/task/2/children", "rb") as f:
+                pids = f.read().split()
+        except OSError:
+            return ()
+        known = self._is_worker
+        got = []
+        for pid in map(bytes.decode, pids):
+            worker = known.get(pid)
+            if worker is None:
+                try:
+                    with open(f"{self.proc}/{pid}/comm") as f:
+                        worker = known[pid] = f.read().startswith(TTY_WORKER)
+                except OSError:
+                    continue
+            if worker:
+                w = self.schedstat.waited(f"{self.proc}/{pid}/schedstat")
+                if w is not None:
+                    got.append((int(pid), w))
+        if len(known) > 4 * len(pids) + 64:   # (ended threads' names: forget them)
+            alive = set(map(bytes.decode, pids))
+            self._is_worker = {p: v for p, v in known.items() if p in alive}
+        return tuple(got)
+
+
 class Watch:
     """Stops as spans (start, end, seconds), kept in order of their end; marks read the
     kernel's run-queue waits."""
@@ -190,6 +242,7 @@ class Watch:
         self._due = None
         self._tick_wait = None               # the watchdog's own run-queue wait at its last tick
         self._thread = None
+        self._tty_workers = None             # TtyWorkers, once a link reads a tty (watch_tty)
 
     # --- the watchdog -------------------------------------------------------------------------
 
@@ -256,6 +309,13 @@ class Watch:
     def forget_thread(self, native_id: int) -> None:
         self._pids.pop(-native_id, None)
 
+    def watch_tty(self, workers=None) -> None:
+        """A link of this process reads a tty of this host (a pty, a USB serial adapter): the
+        kernel's workers that carry its bytes count as the host's stalls from now on.
+        workers: what reads their waits (tests give their own)."""
+        if self._tty_workers is None and (workers is not None or self.schedstat):
+            self._tty_workers = workers or TtyWorkers(self.schedstat)
+
     def watch_peer(self, where: str, port: int | None = None) -> int | None:
         """Watch the process on this host that serves a target, if there is one: the holder of
         a pty's master side, the owner of a loopback port (`where` a host, with `port`; or a
@@ -313,16 +373,18 @@ class Watch:
                     self.forget_process(pid)
                     continue
             peers.append((pid, waited))
-        return Mark(now, reader, tuple(peers))
+        kernel = self._tty_workers.waits() if self._tty_workers is not None else ()
+        return Mark(now, reader, tuple(peers), kernel)
 
     def between(self, a: Mark, b: Mark) -> Stall:
         """The stall between two marks: the reader's waits for a CPU plus the longest stop of
-        the whole process overlapping [a, b]; the watched target's waits for a CPU (each
-        counted over what both marks saw of it)."""
+        the whole process overlapping [a, b]; the watched target's waits for a CPU; the tty
+        layer's workers' (each counted over what both marks saw of it)."""
         def waited(x, y):
             before = dict(x)
             return max(0, sum(ns - before[k] for k, ns in y if k in before)) / 1e9
-        return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers))
+        return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers),
+                     waited(a.kernel, b.kernel))
 
     def stopped(self, t0: float, t1: float) -> float:
         """The longest stop of the whole process overlapping [t0, t1] (its overlapping part).

@@ -325,7 +325,7 @@ def reattach(old: Stream, address: Address) -> tuple[Stream, bool]:
     already be dead), a stream to the new one opened, and the process serving it watched for
     its stalls when it is on this host. -> (the stream, on this host?); TransportError if the
     new one cannot be opened."""
-    from .stall import monitor, on_this_host
+    from .stall import monitor, on_this_host, through_a_tty
     try:
         old.close()
     except OSError:   # (serial.SerialException is one)
@@ -333,6 +333,8 @@ def reattach(old: Stream, address: Address) -> tuple[Stream, bool]:
     stream = open_stream(address)
     tcp = address.kind == "tcp"
     local = on_this_host(address.host if tcp else address.url)
+    if not tcp and through_a_tty(address.url):
+        monitor().watch_tty()   # the kernel's tty layer carries its bytes
     if local:
         monitor().watch_peer(*((address.host, address.port) if tcp else (address.url,)))
     return stream, local
