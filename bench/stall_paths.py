@@ -7,9 +7,9 @@ it), one AA at a time through the suite's SerialLink.
 Each answer's first byte is split, from the board's own timestamps, into the way to the board
 (request written -> board read it), the board (read -> answer written) and the way back (answer
 written -> harness read it); beside it, the stall measured over the exchange, by part: the
-harness's threads, our board's thread, the kernel's tty workers. `unexplained` is what a late
-answer would be blamed on the board for: first byte less the stall measured. Run
-it with CPU burners beside it (`python3 -c 'while True: pass' &`, twice); on a quiet machine
+harness's threads, our board's thread, the tty layer (its kernel workers, the canary).
+`unexplained` is what a late answer would be blamed on the board for: first byte less the
+stall measured. Run it with CPU burners beside it (`python3 -c 'while True: pass' &`, twice); on a quiet machine
 every figure is small. The same request every time (a repetition; nothing is cached on the way).
 """
 from __future__ import annotations
@@ -59,9 +59,9 @@ def main():
     with_k = [p["first"] - p["stall"].total for p in answered]
     without_k = [p["first"] - p["stall"].total + p["stall"].kernel for p in answered]
     print(f"unexplained (first byte less the stall measured): max {max(with_k) * 1e3:.1f} ms; "
-          f"without the kernel's tty workers counted, max {max(without_k) * 1e3:.1f} ms")
+          f"without the tty layer counted, max {max(without_k) * 1e3:.1f} ms")
     print("slowest answers: first byte = to board + in board + back | stall measured: harness, "
-          "board thread, tty workers (ms)")
+          "board thread, tty layer (ms)")
     for p in sorted(answered, key=lambda p: -p["first"])[:5]:
         s = p["stall"]
         print(f"  {p['first'] * 1e3:6.1f} = {p.get('to_board', 0) * 1e3:5.1f} + "

@@ -322,3 +322,31 @@ def test_only_a_link_through_a_tty_watches_the_kernels_workers():
     assert through_a_tty("/dev/pts/3") and through_a_tty("/dev/ttyUSB0") and through_a_tty("COM3")
     assert not through_a_tty("socket://10.0.0.2:4001") and not through_a_tty("loop://")
     assert not through_a_tty("rfc2217://localhost:2217")
+
+
+def test_the_tty_canary_counts_how_long_the_tty_layer_held_its_byte_and_one_still_on_its_way():
+    """The layer every tty's bytes go through can hold them with no thread of ours (nor its
+    workers) waiting for a CPU: measured, a request sat there a whole second. A byte of the
+    canary's own that came late is a stop; one not come yet counts up to now."""
+    from tetra_conformance.transport.stall import TtyCanary
+    clock = Clock()
+    c = TtyCanary(clock)
+    c.note(100.0, 100.3, 0.3)
+    assert c.stopped(99.0, 101.0) == pytest.approx(0.3)
+    assert c.stopped(100.2, 100.5) == pytest.approx(0.1)   # the part inside
+    assert c.stopped(100.4, 101.0) == 0.0
+    clock.now, c.sent_at = 101.5, 101.0                    # written 500 ms ago, not come yet
+    assert c.stopped(101.2, 101.5) == pytest.approx(0.3)
+    clock.now = 101.001                                    # 1 ms: the layer's usual pace
+    assert c.stopped(100.9, 101.001) == 0.0
+
+
+def test_the_tty_canary_runs_in_a_started_watch_and_sees_no_stop_on_a_quiet_host():
+    """(The real thing: a pty of its own; on a busy host small stops are fine, none of a second.)"""
+    w = Watch().start()
+    w.watch_tty()
+    assert w._canary is not None
+    a = w.mark()
+    time.sleep(0.3)
+    assert w.between(a, w.mark()).kernel < 1.0
+    assert w._canary.sent_at is None or time.monotonic() - w._canary.sent_at < 1.0

@@ -243,6 +243,7 @@ class Watch:
         self._tick_wait = None               # the watchdog's own run-queue wait at its last tick
         self._thread = None
         self._tty_workers = None             # TtyWorkers, once a link reads a tty (watch_tty)
+        self._canary = None                  # TtyCanary, likewise (in a started watch)
 
     # --- the watchdog -------------------------------------------------------------------------
 
@@ -315,6 +316,11 @@ class Watch:
         workers: what reads their waits (tests give their own)."""
         if self._tty_workers is None and (workers is not None or self.schedstat):
             self._tty_workers = workers or TtyWorkers(self.schedstat)
+        if self._canary is None and self._thread is not None:   # (a watch of tests' is not started)
+            try:
+                self._canary = TtyCanary(self.clock, self.period, self.floor, self.keep).start()
+            except OSError:   # no pty to time the layer with: the workers' waits still count
+                pass
 
     def watch_peer(self, where: str, port: int | None = None) -> int | None:
         """Watch the process on this host that serves a target, if there is one: the holder of
@@ -383,8 +389,11 @@ class Watch:
         def waited(x, y):
             before = dict(x)
             return max(0, sum(ns - before[k] for k, ns in y if k in before)) / 1e9
-        return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers),
-                     waited(a.kernel, b.kernel))
+        # the tty layer: what its workers waited for a CPU, or how long it held a byte of its
+        # own (the canary), the larger: each sees delays the other misses, and the two may be
+        # one delay seen twice
+        tty = max(waited(a.kernel, b.kernel), self._canary.stopped(a.t, b.t) if self._canary else 0.0)
+        return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers), tty)
 
     def stopped(self, t0: float, t1: float) -> float:
         """The longest stop of the whole process overlapping [t0, t1] (its overlapping part).
@@ -396,15 +405,82 @@ class Watch:
             now = self.clock()
             if now - self._due > self.floor:
                 spans.append((self._due, now, now - self._due))
-        longest = 0.0
-        for start, end, seconds in spans:
-            if start >= t1:
-                continue
-            width = end - start
-            overlap = min(end, t1) - max(start, t0)
-            if overlap > 0:
-                longest = max(longest, seconds * overlap / width if width > 0 else seconds)
-        return longest
+        return _longest(spans, t0, t1)
+
+
+def _longest(spans, t0, t1) -> float:
+    """The longest of (start, end, seconds lost) spans overlapping [t0, t1] (its part inside)."""
+    longest = 0.0
+    for start, end, seconds in spans:
+        if start >= t1:
+            continue
+        width = end - start
+        overlap = min(end, t1) - max(start, t0)
+        if overlap > 0:
+            longest = max(longest, seconds * overlap / width if width > 0 else seconds)
+    return longest
+
+
+class TtyCanary:
+    """Times this host's tty layer itself: one byte into a pty of its own, read at the other
+    end, every PERIOD. How much later than its own wait for a CPU each byte came is a stop of
+    the layer every tty's bytes go through (its kernel workers not runnable for lack of a CPU,
+    not started yet, or busy): measured under load, a request sat there a whole second while
+    no thread counted above waited for a CPU. A byte still on its way counts up to now."""
+
+    def __init__(self, clock=time.monotonic, period: float = PERIOD, floor: float = FLOOR,
+                 keep: float = KEEP_S):
+        self.clock, self.period, self.floor, self.keep = clock, period, floor, keep
+        self._ends: list[float] = []
+        self._spans: list[tuple] = []
+        self._lock = threading.Lock()
+        self.sent_at = None   # when the byte on its way was written
+        self._stat = Schedstat() if LINUX_SCHEDSTAT else None
+
+    def note(self, start: float, end: float, seconds: float) -> None:
+        with self._lock:
+            self._ends.append(end)
+            self._spans.append((start, end, seconds))
+            if self._ends[0] < end - self.keep:
+                cut = bisect.bisect_left(self._ends, end - self.keep)
+                del self._ends[:cut], self._spans[:cut]
+
+    def stopped(self, t0: float, t1: float) -> float:
+        with self._lock:
+            spans = self._spans[bisect.bisect_left(self._ends, t0):]
+        sent = self.sent_at
+        if sent is not None:
+            now = self.clock()
+            if now - sent > self.floor:
+                spans.append((sent, now, now - sent))
+        return _longest(spans, t0, t1)
+
+    def start(self) -> "TtyCanary":
+        import tty
+        master, slave = os.openpty()
+        tty.setraw(slave)   # (a byte is handed on as it comes, not at the end of a line)
+        threading.Thread(target=self._loop, args=(master, slave), name="stall-tty", daemon=True).start()
+        return self
+
+    def _own_wait(self):
+        w = self._stat.waited("/proc/thread-self/schedstat") if self._stat else None
+        return w / 1e9 if w is not None else 0.0
+
+    def _loop(self, master, slave):
+        import select
+        while True:
+            waited = self._own_wait()
+            self.sent_at = sent = self.clock()
+            os.write(master, b"\0")
+            while not select.select([slave], [], [], 1.0)[0]:
+                pass
+            os.read(slave, 64)
+            came = self.clock()
+            self.sent_at = None
+            late = came - sent - (self._own_wait() - waited)
+            if late > self.floor:
+                self.note(sent, came, late)
+            time.sleep(self.period)
 
 
 _watch: Watch | None = None
