@@ -318,7 +318,8 @@ class Watch:
             self._tty_workers = workers or TtyWorkers(self.schedstat)
         if self._canary is None and self._thread is not None:   # (a watch of tests' is not started)
             try:
-                self._canary = TtyCanary(self.clock, self.period, self.floor, self.keep).start()
+                self._canary = TtyCanary(self.clock, self.period, self.floor, self.keep,
+                                         self.stopped).start()
             except OSError:   # no pty to time the layer with: the workers' waits still count
                 pass
 
@@ -429,8 +430,11 @@ class TtyCanary:
     no thread counted above waited for a CPU. A byte still on its way counts up to now."""
 
     def __init__(self, clock=time.monotonic, period: float = PERIOD, floor: float = FLOOR,
-                 keep: float = KEEP_S):
+                 keep: float = KEEP_S, process_stopped=lambda t0, t1: 0.0):
+        """process_stopped(t0, t1): the whole process's stop meanwhile (Watch.stopped), which
+        is the process's, not the tty layer's (a SIGSTOP stops the canary too)."""
         self.clock, self.period, self.floor, self.keep = clock, period, floor, keep
+        self.process_stopped = process_stopped
         self._ends: list[float] = []
         self._spans: list[tuple] = []
         self._lock = threading.Lock()
@@ -477,7 +481,7 @@ class TtyCanary:
             os.read(slave, 64)
             came = self.clock()
             self.sent_at = None
-            late = came - sent - (self._own_wait() - waited)
+            late = came - sent - (self._own_wait() - waited) - self.process_stopped(sent, came)
             if late > self.floor:
                 self.note(sent, came, late)
             time.sleep(self.period)
