@@ -182,42 +182,50 @@ class Schedstat:
         return sum(got) if got else None
 
 
+REFRESH_S = 1.0   # s between two looks for the kernel's tty workers (it starts and ends them)
 TTY_WORKER = "kworker/u"   # the unbound workqueue's workers: the tty layer's flip-buffer work runs there
 
 
 class TtyWorkers:
-    """The kernel threads that carry a tty's bytes (the unbound workqueue's workers), found
-    again at every look (the kernel starts and ends them as work comes): kthreadd's children
-    whose name says so, each name read once."""
+    """The kernel threads that carry a tty's bytes (the unbound workqueue's workers): kthreadd's
+    children whose name says so (each name read once), looked for again every REFRESH_S (the
+    kernel starts and ends them as work comes; one started meanwhile is the canary's to see)."""
 
-    def __init__(self, schedstat, proc="/proc"):
-        self.schedstat, self.proc = schedstat, proc
+    def __init__(self, schedstat, proc="/proc", clock=time.monotonic, every: float = REFRESH_S):
+        self.schedstat, self.proc, self.clock, self.every = schedstat, proc, clock, every
         self._is_worker: dict[str, bool] = {}
+        self._workers: list[str] = []
+        self._listed = None
 
     def waits(self) -> tuple:
+        now = self.clock()
+        if self._listed is None or now - self._listed >= self.every:
+            self._listed = now
+            self._workers = self._list()
+        got = []
+        for pid in self._workers:
+            w = self.schedstat.waited(f"{self.proc}/{pid}/schedstat")
+            if w is not None:
+                got.append((int(pid), w))
+        return tuple(got)
+
+    def _list(self) -> list[str]:
         try:   # every kernel thread: kthreadd (pid 2) starts them all
             with open(f"{self.proc}/2/task/2/children", "rb") as f:
-                pids = f.read().split()
+                pids = list(map(bytes.decode, f.read().split()))
         except OSError:
-            return ()
+            return []
         known = self._is_worker
-        got = []
-        for pid in map(bytes.decode, pids):
-            worker = known.get(pid)
-            if worker is None:
+        for pid in pids:
+            if pid not in known:
                 try:
                     with open(f"{self.proc}/{pid}/comm") as f:
-                        worker = known[pid] = f.read().startswith(TTY_WORKER)
+                        known[pid] = f.read().startswith(TTY_WORKER)
                 except OSError:
                     continue
-            if worker:
-                w = self.schedstat.waited(f"{self.proc}/{pid}/schedstat")
-                if w is not None:
-                    got.append((int(pid), w))
         if len(known) > 4 * len(pids) + 64:   # (ended threads' names: forget them)
-            alive = set(map(bytes.decode, pids))
-            self._is_worker = {p: v for p, v in known.items() if p in alive}
-        return tuple(got)
+            self._is_worker = known = {p: v for p, v in known.items() if p in set(pids)}
+        return [p for p in pids if known.get(p)]
 
 
 class Watch:
