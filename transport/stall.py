@@ -182,6 +182,9 @@ class Schedstat:
         return sum(got) if got else None
 
 
+CANARY_PERIOD = 0.05   # s between the tty canary's bytes: it sees a layer that holds bytes (100 ms
+                       # and more); shorter delays are its workers' waits (TtyWorkers). Seldom, as
+                       # every look takes the GIL from the threads on the answer's way.
 REFRESH_S = 1.0   # s between two looks for the kernel's tty workers (it starts and ends them)
 TTY_WORKER = "kworker/u"   # the unbound workqueue's workers: the tty layer's flip-buffer work runs there
 
@@ -326,8 +329,8 @@ class Watch:
             self._tty_workers = workers or TtyWorkers(self.schedstat)
         if self._canary is None and self._thread is not None:   # (a watch of tests' is not started)
             try:
-                self._canary = TtyCanary(self.clock, self.period, self.floor, self.keep,
-                                         self.stopped).start()
+                self._canary = TtyCanary(self.clock, floor=self.floor, keep=self.keep,
+                                         process_stopped=self.stopped).start()
             except OSError:   # no pty to time the layer with: the workers' waits still count
                 pass
 
@@ -432,12 +435,12 @@ def _longest(spans, t0, t1) -> float:
 
 class TtyCanary:
     """Times this host's tty layer itself: one byte into a pty of its own, read at the other
-    end, every PERIOD. How much later than its own wait for a CPU each byte came is a stop of
-    the layer every tty's bytes go through (its kernel workers not runnable for lack of a CPU,
+    end, every CANARY_PERIOD. How much later than its own wait for a CPU each byte came is a
+    stop of the layer every tty's bytes go through (its kernel workers not runnable for lack of a CPU,
     not started yet, or busy): measured under load, a request sat there a whole second while
     no thread counted above waited for a CPU. A byte still on its way counts up to now."""
 
-    def __init__(self, clock=time.monotonic, period: float = PERIOD, floor: float = FLOOR,
+    def __init__(self, clock=time.monotonic, period: float = CANARY_PERIOD, floor: float = FLOOR,
                  keep: float = KEEP_S, process_stopped=lambda t0, t1: 0.0):
         """process_stopped(t0, t1): the whole process's stop meanwhile (Watch.stopped), which
         is the process's, not the tty layer's (a SIGSTOP stops the canary too)."""
