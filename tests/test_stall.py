@@ -299,18 +299,19 @@ def test_the_kernels_tty_workers_waits_for_a_cpu_count_as_the_hosts_stall(tmp_pa
     from tetra_conformance.transport.stall import TtyWorkers
     proc = tmp_path
     (proc / "2" / "task" / "2").mkdir(parents=True)
-    (proc / "2" / "task" / "2" / "children").write_text("51 60 61 ")
-    for pid, name in ((51, "kworker/u8:3-events_unbound"), (60, "ksoftirqd/0"), (61, "kworker/u8:4")):
+    (proc / "2" / "task" / "2" / "children").write_text("51 60 61 62 ")
+    for pid, name in ((51, "kworker/u8:3-events_unbound"), (60, "ksoftirqd/0"), (61, "kworker/u8:4"),
+                      (62, "kworker/u8:5-writeback")):
         (proc / str(pid)).mkdir()
         (proc / str(pid) / "comm").write_text(name + "\n")
     clock, waits = Clock(), Waits()
-    waits.ns = {"/51/": 0, "/60/": 0, "/61/": 5_000_000}
+    waits.ns = {"/51/": 0, "/60/": 0, "/61/": 5_000_000, "/62/": 0}
     w = Watch(period=0.01, clock=clock, schedstat=waits)
     w.watch_tty(TtyWorkers(waits, proc=str(proc)))
     a = w.mark()
     clock.now = 100.3
-    waits.ns = {"/51/": 84_000_000, "/60/": 900_000_000, "/61/": 15_000_000}
-    stall = w.between(a, w.mark())
+    waits.ns = {"/51/": 84_000_000, "/60/": 900_000_000, "/61/": 15_000_000, "/62/": 4_000_000}
+    stall = w.between(a, w.mark())   # the two that waited most: a request's worker, its answer's
     assert stall.kernel == pytest.approx(0.094) and stall.harness == 0.0 and stall.target == 0.0
     assert stall.total == pytest.approx(0.094)
     assert stall.for_silence(local=False) == pytest.approx(0.094)   # the answer sat in this host's tty layer

@@ -185,6 +185,7 @@ class Schedstat:
 CANARY_PERIOD = 0.05   # s between the tty canary's bytes: it sees a layer that holds bytes (100 ms
                        # and more); shorter delays are its workers' waits (TtyWorkers). Seldom, as
                        # every look takes the GIL from the threads on the answer's way.
+HOPS = 2          # tty workers on an exchange's way: one for the request, one for the answer
 REFRESH_S = 1.0   # s between two looks for the kernel's tty workers (it starts and ends them)
 TTY_WORKER = "kworker/u"   # the unbound workqueue's workers: the tty layer's flip-buffer work runs there
 
@@ -398,13 +399,16 @@ class Watch:
         """The stall between two marks: the reader's waits for a CPU plus the longest stop of
         the whole process overlapping [a, b]; the watched target's waits for a CPU; the tty
         layer's workers' (each counted over what both marks saw of it)."""
-        def waited(x, y):
+        def waited(x, y, most=None):
             before = dict(x)
-            return max(0, sum(ns - before[k] for k, ns in y if k in before)) / 1e9
+            each = sorted((ns - before[k] for k, ns in y if k in before), reverse=True)
+            return max(0, sum(each[:most])) / 1e9
         # the tty layer: what its workers waited for a CPU, or how long it held a byte of its
         # own (the canary), the larger: each sees delays the other misses, and the two may be
         # one delay seen twice
-        tty = max(waited(a.kernel, b.kernel), self._canary.stopped(a.t, b.t) if self._canary else 0.0)
+        # (of the workers, the two that waited most: a request and its answer, one worker each;
+        # the others carried other work meanwhile)
+        tty = max(waited(a.kernel, b.kernel, HOPS), self._canary.stopped(a.t, b.t) if self._canary else 0.0)
         return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers), tty)
 
     def stopped(self, t0: float, t1: float) -> float:

@@ -18,6 +18,7 @@ from tetra_conformance.spec.fields import offset_byte
 from tetra_conformance.spec.framing import ETX, STX, STX_B, frame_request_fast
 from tetra_conformance.spec.profile import ANSWERS
 from tetra_conformance.spec.settings import setting
+from tetra_conformance.transport.stall import could_explain
 
 from .findings import (HIGH, LOW, MEDIUM, Finding, LearnError, Witness, bisect_boundary, hexs,
                        named, not_determined)
@@ -171,17 +172,21 @@ class SerialProber:
     # --- probes --------------------------------------------------------------------------------------
 
     def timing(self, n=20) -> Finding:
-        times = []
+        times, stalled = [], []
         raw = self.frame(self.read_code)
         for _ in range(n):
             d, ex = self.ask(self.read_code)
             if d is None:
-                if not times:
+                if not times and not stalled:
                     raise LearnError(f"no answer to {self.read_code} ({hexs(raw)}): "
                                      f"{hexs(ex.received)}; is this the {self.board} board?")
                 continue
-            times.append(ex.first_byte)
-        times.sort()
+            # an answer over the base's timeout that a stall of this host explains measures
+            # the host, not the board's pace (transport/stall.py): left out, as `check` would
+            late = ex.first_byte > self.timeout
+            (stalled if late and could_explain(ex.stall_to_first, ex.first_byte, self.timeout)
+             else times).append(ex.first_byte)
+        times = sorted(times or stalled)
         pct = {p: times[min(len(times) - 1, int(round(p / 100 * (len(times) - 1))))] for p in (50, 90, 99)}
         # Listen for a silence long enough for a late answer, but not the whole base timeout.
         self.window = max(0.05, min(self.timeout, 4 * times[-1] + 0.02))
