@@ -18,7 +18,7 @@ from tetra_conformance.spec.fields import offset_byte
 from tetra_conformance.spec.framing import ETX, STX, STX_B, frame_request_fast
 from tetra_conformance.spec.profile import ANSWERS
 from tetra_conformance.spec.settings import setting
-from tetra_conformance.transport.stall import could_explain
+from tetra_conformance.transport.stall import STALL_MIN, could_explain, judge_again
 
 from .findings import (HIGH, LOW, MEDIUM, Finding, LearnError, Witness, bisect_boundary, hexs,
                        named, not_determined)
@@ -246,16 +246,24 @@ class SerialProber:
 
     def _split_kept(self, gap) -> tuple[bool, float]:
         """A read request written in two halves `gap` seconds apart: (answered?, the gap as
-        measured: a sleep overshoots on a loaded machine, and the board sees the real gap)."""
+        measured: a sleep overshoots on a loaded machine, and the board sees the real gap).
+        A try the host stalled (transport/stall.py: the tty layer may have held either half,
+        so the board saw another gap) is made again, at most twice."""
         raw = self.frame(self.read_code)
-        self.link.drain()
-        self.link._write(raw[:2])
-        t1 = self.clock()
-        self.pause(gap)
-        measured = self.clock() - t1
-        ex = self.send(raw[2:], self.read_code, drain=False)
-        kept = self.label(ex, self.read_code) == "answer"
-        self.link.drain(0.005)
+        watch = self.link.stalls
+
+        def attempt():
+            self.link.drain()
+            m0 = watch.mark()
+            self.link._write(raw[:2])
+            t1 = self.clock()
+            self.pause(gap)
+            measured = self.clock() - t1
+            ex = self.send(raw[2:], self.read_code, drain=False)
+            kept = self.label(ex, self.read_code) == "answer"
+            self.link.drain(0.005)
+            return kept, measured, watch.between(m0, watch.mark()).total
+        (kept, measured, _), _, _ = judge_again(attempt, lambda r: r[2] if r[2] >= STALL_MIN else 0.0)
         return kept, measured
 
     def inter_byte_timeout(self) -> Finding:
