@@ -82,14 +82,23 @@ class Stream:
         Once something came, it waits for at least DRAIN_SETTLE_S of silence: a late answer is
         taken whole, and a target that goes on sending is seen to. Raises Babbling when more
         than `max_bytes` arrive or it is not quiet within `max_s`."""
+        from .stall import AGAIN, STALL_MIN, monitor
         out = bytearray()
         t0 = time.monotonic()
+        watch, again = monitor(), AGAIN
         while True:
             wait = max(quiet, DRAIN_SETTLE_S if out else 0.0)
             if wait <= 0 and not self.pending():
                 return bytes(out)
+            m0 = watch.mark() if wait > 0 else None
             chunk = self.read(wait)
             if not chunk:
+                # a quiet the host stalled (the tty layer holding what was sent, our reader
+                # kept from running) is no quiet: listened for again, at most AGAIN times
+                if m0 is not None and again and not self.closed \
+                        and watch.between(m0, watch.mark()).total >= STALL_MIN:
+                    again -= 1
+                    continue
                 return bytes(out)  # quiet (a closed peer reads as pending but empty)
             out += chunk
             took = time.monotonic() - t0
@@ -153,6 +162,9 @@ class SerialStream(Stream):
             raise TransportError(f"cannot open {url}: {exc}") from None
         self.url = url
         self._timeout = self.port.timeout
+        from .stall import monitor, through_a_tty
+        if through_a_tty(url):
+            monitor().watch_tty()   # its bytes go through this host's tty layer (transport/stall.py)
 
     def _write(self, data):
         self.port.write(data)
