@@ -290,3 +290,64 @@ def test_the_supervisor_asks_again_a_probe_unanswered_while_the_host_stalled(tmp
         assert death is not None and death.how == "stopped-until-reopened", death
     finally:
         stream.close(), proxy.close(), stop()
+
+
+def test_the_kernels_tty_workers_waits_for_a_cpu_count_as_the_hosts_stall(tmp_path):
+    """A pty's bytes go through a kernel worker (kworker/u*), which waits for a CPU like any
+    thread: measured holding an answer back 84 ms while neither reader nor board was runnable.
+    Its waits count (other kernel threads' do not), in silences too, for a device elsewhere."""
+    from tetra_conformance.transport.stall import TtyWorkers
+    proc = tmp_path
+    (proc / "2" / "task" / "2").mkdir(parents=True)
+    (proc / "2" / "task" / "2" / "children").write_text("51 60 61 62 ")
+    for pid, name in ((51, "kworker/u8:3-events_unbound"), (60, "ksoftirqd/0"), (61, "kworker/u8:4"),
+                      (62, "kworker/u8:5-writeback")):
+        (proc / str(pid)).mkdir()
+        (proc / str(pid) / "comm").write_text(name + "\n")
+    clock, waits = Clock(), Waits()
+    waits.ns = {"/51/": 0, "/60/": 0, "/61/": 5_000_000, "/62/": 0}
+    w = Watch(period=0.01, clock=clock, schedstat=waits)
+    w.watch_tty(TtyWorkers(waits, proc=str(proc)))
+    a = w.mark()
+    clock.now = 100.3
+    waits.ns = {"/51/": 84_000_000, "/60/": 900_000_000, "/61/": 15_000_000, "/62/": 4_000_000}
+    stall = w.between(a, w.mark())   # the two that waited most: a request's worker, its answer's
+    assert stall.kernel == pytest.approx(0.094) and stall.harness == 0.0 and stall.target == 0.0
+    assert stall.total == pytest.approx(0.094)
+    assert stall.for_silence(local=False) == pytest.approx(0.094)   # the answer sat in this host's tty layer
+    assert doubt(stall.total, measured=(0.163, 0.100)) == pytest.approx(0.094)   # a 163 ms answer
+
+
+def test_only_a_link_through_a_tty_watches_the_kernels_workers():
+    from tetra_conformance.transport.stall import through_a_tty
+    assert through_a_tty("/dev/pts/3") and through_a_tty("/dev/ttyUSB0") and through_a_tty("COM3")
+    assert not through_a_tty("socket://10.0.0.2:4001") and not through_a_tty("loop://")
+    assert not through_a_tty("rfc2217://localhost:2217")
+
+
+def test_the_tty_canary_counts_how_long_the_tty_layer_held_its_byte_and_one_still_on_its_way():
+    """The layer every tty's bytes go through can hold them with no thread of ours (nor its
+    workers) waiting for a CPU: measured, a request sat there a whole second. A byte of the
+    canary's own that came late is a stop; one not come yet counts up to now."""
+    from tetra_conformance.transport.stall import TtyCanary
+    clock = Clock()
+    c = TtyCanary(clock)
+    c.note(100.0, 100.3, 0.3)
+    assert c.stopped(99.0, 101.0) == pytest.approx(0.3)
+    assert c.stopped(100.2, 100.5) == pytest.approx(0.1)   # the part inside
+    assert c.stopped(100.4, 101.0) == 0.0
+    clock.now, c.sent_at = 101.5, 101.0                    # written 500 ms ago, not come yet
+    assert c.stopped(101.2, 101.5) == pytest.approx(0.3)
+    clock.now = 101.001                                    # 1 ms: the layer's usual pace
+    assert c.stopped(100.9, 101.001) == 0.0
+
+
+def test_the_tty_canary_runs_in_a_started_watch_and_sees_no_stop_on_a_quiet_host():
+    """(The real thing: a pty of its own; on a busy host small stops are fine, none of a second.)"""
+    w = Watch().start()
+    w.watch_tty()
+    assert w._canary is not None
+    a = w.mark()
+    time.sleep(0.3)
+    assert w.between(a, w.mark()).kernel < 1.0
+    assert w._canary.sent_at is None or time.monotonic() - w._canary.sent_at < 1.0

@@ -9,6 +9,11 @@ Two measures, taken between two `mark()`s around what is judged (an exchange, it
   the pty's master side, the owner of a loopback port, transport/peers.py), waited for a CPU.
   Linux counts it per thread (`/proc/.../schedstat`: time runnable but not running), so it is
   exact and counts only what wanted to run, on the answer's way;
+- on a serial line of this host (a pty, a USB adapter), the kernel's own workers that carry
+  its bytes: the tty layer hands every piece written to a kernel thread of the unbound
+  workqueue (`kworker/u*`), which waits for a CPU like any thread. Measured under two CPU
+  burners it held an answer back 84 ms while neither our reader nor our board was runnable,
+  so the first two measures saw nothing (`bench/stall_paths.py` splits an answer's time);
 - a watchdog thread, ticking every PERIOD on the monotonic clock, notes how late each tick ran
   *beyond its own wait for a CPU*: time the whole process was stopped (SIGSTOP, a paused
   machine), or a thread of ours held the GIL. A judgement counts the longest such stop it
@@ -47,22 +52,25 @@ LINUX_SCHEDSTAT = os.path.exists("/proc/thread-self/schedstat")
 class Stall(NamedTuple):
     harness: float = 0.0  # s this process could not run (its threads waited for a CPU, or it was stopped)
     target: float = 0.0   # s a target process on this host waited for a CPU
+    kernel: float = 0.0   # s the kernel's workers carrying a tty's bytes on this host waited for one
 
     @property
     def total(self) -> float:
-        return self.harness + self.target
+        return self.harness + self.target + self.kernel
 
     def for_silence(self, local: bool) -> float:
-        """What may have kept the target from answering: all of it for a target on this host,
-        only its own process's waits for one elsewhere (the harness reads late what came while
-        it stalled: a late answer, not a missing one)."""
-        return self.total if local else self.target
+        """What may have kept the target from answering: all of it for a target on this host;
+        elsewhere its own process's waits for a CPU and the tty layer's on this host (bytes it
+        holds are not readable yet), not the harness's (it reads late what came while it
+        stalled: a late answer, not a missing one)."""
+        return self.total if local else self.target + self.kernel
 
 
 class Mark(NamedTuple):
     t: float            # monotonic s
     reader: tuple = ()  # ((thread id, ns it has waited for a CPU),): the thread that marks
     peers: tuple = ()   # ((thread or process id, ns waited), ...): the watched target's
+    kernel: tuple = ()  # ((kernel thread id, ns waited), ...): the tty layer's workers
 
 
 def could_explain(stall: float, measured: float, limit: float, silence: bool = False) -> bool:
@@ -133,6 +141,12 @@ def on_this_host(where: str) -> bool:
     return _loopback(w)
 
 
+def through_a_tty(where: str) -> bool:
+    """Do a serial target's bytes pass through this host's tty layer (a device path: a pty, a
+    USB adapter), rather than a socket (socket://, rfc2217://) or pyserial's loop://?"""
+    return "://" not in where.strip()
+
+
 def _loopback(host: str) -> bool:
     import ipaddress
     host = host.strip("[]")
@@ -168,6 +182,56 @@ class Schedstat:
         return sum(got) if got else None
 
 
+CANARY_PERIOD = 0.05   # s between the tty canary's bytes: it sees a layer that holds bytes (100 ms
+                       # and more); shorter delays are its workers' waits (TtyWorkers). Seldom, as
+                       # every look takes the GIL from the threads on the answer's way.
+HOPS = 2          # tty workers on an exchange's way: one for the request, one for the answer
+REFRESH_S = 1.0   # s between two looks for the kernel's tty workers (it starts and ends them)
+TTY_WORKER = "kworker/u"   # the unbound workqueue's workers: the tty layer's flip-buffer work runs there
+
+
+class TtyWorkers:
+    """The kernel threads that carry a tty's bytes (the unbound workqueue's workers): kthreadd's
+    children whose name says so (each name read once), looked for again every REFRESH_S (the
+    kernel starts and ends them as work comes; one started meanwhile is the canary's to see)."""
+
+    def __init__(self, schedstat, proc="/proc", clock=time.monotonic, every: float = REFRESH_S):
+        self.schedstat, self.proc, self.clock, self.every = schedstat, proc, clock, every
+        self._is_worker: dict[str, bool] = {}
+        self._workers: list[str] = []
+        self._listed = None
+
+    def waits(self) -> tuple:
+        now = self.clock()
+        if self._listed is None or now - self._listed >= self.every:
+            self._listed = now
+            self._workers = self._list()
+        got = []
+        for pid in self._workers:
+            w = self.schedstat.waited(f"{self.proc}/{pid}/schedstat")
+            if w is not None:
+                got.append((int(pid), w))
+        return tuple(got)
+
+    def _list(self) -> list[str]:
+        try:   # every kernel thread: kthreadd (pid 2) starts them all
+            with open(f"{self.proc}/2/task/2/children", "rb") as f:
+                pids = list(map(bytes.decode, f.read().split()))
+        except OSError:
+            return []
+        known = self._is_worker
+        for pid in pids:
+            if pid not in known:
+                try:
+                    with open(f"{self.proc}/{pid}/comm") as f:
+                        known[pid] = f.read().startswith(TTY_WORKER)
+                except OSError:
+                    continue
+        if len(known) > 4 * len(pids) + 64:   # (ended threads' names: forget them)
+            self._is_worker = known = {p: v for p, v in known.items() if p in set(pids)}
+        return [p for p in pids if known.get(p)]
+
+
 class Watch:
     """Stops as spans (start, end, seconds), kept in order of their end; marks read the
     kernel's run-queue waits."""
@@ -190,6 +254,8 @@ class Watch:
         self._due = None
         self._tick_wait = None               # the watchdog's own run-queue wait at its last tick
         self._thread = None
+        self._tty_workers = None             # TtyWorkers, once a link reads a tty (watch_tty)
+        self._canary = None                  # TtyCanary, likewise (in a started watch)
 
     # --- the watchdog -------------------------------------------------------------------------
 
@@ -256,6 +322,19 @@ class Watch:
     def forget_thread(self, native_id: int) -> None:
         self._pids.pop(-native_id, None)
 
+    def watch_tty(self, workers=None) -> None:
+        """A link of this process reads a tty of this host (a pty, a USB serial adapter): the
+        kernel's workers that carry its bytes count as the host's stalls from now on.
+        workers: what reads their waits (tests give their own)."""
+        if self._tty_workers is None and (workers is not None or self.schedstat):
+            self._tty_workers = workers or TtyWorkers(self.schedstat)
+        if self._canary is None and self._thread is not None:   # (a watch of tests' is not started)
+            try:
+                self._canary = TtyCanary(self.clock, floor=self.floor, keep=self.keep,
+                                         process_stopped=self.stopped).start()
+            except OSError:   # no pty to time the layer with: the workers' waits still count
+                pass
+
     def watch_peer(self, where: str, port: int | None = None) -> int | None:
         """Watch the process on this host that serves a target, if there is one: the holder of
         a pty's master side, the owner of a loopback port (`where` a host, with `port`; or a
@@ -313,16 +392,24 @@ class Watch:
                     self.forget_process(pid)
                     continue
             peers.append((pid, waited))
-        return Mark(now, reader, tuple(peers))
+        kernel = self._tty_workers.waits() if self._tty_workers is not None else ()
+        return Mark(now, reader, tuple(peers), kernel)
 
     def between(self, a: Mark, b: Mark) -> Stall:
         """The stall between two marks: the reader's waits for a CPU plus the longest stop of
-        the whole process overlapping [a, b]; the watched target's waits for a CPU (each
-        counted over what both marks saw of it)."""
-        def waited(x, y):
+        the whole process overlapping [a, b]; the watched target's waits for a CPU; the tty
+        layer's workers' (each counted over what both marks saw of it)."""
+        def waited(x, y, most=None):
             before = dict(x)
-            return max(0, sum(ns - before[k] for k, ns in y if k in before)) / 1e9
-        return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers))
+            each = sorted((ns - before[k] for k, ns in y if k in before), reverse=True)
+            return max(0, sum(each[:most])) / 1e9
+        # the tty layer: what its workers waited for a CPU, or how long it held a byte of its
+        # own (the canary), the larger: each sees delays the other misses, and the two may be
+        # one delay seen twice
+        # (of the workers, the two that waited most: a request and its answer, one worker each;
+        # the others carried other work meanwhile)
+        tty = max(waited(a.kernel, b.kernel, HOPS), self._canary.stopped(a.t, b.t) if self._canary else 0.0)
+        return Stall(waited(a.reader, b.reader) + self.stopped(a.t, b.t), waited(a.peers, b.peers), tty)
 
     def stopped(self, t0: float, t1: float) -> float:
         """The longest stop of the whole process overlapping [t0, t1] (its overlapping part).
@@ -334,15 +421,85 @@ class Watch:
             now = self.clock()
             if now - self._due > self.floor:
                 spans.append((self._due, now, now - self._due))
-        longest = 0.0
-        for start, end, seconds in spans:
-            if start >= t1:
-                continue
-            width = end - start
-            overlap = min(end, t1) - max(start, t0)
-            if overlap > 0:
-                longest = max(longest, seconds * overlap / width if width > 0 else seconds)
-        return longest
+        return _longest(spans, t0, t1)
+
+
+def _longest(spans, t0, t1) -> float:
+    """The longest of (start, end, seconds lost) spans overlapping [t0, t1] (its part inside)."""
+    longest = 0.0
+    for start, end, seconds in spans:
+        if start >= t1:
+            continue
+        width = end - start
+        overlap = min(end, t1) - max(start, t0)
+        if overlap > 0:
+            longest = max(longest, seconds * overlap / width if width > 0 else seconds)
+    return longest
+
+
+class TtyCanary:
+    """Times this host's tty layer itself: one byte into a pty of its own, read at the other
+    end, every CANARY_PERIOD. How much later than its own wait for a CPU each byte came is a
+    stop of the layer every tty's bytes go through (its kernel workers not runnable for lack of a CPU,
+    not started yet, or busy): measured under load, a request sat there a whole second while
+    no thread counted above waited for a CPU. A byte still on its way counts up to now."""
+
+    def __init__(self, clock=time.monotonic, period: float = CANARY_PERIOD, floor: float = FLOOR,
+                 keep: float = KEEP_S, process_stopped=lambda t0, t1: 0.0):
+        """process_stopped(t0, t1): the whole process's stop meanwhile (Watch.stopped), which
+        is the process's, not the tty layer's (a SIGSTOP stops the canary too)."""
+        self.clock, self.period, self.floor, self.keep = clock, period, floor, keep
+        self.process_stopped = process_stopped
+        self._ends: list[float] = []
+        self._spans: list[tuple] = []
+        self._lock = threading.Lock()
+        self.sent_at = None   # when the byte on its way was written
+        self._stat = Schedstat() if LINUX_SCHEDSTAT else None
+
+    def note(self, start: float, end: float, seconds: float) -> None:
+        with self._lock:
+            self._ends.append(end)
+            self._spans.append((start, end, seconds))
+            if self._ends[0] < end - self.keep:
+                cut = bisect.bisect_left(self._ends, end - self.keep)
+                del self._ends[:cut], self._spans[:cut]
+
+    def stopped(self, t0: float, t1: float) -> float:
+        with self._lock:
+            spans = self._spans[bisect.bisect_left(self._ends, t0):]
+        sent = self.sent_at
+        if sent is not None:
+            now = self.clock()
+            if now - sent > self.floor:
+                spans.append((sent, now, now - sent))
+        return _longest(spans, t0, t1)
+
+    def start(self) -> "TtyCanary":
+        import tty
+        master, slave = os.openpty()
+        tty.setraw(slave)   # (a byte is handed on as it comes, not at the end of a line)
+        threading.Thread(target=self._loop, args=(master, slave), name="stall-tty", daemon=True).start()
+        return self
+
+    def _own_wait(self):
+        w = self._stat.waited("/proc/thread-self/schedstat") if self._stat else None
+        return w / 1e9 if w is not None else 0.0
+
+    def _loop(self, master, slave):
+        import select
+        while True:
+            waited = self._own_wait()
+            self.sent_at = sent = self.clock()
+            os.write(master, b"\0")
+            while not select.select([slave], [], [], 1.0)[0]:
+                pass
+            os.read(slave, 64)
+            came = self.clock()
+            self.sent_at = None
+            late = came - sent - (self._own_wait() - waited) - self.process_stopped(sent, came)
+            if late > self.floor:
+                self.note(sent, came, late)
+            time.sleep(self.period)
 
 
 _watch: Watch | None = None

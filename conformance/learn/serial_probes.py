@@ -18,6 +18,7 @@ from tetra_conformance.spec.fields import offset_byte
 from tetra_conformance.spec.framing import ETX, STX, STX_B, frame_request_fast
 from tetra_conformance.spec.profile import ANSWERS
 from tetra_conformance.spec.settings import setting
+from tetra_conformance.transport.stall import STALL_MIN, could_explain, judge_again
 
 from .findings import (HIGH, LOW, MEDIUM, Finding, LearnError, Witness, bisect_boundary, hexs,
                        named, not_determined)
@@ -171,17 +172,21 @@ class SerialProber:
     # --- probes --------------------------------------------------------------------------------------
 
     def timing(self, n=20) -> Finding:
-        times = []
+        times, stalled = [], []
         raw = self.frame(self.read_code)
         for _ in range(n):
             d, ex = self.ask(self.read_code)
             if d is None:
-                if not times:
+                if not times and not stalled:
                     raise LearnError(f"no answer to {self.read_code} ({hexs(raw)}): "
                                      f"{hexs(ex.received)}; is this the {self.board} board?")
                 continue
-            times.append(ex.first_byte)
-        times.sort()
+            # an answer over the base's timeout that a stall of this host explains measures
+            # the host, not the board's pace (transport/stall.py): left out, as `check` would
+            late = ex.first_byte > self.timeout
+            (stalled if late and could_explain(ex.stall_to_first, ex.first_byte, self.timeout)
+             else times).append(ex.first_byte)
+        times = sorted(times or stalled)
         pct = {p: times[min(len(times) - 1, int(round(p / 100 * (len(times) - 1))))] for p in (50, 90, 99)}
         # Listen for a silence long enough for a late answer, but not the whole base timeout.
         self.window = max(0.05, min(self.timeout, 4 * times[-1] + 0.02))
@@ -241,16 +246,24 @@ class SerialProber:
 
     def _split_kept(self, gap) -> tuple[bool, float]:
         """A read request written in two halves `gap` seconds apart: (answered?, the gap as
-        measured: a sleep overshoots on a loaded machine, and the board sees the real gap)."""
+        measured: a sleep overshoots on a loaded machine, and the board sees the real gap).
+        A try the host stalled (transport/stall.py: the tty layer may have held either half,
+        so the board saw another gap) is made again, at most twice."""
         raw = self.frame(self.read_code)
-        self.link.drain()
-        self.link._write(raw[:2])
-        t1 = self.clock()
-        self.pause(gap)
-        measured = self.clock() - t1
-        ex = self.send(raw[2:], self.read_code, drain=False)
-        kept = self.label(ex, self.read_code) == "answer"
-        self.link.drain(0.005)
+        watch = self.link.stalls
+
+        def attempt():
+            self.link.drain()
+            m0 = watch.mark()
+            self.link._write(raw[:2])
+            t1 = self.clock()
+            self.pause(gap)
+            measured = self.clock() - t1
+            ex = self.send(raw[2:], self.read_code, drain=False)
+            kept = self.label(ex, self.read_code) == "answer"
+            self.link.drain(0.005)
+            return kept, measured, watch.between(m0, watch.mark()).total
+        (kept, measured, _), _, _ = judge_again(attempt, lambda r: r[2] if r[2] >= STALL_MIN else 0.0)
         return kept, measured
 
     def inter_byte_timeout(self) -> Finding:
