@@ -18,10 +18,15 @@ how long the client took: reading slowly is allowed.
   in between, and a queue only shrinks as the client reads: each such byte was written before
   the request came and was not read before the client sent it. Bytes the board wrote after the
   request had arrived, or later than its response timeout (a late board, a client that gave
-  up), do not count.
+  up), do not count. A write counts from when it was done (serial_server hands it over then):
+  a board held up between deciding to answer and writing (a CPU or GIL wait on a loaded
+  machine) answered late, and a client may have given up on it.
 
 Both assume the kernel moves bytes between a pty's sides well within the response timeout (it
-takes microseconds); a move later than that can make a check miss.
+takes microseconds; no ioctl shows a move still pending). A later move mostly makes a check
+miss; only a client that gave up on an answer the kernel held back past its own timeout, and
+then sent on, could be blamed for it. Each violation carries the counts and the board's times
+behind it (`Evidence.seen`), so one that should not have fired says what the board saw.
 """
 from __future__ import annotations
 
@@ -48,9 +53,13 @@ HOW = {
 class Evidence:
     how: str      # a key of HOW
     detail: str   # what was seen, with the counts
+    seen: dict | None = None  # the counts and the board's times behind it (the JSON's `seen`)
 
     def to_json(self):
-        return {"how": self.how, "detail": self.detail}
+        out = {"how": self.how, "detail": self.detail}
+        if self.seen:
+            out["seen"] = self.seen
+        return out
 
 
 @dataclass
@@ -68,10 +77,14 @@ class _Piece:             # one read of the board
 class _Write:             # one write of the board
     start: int            # offsets in the board's stream
     end: int
-    t: float
+    t: float              # when it was done (the board's clock)
     rx_seen: int          # client bytes known to have arrived before it
     codes: tuple          # the requests it answers
-    prompt: bool          # within the response timeout of the board's last empty look before them
+    prompt: bool          # done within the response timeout of the board's last empty look
+                          # before them
+    began: float | None = None  # when the board began it
+    asked: float | None = None  # when the board read the request it answers (its end)
+    quiet: float | None = None  # the board's last empty look before that request
 
 
 @dataclass
@@ -119,7 +132,9 @@ class LinkEvidence:
             piece = self.pieces[-1] if self.pieces else None
         prompt = piece is not None and piece.quiet_since is not None \
             and t - piece.quiet_since < self.response_timeout
-        w = _Write(self.tx_total, self.tx_total + len(data), t, rx_seen, codes, prompt)
+        w = _Write(self.tx_total, self.tx_total + len(data), t, rx_seen, codes, prompt,
+                   getattr(link, "write_began", None), piece.t if piece else None,
+                   piece.quiet_since if piece else None)
         for r in self.awaiting:
             r.answer = w
         self.awaiting = []
@@ -209,8 +224,38 @@ class LinkEvidence:
                 "it never read that answer" if whole and len(blamed) == 1 else
                 "it never read those answers" if whole else
                 "it did not read the whole answer")
+        last = blamed[-1][0]
         return Evidence("client-input-queue",
                         f"{n} byte(s) of {what_of} were still in the client's "
                         f"input queue when the board read this request's first byte "
                         f"({p.client_unread} waiting): {what}; they arrive in front of the next "
-                        f"answer and garble it (§8)")
+                        f"answer and garble it (§8) [{_when(last, p, self.response_timeout)}]",
+                        {"client_queue": p.client_unread, "unread": n,
+                         "response_timeout_ms": _ms(self.response_timeout),
+                         "request_read_s_after_answer": round(p.t - last.t, 6),
+                         "answers": [_seen(w, k) for w, k in blamed]})
+
+
+def _ms(seconds):
+    return None if seconds is None else round(seconds * 1e3, 3)
+
+
+def _seen(w: _Write, unread: int) -> dict:
+    """A blamed write as the board's clock saw it (ms)."""
+    return {"to": list(w.codes), "bytes": w.end - w.start, "unread": unread,
+            "written_after_request_ms": _ms(None if w.asked is None else w.t - w.asked),
+            "write_took_ms": _ms(None if w.began is None else w.t - w.began),
+            "written_after_last_empty_look_ms": _ms(None if w.quiet is None else w.t - w.quiet)}
+
+
+def _when(w: _Write, p: _Piece, timeout: float) -> str:
+    """What the board's clock says of that answer: a violation tells how it was seen."""
+    parts = []
+    if w.asked is not None:
+        parts.append(f"the board had written that answer {_ms(w.t - w.asked):g} ms after "
+                     f"reading its request")
+    if w.quiet is not None:
+        parts.append(f"{_ms(w.t - w.quiet):g} ms after its last look at an empty input before "
+                     f"it (response timeout {_ms(timeout):g} ms)")
+    parts.append(f"and read this request {p.t - w.t:.3f} s after that write")
+    return ", ".join(parts)

@@ -46,9 +46,13 @@ def sign_mag16(v: int) -> bytes:
     return (m | (0x8000 if v < 0 else 0)).to_bytes(2, "big")
 
 
+WAIT = 5.0  # s it waits for each piece of an answer: it judges what it gets, not how soon (a
+            # loaded machine can hold a board up for a second; timing is `check`'s business)
+
+
 class Port:
     def __init__(self, path):
-        self.port = serial.Serial(path, 115200, timeout=1)
+        self.port = serial.Serial(path, 115200, timeout=WAIT)
         self.failures = 0
 
     def _read(self, n):

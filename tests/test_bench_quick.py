@@ -8,7 +8,8 @@ figure the README quotes fails here, not in a reader's hands. No figure is judge
 measured by the benches, never asserted in a test.
 
 The default suite runs the two cheapest (decode and replay: about 4 s of CPU together);
-TETRA_BENCH_LONG=1 runs hostile_figures.py and scale.py too (about 5 s of CPU each). scale.py's
+TETRA_BENCH_LONG=1 runs hostile_figures.py and scale.py too (about 5 s of CPU each), and
+clientcheck_corpus.py (three hosts under clientcheck, about 7 s). scale.py's
 quick mode leaves out the fuzz campaign (its shrinking alone takes ~50 s): its LINE is looked
 for in scale.py's source instead, unless TETRA_BENCH_LONG=1 runs it too (20 cases).
 """
@@ -24,7 +25,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = re.compile(r"`(bench/\w+\.py)`: `([^`]+)`")
-BENCHES = ("decode_throughput.py", "replay_throughput.py", "hostile_figures.py", "scale.py")
+BENCHES = ("decode_throughput.py", "replay_throughput.py", "hostile_figures.py", "scale.py",
+           "clientcheck_corpus.py")
 LONG = os.environ.get("TETRA_BENCH_LONG", "") not in ("", "0")
 
 

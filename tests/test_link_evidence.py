@@ -68,6 +68,52 @@ def test_bytes_of_a_late_answer_do_not_count():
     assert c.violations == []
 
 
+def test_an_answer_whose_write_was_held_up_past_the_timeout_does_not_count():
+    """The board decided at once but its write was done only 1.5 s later (held up by a loaded
+    machine): the client may have given up on it; the write counts from when it was done."""
+    c = checker()
+    c.observe(0.000, "rx", req("CG"), link=LinkSample(client_unread=0, quiet_since=-0.001))
+    c.observe(1.500, "tx", ANSWER, link=LinkSample(board_unread=0, quiet_since=-0.001,
+                                                   write_began=0.001))
+    c.observe(1.600, "rx", req("CG"), link=LinkSample(client_unread=4, quiet_since=1.59))
+    assert c.violations == []
+
+
+def test_a_violation_says_what_the_boards_clock_saw():
+    c = checker()
+    c.observe(0.000, "rx", req("CG"), link=LinkSample(client_unread=0, quiet_since=-0.001))
+    c.observe(0.002, "tx", ANSWER, link=LinkSample(board_unread=0, quiet_since=-0.001,
+                                                   write_began=0.0015))
+    c.observe(0.250, "rx", req("CG"), link=LinkSample(client_unread=1, quiet_since=0.24))
+    seen = c.violations[0].to_json()["observed"]["seen"]
+    assert seen["client_queue"] == 1 and seen["unread"] == 1 and seen["response_timeout_ms"] == 100
+    assert abs(seen["request_read_s_after_answer"] - 0.248) < 1e-9
+    (answer,) = seen["answers"]
+    assert answer["to"] == ["CG"] and answer["bytes"] == len(ANSWER) and answer["unread"] == 1
+    assert answer["written_after_request_ms"] == 2.0 and answer["write_took_ms"] == 0.5
+    assert answer["written_after_last_empty_look_ms"] == 3.0
+    assert "written that answer 2 ms after reading its request" in c.violations[0].detail
+
+
+def test_a_watched_board_hands_over_a_write_once_it_is_done():
+    """serial_server stamps a watched write when it is done: a board held up between deciding
+    to answer and writing is seen late (a write stalled 1.5 s here, on an injected clock)."""
+    from tetra_conformance.conformance.reference_impl.serial_server import SerialServer
+    now = [0.0]
+    seen = []
+    server = SerialServer(DriveBoard(profile=PROFILE, now=0.0), clock=lambda: now[0],
+                          observer=lambda t, d, b, link=None: seen.append((t, d, link)))
+    server.watch_link()  # no pty: only the times are handed over
+    server.model.receive(req("CG"), 0.0)
+
+    def stalled_write(data):
+        now[0] += 1.5
+
+    server._flush(stalled_write)
+    ((t, direction, link),) = seen
+    assert direction == "tx" and t == 1.5 and link.write_began == 0.0
+
+
 def test_bytes_written_after_the_request_had_come_do_not_count():
     c = checker()
     c.observe(0.000, "rx", req("CG"), link=LinkSample(client_unread=0, quiet_since=-0.001))

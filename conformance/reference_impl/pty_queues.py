@@ -39,11 +39,14 @@ class LinkSample(NamedTuple):
     quiet_since: the board's clock before its last look that found its input empty, before the
         piece was read: every byte of the piece arrived after it.
     why_not: why client_unread is None, where it could have been shown.
+    write_began: the board's clock when it began a write (a sample of a write is handed over
+        once the write is done, at the board's clock then).
     """
     client_unread: int | None = None
     board_unread: int | None = None
     quiet_since: float | None = None
     why_not: str | None = None
+    write_began: float | None = None
 
 
 def _count(fd: int) -> int:

@@ -224,9 +224,18 @@ class SerialServer:
         if not out:
             return
         self.bytes_out += len(out)
-        if self.observer:
-            sample = self._write_sample()  # before the write: what had arrived unread
-            self._observe(self.clock(), "tx", out, sample)
+        sample = self._write_sample() if self.observer else None  # before the write: what had arrived unread
+        if self.observer and sample is None:
+            self._observe(self.clock(), "tx", out, None)
+        began = self.clock()
+        self._write_out(write, out)
+        if sample is not None:
+            # A link watcher hears of a write once it is done, stamped then: a board held up
+            # between deciding to answer and writing (a CPU or GIL wait under load) answered
+            # late, and clientcheck's rules must see it late (link_evidence.py).
+            self._observe(self.clock(), "tx", out, sample._replace(write_began=began))
+
+    def _write_out(self, write, out):
         if not self.line_rate:
             write(out)
             return

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,8 @@ RACY = {
     "buggy_no_lrc --at-once": ("drive", "reply-left-unread"),
     "buggy_bv_15_of_16 --at-once": ("drive", "reply-left-unread"),
 }
+# examples/vendor_host.py (written to show one finding) -> board: exactly the rules it must get
+VENDOR_HOST = {"drive": ["servo-off-command-while-servo-on"], "power": []}
 TOOL = [sys.executable, "-m", "tetra_conformance"]
 RUN_TIMEOUT = 120  # s for one whole run (a wedged run fails, it does not hang the suite)
 
@@ -88,12 +91,15 @@ def host_argv(host: str, board: str) -> list[str]:
     name, *extra = host.split()
     if name == "termios_c":
         return [c_host(), "{port}", *c_host_args(board)]
+    if name == "vendor_host":
+        return [sys.executable, str(HERE.parent.parent / "examples" / "vendor_host.py"), board, "{port}"]
     return [sys.executable, str(HERE / f"{name}.py"), board, "{port}", *extra]
 
 
 def clientcheck(host: str, board: str, tmp: Path) -> Run:
     report = tmp / "report.json"
-    r = subprocess.run([*TOOL, "clientcheck", board, "--report", str(report), "--",
+    r = subprocess.run([*TOOL, "clientcheck", board, "--report", str(report),
+                        "--db", str(tmp / "results.sqlite"), "--",  # recorded as usual, not in the tree
                         *host_argv(host, board)], capture_output=True, text=True,
                        timeout=RUN_TIMEOUT, cwd=HERE)
     data = json.loads(report.read_text()) if report.exists() else {}
@@ -124,16 +130,52 @@ def serve_strict(host: str, board: str, tmp: Path) -> Run:
     return Run(h.returncode, data, h.stdout + h.stderr + err)
 
 
+BURNER = "tetra-burner"  # in a CPU-bound process's command line: how others on the machine count it
+
+
+def burners_running() -> int:
+    """CPU-bound processes on this machine that say they are (BURNER in their command line)."""
+    n = 0
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            n += BURNER.encode() in cmdline.read_bytes()
+        except OSError:  # gone meanwhile
+            pass
+    return n
+
+
 @contextmanager
-def cpu_load(n: int = 2):
-    """n CPU-bound processes beside the runs (`python -c 'while 1: pass'`), stopped after."""
-    procs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(n)]
+def cpu_load(n: int = 2, shared: bool = False):
+    """n CPU-bound processes beside the runs (`python -c 'while 1: pass' tetra-burner`), stopped
+    after. shared: count those already running on the machine (others' burners) and start only
+    as many as make n, topping up every second while the runs go on (another's may stop)."""
+    procs: list = []
+    stop = threading.Event()
+
+    def start(k):
+        procs.extend(subprocess.Popen([sys.executable, "-c", "while 1: pass", BURNER])
+                     for _ in range(k))
+
+    def top_up():
+        while not stop.wait(1.0):
+            procs[:] = [p for p in procs if p.poll() is None]
+            start(max(0, n - burners_running()))
+
+    watcher = threading.Thread(target=top_up, daemon=True, name="cpu-load")
+    if shared:
+        start(max(0, n - burners_running()))
+        watcher.start()
+    else:
+        start(n)
     try:
         yield procs
     finally:
-        for p in procs:
+        stop.set()
+        if watcher.is_alive():
+            watcher.join()  # it starts nothing once stopped
+        for p in list(procs):
             p.kill()
-        for p in procs:
+        for p in list(procs):
             p.wait()
 
 

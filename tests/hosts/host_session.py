@@ -73,16 +73,22 @@ def session(board: str, etx_only: bool = False) -> list[Request]:
 
 class Answer:
     """One answer being read: feed it what the host read; `done` once the grammar's reply
-    decoder cut a whole frame (or the host gave up waiting)."""
+    decoder cut a whole frame (or the host gave up waiting). Made right after the request was
+    sent; it keeps when each read came, so a host that did not get its answer says what it
+    did get, and when."""
 
     def __init__(self, board: str, req: Request, j=None):
         self.req = req
         self.judge = j or judge(board)
         self.dec = self.judge.reply_decoder(req.expect)
         self.frame: bytes | None = None
-        self.deadline = time.monotonic() + ANSWER_WITHIN
+        self.sent = time.monotonic()
+        self.deadline = self.sent + ANSWER_WITHIN
+        self.reads: list[tuple[float, bytes]] = []  # (s after sending, what a read returned)
 
     def feed(self, data: bytes) -> None:
+        if data:
+            self.reads.append((time.monotonic() - self.sent, data))
         for ev in self.dec.feed(data):
             if isinstance(ev, Frame) and self.frame is None:
                 self.frame = ev.raw
@@ -93,9 +99,16 @@ class Answer:
 
     def problem(self) -> str | None:
         if self.frame is None:
-            return f"{self.req.code}: no whole answer within {ANSWER_WITHIN:g} s"
+            return f"{self.req.code}: no whole answer within {ANSWER_WITHIN:g} s ({self.what_came()})"
         v = self.judge.judge_frame(self.req.expect, self.frame)
-        return None if v.ok else f"{self.req.code}: {'; '.join(v.errors)}"
+        return None if v.ok else f"{self.req.code}: {'; '.join(v.errors)} ({self.what_came()})"
+
+    def what_came(self) -> str:
+        if not self.reads:
+            return "nothing came"
+        return "read " + ", ".join(f"{d.hex(' ')} at {t:.3f} s" for t, d in self.reads[:8]) + \
+            (f" and {len(self.reads) - 8} read(s) more" if len(self.reads) > 8 else "") + \
+            " after sending"
 
 
 def finish(answers: list[Answer]) -> int:

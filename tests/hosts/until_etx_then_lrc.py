@@ -1,5 +1,9 @@
 """Correct host: read an answer up to its ETX (`read_until`), then its LRC (`read(1)`). That is
-only right for answers that hold no ETX before their own, so this host sends only those."""
+only right for answers that hold no ETX before their own, so this host sends only those.
+
+A read_until cut short by the port's timeout (1 s since it began: a host descheduled that long
+under load) is read on to the ETX, and the LRC read until it comes: giving up with part of an
+answer in hand and sending the next request would really leave the rest unread."""
 import sys
 
 import serial
@@ -14,8 +18,13 @@ answers = []
 for req in session(board, etx_only=True):
     s.write(req.raw)
     a = Answer(board, req)
-    a.feed(s.read_until(ETX_B))
-    a.feed(s.read(1))
+    head = b""
+    while not head.endswith(ETX_B) and not a.done:  # a read_until cut short by the timeout
+        piece = s.read_until(ETX_B)
+        head += piece
+        a.feed(piece)
+    while not a.done:  # then the LRC
+        a.feed(s.read(1))
     answers.append(a)
 s.close()
 sys.exit(finish(answers))

@@ -1,5 +1,11 @@
 """Correct host: write, flush (tcdrain), wait 10 ms, then read the whole frame: up to its ETX,
-then the LRC. Only for answers that hold no ETX before their own."""
+then the LRC. Only for answers that hold no ETX before their own.
+
+pyserial's read_until gives up when the port's timeout (1 s) has passed since it began, even in
+the middle of a frame: a host descheduled that long on a loaded machine got part of an answer
+whose rest was waiting in its queue. Sending the next request then really leaves those bytes
+unread (clientcheck was right to say so, and the host lost its next answers). So this host goes
+on reading until the ETX came, then the LRC, until the answer is whole or its time is up."""
 import sys
 import time
 
@@ -14,11 +20,16 @@ s = serial.Serial(port, 115200, timeout=1)
 answers = []
 for req in session(board, etx_only=True):
     s.write(req.raw)
+    a = Answer(board, req)
     s.flush()
     time.sleep(0.01)
-    a = Answer(board, req)
-    a.feed(s.read_until(ETX_B))
-    a.feed(s.read(1))
+    head = b""
+    while not head.endswith(ETX_B) and not a.done:  # a read_until cut short by the timeout
+        piece = s.read_until(ETX_B)
+        head += piece
+        a.feed(piece)
+    while not a.done:  # then the LRC
+        a.feed(s.read(1))
     answers.append(a)
 s.close()
 sys.exit(finish(answers))
