@@ -5,7 +5,7 @@ repository, each line's exit code held to what the README says (`(exit 1)` in it
 What a test must do differently from a user (no hardware here, a server left running) the
 README says itself in `readme-test` comments (tests/readme_commands.py reads them). The default
 mode shortens the few lines marked `quick` (long campaigns); README_TEST=full runs every line as
-printed (.ci/run does when the README changed since the last full run it recorded).
+printed (by hand, before a release: it holds hour-long lines; .ci/run uses the default mode).
 """
 from __future__ import annotations
 

@@ -24,6 +24,14 @@ def _blocked_writer(stream, data):
     return writer
 
 
+def _a_new_connection_carries_the_next_write(server, stream):
+    second, _ = server.accept()
+    with second:
+        stream.write(AA)
+        second.settimeout(5)
+        assert second.recv(16) == AA
+
+
 def test_a_tcp_write_to_a_module_that_stopped_reading_ends_and_the_stream_connects_again():
     server = socket.socket()
     server.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)   # (the accepted one's too)
@@ -38,11 +46,7 @@ def test_a_tcp_write_to_a_module_that_stopped_reading_ends_and_the_stream_connec
         t0 = time.monotonic()
         _stop_writing(stream, writer)
         assert not writer.is_alive() and time.monotonic() - t0 < 5
-        second, _ = server.accept()                 # the restore's connection
-        with second:
-            stream.write(AA)
-            second.settimeout(5)
-            assert second.recv(16) == AA
+        _a_new_connection_carries_the_next_write(server, stream)   # the restore's
     finally:
         stream.close()
         first.close()
@@ -60,11 +64,7 @@ def test_a_tcp_writer_scheduled_after_the_cancel_still_gets_a_new_connection():
         stream.cancel_write()
         stream.write_concurrently(AA * 1000)      # starts late: the connection is already shut
         stream.forget_cancel()
-        second, _ = server.accept()
-        with second:
-            stream.write(AA)
-            second.settimeout(5)
-            assert second.recv(16) == AA
+        _a_new_connection_carries_the_next_write(server, stream)
     finally:
         stream.close()
         first.close()
