@@ -325,6 +325,13 @@ class TcpJudge:
         # a module's declared deviations: commands it leaves unanswered, its unknown-command answer
         self.silent = profile.tcp_silent()
         self.unknown_silent = profile.get("tcp", "unknown_command", "NAK") == "silence"
+        # a request that has not ended after this much quiet is closed out with NAK (§8)
+        self.partial_timeout = profile.get("tcp", "partial_request_ms", 500) / 1000
+
+    def closed_out(self) -> Expect:
+        """What a request that never ended gets once the module closed it out (§8)."""
+        return Expect("nak", why=f"a request left unfinished for {self.partial_timeout * 1e3:.0f} ms "
+                                 f"(profile: partial_request_ms) is closed out with NAK (§8)")
 
     def expected_answer(self, msg: bytes, state=None) -> Expect:
         """msg: one request as spec.tcp_stream cuts it."""

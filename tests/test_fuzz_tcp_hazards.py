@@ -64,3 +64,35 @@ def test_saturation_is_said_and_stops_the_campaign_when_asked(tmp_path):
     assert s["cases"] < 200 and s["stopped"].startswith("saturated")
     assert s["saturation"]["share"] >= 0.8
     assert "% of cases: answers arrive later than the 100 ms the profile allows — fix this first" in r.stdout
+
+
+def _split_status_finding(path, pause):
+    from tetra_conformance.spec.procedures import probe_request
+    from tetra_conformance.spec.tcp_module import tcp_grammar
+    code, raw = probe_request(tcp_grammar("2024-01-25"), "tcp")
+    path.write_text(json.dumps({
+        "rule": "wrong-answer", "board": "tcp", "faults": [], "revision": "2024-01-25",
+        "input": {"kind": "split-pause", "base": code, "notes": [],
+                  "chunks": [{"hex": raw[:6].hex(" "), "pause_s": pause}, {"hex": raw[6:].hex(" "), "pause_s": 0.0}]}}))
+    return path
+
+
+def test_a_request_paused_past_partial_request_ms_is_expected_closed_out_as_the_module_does(tmp_path):
+    # a pause of 700 ms inside a request (a host that stalls stretches the generator's 20-300 ms
+    # to that): the module closes the first part out with NAK (§8); the oracle must expect it,
+    # or a correct module gets "expected a STATUS response, got NAK"
+    r = cli("fuzz", "tcp", "--replay", _split_status_finding(tmp_path / "long.json", 0.7))
+    assert r.returncode == 0 and r.stdout.startswith("not reproduced"), r.stdout + r.stderr
+
+
+def test_the_oracle_closes_out_a_request_by_the_times_it_was_written():
+    from tetra_conformance.fuzz.inputs import FuzzInput
+    from tetra_conformance.fuzz.oracle import TcpOracle
+    from tetra_conformance.spec import default_profile
+    from tetra_conformance.spec.tcp_module import tcp_grammar
+    oracle = TcpOracle(tcp_grammar("2024-01-25"), default_profile())
+    inp = FuzzInput("split-pause", ((b"DS,2,1", 0.05), (b",STATUS,XX", 0.0)))
+    assert [e.what for e in oracle.expectations(inp)] == ["framed"]
+    assert [e.what for e in oracle.expectations(inp, [0.0, 0.05])] == ["framed"]
+    stretched = oracle.expectations(inp, [0.0, 0.62])   # the host stalled in the pause
+    assert [e.what for e in stretched] == ["nak", "nak"] and "partial_request_ms" in stretched[0].why
