@@ -176,12 +176,14 @@ def test_the_harness_targets_raise_only_project_errors(data):
 
 def test_the_atheris_harness_runs_as_a_script():
     pytest.importorskip("atheris")
-    for target in ("capture",):  # (each start instruments everything loaded: ~15 s)
-        r = subprocess.run([sys.executable, "fuzz/atheris_harness.py", target, "-runs=3000"],
+    # (each start instruments everything loaded: ~7 s; 500 runs show it runs, a campaign's
+    # millions are the README's)
+    for target in ("capture",):
+        r = subprocess.run([sys.executable, "fuzz/atheris_harness.py", target, "-runs=500"],
                            capture_output=True, text=True, timeout=300,
                            cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
         assert r.returncode == 0, r.stderr[-2000:]
-        assert "Done 3000 runs" in r.stderr
+        assert "Done 500 runs" in r.stderr
 
 
 MOTION = {c.code for c in serial_grammar().enabled("drive") if c.motion}
