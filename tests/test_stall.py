@@ -351,3 +351,21 @@ def test_the_tty_canary_runs_in_a_started_watch_and_sees_no_stop_on_a_quiet_host
     time.sleep(0.3)
     assert w.between(a, w.mark()).kernel < 1.0
     assert w._canary.sent_at is None or time.monotonic() - w._canary.sent_at < 1.0
+
+
+def test_a_tty_worker_that_ended_leaves_no_descriptor_open(tmp_path):
+    """The kernel starts and ends its workers all the time: a campaign of days must not keep a
+    descriptor for each one that ended (it did, until EMFILE)."""
+    from tetra_conformance.transport.stall import Schedstat, TtyWorkers
+    (tmp_path / "2" / "task" / "2").mkdir(parents=True)
+    clock, stat = Clock(), Schedstat()
+    workers = TtyWorkers(stat, proc=str(tmp_path), clock=clock, every=1.0)
+    for generation in range(50):
+        pid = 1000 + generation
+        (tmp_path / str(pid)).mkdir()
+        (tmp_path / str(pid) / "comm").write_text("kworker/u8:1\n")
+        (tmp_path / str(pid) / "schedstat").write_text("1 2 3\n")
+        (tmp_path / "2" / "task" / "2" / "children").write_text(f"{pid} ")
+        clock.now += 1.0
+        assert workers.waits() == ((pid, 2),)
+    assert len(stat._fds) == 1   # only the live worker's

@@ -181,6 +181,12 @@ class Schedstat:
         got = [w for w in map(self.waited, paths) if w is not None]
         return sum(got) if got else None
 
+    def forget(self, path) -> None:
+        """Close the descriptor kept for `path` (a thread no longer watched)."""
+        fd = self._fds.pop(path, None)
+        if fd is not None:
+            os.close(fd)
+
 
 CANARY_PERIOD = 0.05   # s between the tty canary's bytes: it sees a layer that holds bytes (100 ms
                        # and more); shorter delays are its workers' waits (TtyWorkers). Seldom, as
@@ -205,7 +211,11 @@ class TtyWorkers:
         now = self.clock()
         if self._listed is None or now - self._listed >= self.every:
             self._listed = now
-            self._workers = self._list()
+            before, self._workers = self._workers, self._list()
+            for pid in set(before).difference(self._workers):   # ended: its descriptor goes too
+                forget = getattr(self.schedstat, "forget", None)
+                if forget is not None:
+                    forget(f"{self.proc}/{pid}/schedstat")
         got = []
         for pid in self._workers:
             w = self.schedstat.waited(f"{self.proc}/{pid}/schedstat")
@@ -228,7 +238,8 @@ class TtyWorkers:
                 except OSError:
                     continue
         if len(known) > 4 * len(pids) + 64:   # (ended threads' names: forget them)
-            self._is_worker = known = {p: v for p, v in known.items() if p in set(pids)}
+            live = set(pids)
+            self._is_worker = known = {p: v for p, v in known.items() if p in live}
         return [p for p in pids if known.get(p)]
 
 
