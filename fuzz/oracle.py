@@ -246,22 +246,17 @@ class TcpOracle:
 
     def expectations(self, inp, write_times=None):
         """write_times: when each piece actually went out (a host that stalls stretches a
-        pause); without them, the pauses the input asks for. A pause of partial_request_ms or
-        more inside a request closes it out (NAK), as the module does."""
+        pause); without them, the pauses the input asks for (spec.exchange.TcpJudge judges a
+        request left unfinished that long)."""
         if len(inp.chunks) < 2:
             return [self._expect(msg) for msg in split_messages(inp.data)]
-        framer = TcpFramer("request", max_len=len(inp.data) + 1)
-        out, t, sent = [], 0.0, None
+        pieces, t = [], 0.0
         for i, (data, pause) in enumerate(inp.chunks):
             if write_times is not None and i < len(write_times):
                 t = write_times[i]
-            if sent is not None and t - sent >= self.judge_.partial_timeout and framer.pending.strip():
-                framer.flush()
-                out.append(self.judge_.closed_out())
-            out += [self._expect(m.raw) for m in framer.feed(data) if isinstance(m, TcpMessage)]
-            sent = t
+            pieces.append((t, data))
             t += pause
-        return out
+        return self.judge_.expected_answers(pieces)
 
     def _expect(self, msg):
         return self.judge_.expected_answer(msg)

@@ -26,6 +26,7 @@ from .rules import Error, Rule, rules_of
 from .stream import Frame, FramingError, capture_decoder
 from .tcp_module import KILL_TEXT, NAK, tcp_grammar
 from .tcp_stream import TcpFramer, TcpMessage
+from .tcp_stream import TcpFramer, TcpMessage
 
 # What the grammar says each kind of malformed request gets (the profile may name another).
 SYNTAX_ANSWER = Flag.PROTOCOL_ERROR      # bad field syntax, a frame that is not one (§3)
@@ -332,6 +333,20 @@ class TcpJudge:
         """What a request that never ended gets once the module closed it out (§8)."""
         return Expect("nak", why=f"a request left unfinished for {self.partial_timeout * 1e3:.0f} ms "
                                  f"(profile: partial_request_ms) is closed out with NAK (§8)")
+
+    def expected_answers(self, pieces) -> list[Expect]:
+        """pieces: [(s when written, bytes)] of a client's stream, in order -> what each request
+        must get, in order; a request left unfinished for partial_timeout or more before its next
+        piece is closed out with NAK, as the module does (§8); a partial tail is left out."""
+        framer = TcpFramer("request", max_len=sum(len(d) for _, d in pieces) + 1)
+        out, sent = [], None
+        for t, data in pieces:
+            if sent is not None and t - sent >= self.partial_timeout and framer.pending.strip():
+                framer.flush()
+                out.append(self.closed_out())
+            out += [self.expected_answer(m.raw) for m in framer.feed(data) if isinstance(m, TcpMessage)]
+            sent = t
+        return out
 
     def expected_answer(self, msg: bytes, state=None) -> Expect:
         """msg: one request as spec.tcp_stream cuts it."""

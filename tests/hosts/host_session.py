@@ -14,6 +14,7 @@ from typing import NamedTuple
 from tetra_conformance.spec import Frame, default_profile, load_profile, serial_grammar
 from tetra_conformance.spec.command import BinaryReply
 from tetra_conformance.spec.exchange import SerialJudge
+from tetra_conformance.spec.framing import ETX_B
 from tetra_conformance.spec.procedures import PARAM_TABLES, safe_stop, sample_values, setup_steps
 from tetra_conformance.spec.tcp_module import tcp_grammar
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
@@ -109,6 +110,19 @@ class Answer:
         return "read " + ", ".join(f"{d.hex(' ')} at {t:.3f} s" for t, d in self.reads[:8]) + \
             (f" and {len(self.reads) - 8} read(s) more" if len(self.reads) > 8 else "") + \
             " after sending"
+
+
+def read_to_etx_then_lrc(port, a: Answer) -> None:
+    """Read answer `a` as the hosts that read up to the ETX, then the LRC, do. A read_until cut
+    short by the port's timeout (1 s since it began, even mid-frame: a host descheduled that
+    long) is read on to the ETX, then the LRC until it comes, within the answer's time."""
+    head = b""
+    while not head.endswith(ETX_B) and not a.done:
+        piece = port.read_until(ETX_B)
+        head += piece
+        a.feed(piece)
+    while not a.done:  # then the LRC
+        a.feed(port.read(1))
 
 
 def finish(answers: list[Answer]) -> int:

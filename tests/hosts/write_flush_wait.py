@@ -11,9 +11,7 @@ import time
 
 import serial
 
-from tetra_conformance.spec.framing import ETX_B
-
-from host_session import Answer, args, finish, session
+from host_session import Answer, args, finish, read_to_etx_then_lrc, session
 
 board, port = args()
 s = serial.Serial(port, 115200, timeout=1)
@@ -23,13 +21,7 @@ for req in session(board, etx_only=True):
     a = Answer(board, req)
     s.flush()
     time.sleep(0.01)
-    head = b""
-    while not head.endswith(ETX_B) and not a.done:  # a read_until cut short by the timeout
-        piece = s.read_until(ETX_B)
-        head += piece
-        a.feed(piece)
-    while not a.done:  # then the LRC
-        a.feed(s.read(1))
+    read_to_etx_then_lrc(s, a)
     answers.append(a)
 s.close()
 sys.exit(finish(answers))
