@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import StreamReader
 
@@ -75,6 +76,19 @@ class Block(NamedTuple):
 _new_block = tuple.__new__
 
 
+class _CaptureStreamReader(StreamReader):
+    """mcap's StreamReader, but a message index record is stepped over unparsed: replay never
+    uses one, and mcap reads its entries field by field, two Python calls per message of the
+    file (~10 % of a replay's reading). Its bytes are still read, so the data section's CRC and
+    a length that runs past the file are checked as before."""
+
+    def _read_record(self, opcode, length):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
+
+
 # a block's times must fit numpy's int64 whatever its pieces' offsets (u32 microseconds): a log
 # time near 2**64 is read as Pieces instead
 _INT64_SAFE = (1 << 63) - (1 << 32) * 1000
@@ -97,8 +111,8 @@ def read_capture(path, record_size_limit=64 * 1024 * 1024, blocks=False):
         except OSError as exc:
             raise CaptureError(f"{path}: {exc.strerror}") from None
     with f:
-        reader = StreamReader(f, record_size_limit=record_size_limit, validate_crcs=True,
-                              emit_chunks=True)
+        reader = _CaptureStreamReader(f, record_size_limit=record_size_limit,
+                                      validate_crcs=True, emit_chunks=True)
         channels: dict[int, Channel] = {}
         seen_any = False
         records = reader.records

@@ -328,8 +328,14 @@ class TcpReplay:
         self.pending: deque = deque()   # (time, code, raw) awaiting a framed answer
         self.commands = Counter()
         self.latencies = None
+        self.sent = None   # when the client's last piece came: the close-out rule's clock (§8)
 
     def feed(self, t, direction, data):
+        requests = self.framers["client_to_module"]
+        if self.judge.closes_out(requests.pending, self.sent, t):
+            self._closed_out(self.sent + self.judge.partial_timeout, requests.flush())
+        if direction == "client_to_module":
+            self.sent = t
         for m in self.framers[direction].feed(data):
             if isinstance(m, TcpOverflow):
                 self.ctx.violate(Rule.MALFORMED, t, direction, m.raw[:64], m.reason)
@@ -378,6 +384,16 @@ class TcpReplay:
             v.command, v.request = code, praw.hex(" ")
         if self.latencies is not None:
             self.latencies.append((t - self.ctx.t0[0], code, (t - pt) * 1e3))
+
+    def _closed_out(self, t, raw):
+        """The module closed out a request left unfinished at `t` (§8), as the fuzz oracle
+        expects it to: the client's partial is dropped, and a NAK is due for it."""
+        direction = "client_to_module"
+        self.ctx.frame(t, direction, raw)
+        self.ctx.violate(Rule.PARTIAL_DROPPED, t, direction, raw[:64],
+                         f"a request left unfinished for {self.judge.partial_timeout * 1e3:.0f} ms "
+                         f"(profile: partial_request_ms): the module closes it out with NAK (§8)")
+        self.pending.append((t, None, raw, self.judge.closed_out()))
 
     def _response(self, d, t, direction, raw, pt, code, expect):
         if t - pt > self.timeout:

@@ -334,6 +334,11 @@ class TcpJudge:
         return Expect("nak", why=f"a request left unfinished for {self.partial_timeout * 1e3:.0f} ms "
                                  f"(profile: partial_request_ms) is closed out with NAK (§8)")
 
+    def closes_out(self, held: bytes, sent: float | None, t: float) -> bool:
+        """Has the module closed out the unfinished request `held` (its last piece written at
+        `sent` s) by `t`? (§8) The one place of the rule: the fuzz oracle and replay ask it."""
+        return sent is not None and t - sent >= self.partial_timeout and bool(held.strip())
+
     def expected_answers(self, pieces) -> list[Expect]:
         """pieces: [(s when written, bytes)] of a client's stream, in order -> what each request
         must get, in order; a request left unfinished for partial_timeout or more before its next
@@ -341,7 +346,7 @@ class TcpJudge:
         framer = TcpFramer("request", max_len=sum(len(d) for _, d in pieces) + 1)
         out, sent = [], None
         for t, data in pieces:
-            if sent is not None and t - sent >= self.partial_timeout and framer.pending.strip():
+            if self.closes_out(framer.pending, sent, t):
                 framer.flush()
                 out.append(self.closed_out())
             out += [self.expected_answer(m.raw) for m in framer.feed(data) if isinstance(m, TcpMessage)]

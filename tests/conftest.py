@@ -38,3 +38,33 @@ def vectors():
     if not VECTORS.exists():
         pytest.fail(f"seed vectors not found at {VECTORS}")
     return json.loads(VECTORS.read_text())
+
+
+# The suite's longest tests and files (pytest --durations, under load), handed out first: xdist
+# gives tests to its workers in collection order, and a long test that comes last keeps one
+# worker busy alone while the others idle (a minute of a 10-minute run). The rest keep their order.
+LONGEST_FIRST = (
+    "test_busy_host.py::test_fuzz_finds_nothing",
+    "test_cluster.py::test_replay_and_fuzz_on_a_local_cluster",
+    "test_packaging.py",
+    "test_fuzz.py::test_every_fault_gives_a_finding_that_replays_and_was_shrunk[drop-answer-tcp]",
+    "test_readme.py",
+    "test_bulk.py::test_a_summary_is_the_same",
+    "test_conformance.py::test_pytest_plugin_runs",
+    "test_fuzz.py",
+    "test_busy_host.py",
+    "test_conformance.py",
+    "test_slices.py",
+    "test_cluster.py",
+    "test_target_deaths.py",
+    "test_profile_learn.py",
+    "test_clientcheck_corpus.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    def rank(item):
+        node = item.nodeid.rpartition("/")[2]
+        return next((i for i, first in enumerate(LONGEST_FIRST) if node.startswith(first)),
+                    len(LONGEST_FIRST))
+    items.sort(key=rank)   # (stable: the order within a rank is collection's)

@@ -76,3 +76,34 @@ def test_a_third_revision_runs_every_behavioural_case(monkeypatch):
     missing = [c.id for c in cases if later.name not in c.revisions]
     assert not missing, f"skipped at {later.name}: {missing}"
     assert all("@" not in c.id for c in cases)
+
+
+def test_replay_and_the_oracle_agree_on_a_request_paused_past_partial_request_ms(tmp_path):
+    """A client that pauses 700 ms inside a request: the module closes the first part out with
+    NAK after partial_request_ms (§8), then NAKs the rest. The oracle expects exactly that of
+    a correct module; replay of the same bytes must find the module right too (it judged the
+    joined request a STATUS, and the first NAK wrong, before it asked the same rule)."""
+    from tetra_conformance.conformance.reference_impl.tcp_server import TcpRobot
+    from tetra_conformance.spec import default_profile
+    profile = default_profile()
+    g = tcp_grammar()
+    req = g.encode_request("STATUS")
+    head, rest = req[:6], req[6:]
+    robot = TcpRobot()
+    nak_head, nak_rest = robot.handle(head, 0.0), robot.handle(rest, 0.0)
+    oracle = TcpOracle(g, profile)
+    inp = FuzzInput("split-pause", ((head, 0.7), (rest, 0.0)))
+    exps = oracle.expectations(inp, [0.0, 0.7])
+    in_oracle = {p.rule for p in oracle.judge(exps, [(0.55, nak_head), (0.75, nak_rest)], 0.0)}
+    path = tmp_path / "paused.mcap"
+    t0 = 10**18
+    with CaptureWriter(path, board="tcp") as w:
+        w.add("tcp/0", "client_to_module", head, t0)
+        w.add("tcp/0", "module_to_client", nak_head, t0 + 550 * 10**6)
+        w.add("tcp/0", "client_to_module", rest, t0 + 700 * 10**6)
+        w.add("tcp/0", "module_to_client", nak_rest, t0 + 750 * 10**6)
+    report = replay_file(path, profile)
+    of_module = {v.rule for v in report.violations if v.direction == "module_to_client"}
+    assert in_oracle == of_module == set(), (in_oracle, report.by_rule)
+    # the client's side: its first part was dropped by the module, as the rule says
+    assert report.by_rule["partial-dropped"] == 1

@@ -66,6 +66,9 @@ MATRIX = [(f.name, b) for f in FAULTS for b in f.boards
 # input after connecting is timed from its write, the sleep from the connect): the replay need
 # not show the same rule, nor any.
 TIMING_AMBIGUOUS = {"accept-sleep"}
+# A finding replayed on the reference with another fault (the option, not the fault, is what is
+# checked): once per board, on its first fault of the matrix (a process of 2-3 s each).
+REPLAYED_ELSEWHERE = {next(m for m in MATRIX if m[1] == b) for b in ("power", "drive", "tcp")}
 
 
 @pytest.mark.parametrize("fault,board", MATRIX, ids=[f"{f}-{b}" for f, b in MATRIX])
@@ -88,9 +91,11 @@ def test_every_fault_gives_a_finding_that_replays_and_was_shrunk(fault, board, t
         assert again.returncode in (0, 1) and again.stdout.startswith(("reproduced", "not ")), again.stdout
     else:
         assert again.returncode == 1 and again.stdout.startswith("reproduced: " + data["rule"]), again.stdout
-    clean = cli_here("fuzz", board, "--replay", files[0], "--target", "reference", "--fault",
-                "stray-prefix" if fault != "stray-prefix" and board != "tcp" else fault)
-    assert clean.returncode in (0, 1)  # another fault: reproduces or not, but says which
+    if (fault, board) in REPLAYED_ELSEWHERE:
+        clean = cli_here("fuzz", board, "--replay", files[0], "--target", "reference", "--fault",
+                         "stray-prefix" if fault != "stray-prefix" and board != "tcp" else fault)
+        assert clean.returncode in (0, 1)  # another fault: reproduces or not, but says which
+        assert clean.stdout.startswith(("reproduced", "not ")), clean.stdout
 
 
 def test_same_seed_same_inputs_other_seed_others():

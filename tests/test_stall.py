@@ -149,18 +149,27 @@ CHILD = """
 import sys, time
 from tetra_conformance.transport.stall import monitor
 w = monitor()
-t0 = time.monotonic()
+stat = f"/proc/self/task/{w._thread.native_id}/schedstat"
+def waited():   # the watchdog thread's own waits for a CPU so far, s (0 where not Linux)
+    try:
+        return int(open(stat).read().split()[1]) / 1e9
+    except OSError:
+        return 0.0
+t0, before = time.monotonic(), waited()
 print("ready", flush=True)
 sys.stdin.readline()
 t1 = time.monotonic()
-print(w.stopped(t0, t1), t1 - t0, flush=True)
+print(w.stopped(t0, t1), waited() - before, t1 - t0, flush=True)
 """
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs SIGSTOP")
 def test_the_watchdog_sees_its_process_stopped():
     """A real process, stopped for 300 ms by SIGSTOP (as a loaded or paused host stops it): its
-    watchdog counts at least that much lost; the stop is known to be at least 300 ms long."""
+    watchdog counts at least that much lost; the stop is known to be at least 300 ms long.
+    On a busy host part of it is the watchdog thread's own wait for a CPU once continued, which
+    a tick does not count as a stop (a CPU wait is counted per thread, where it delays a read):
+    stop and that wait together cover the 300 ms."""
     child = subprocess.Popen([sys.executable, "-c", CHILD], stdin=subprocess.PIPE,
                              stdout=subprocess.PIPE, text=True)
     try:
@@ -170,11 +179,12 @@ def test_the_watchdog_sees_its_process_stopped():
         os.kill(child.pid, signal.SIGCONT)
         child.stdin.write("\n")
         child.stdin.flush()
-        lost, span = map(float, child.stdout.readline().split())
+        lost, own_wait, span = map(float, child.stdout.readline().split())
     finally:
         child.kill()
         child.wait()
-    assert 0.3 - 0.011 <= lost <= span   # (its 10 ms tick may have been just due at the stop)
+    assert 0.3 - 0.011 <= lost + own_wait   # (its 10 ms tick may have been just due at the stop)
+    assert lost <= span
 
 
 def test_where_a_target_runs():
