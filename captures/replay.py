@@ -390,7 +390,7 @@ class TcpReplay:
         expects it to: the client's partial is dropped, and a NAK is due for it."""
         direction = "client_to_module"
         self.ctx.frame(t, direction, raw)
-        self.ctx.violate(Rule.PARTIAL_DROPPED, t, direction, raw[:64],
+        self.ctx.violate(Rule.MALFORMED, t, direction, raw[:64],   # (replay's name: RULES)
                          f"a request left unfinished for {self.judge.partial_timeout * 1e3:.0f} ms "
                          f"(profile: partial_request_ms): the module closes it out with NAK (§8)")
         self.pending.append((t, None, raw, self.judge.closed_out()))

@@ -40,9 +40,11 @@ def vectors():
     return json.loads(VECTORS.read_text())
 
 
-# The suite's longest tests and files (pytest --durations, under load), handed out first: xdist
-# gives tests to its workers in collection order, and a long test that comes last keeps one
-# worker busy alone while the others idle (a minute of a 10-minute run). The rest keep their order.
+# The suite's longest tests and files (pytest --durations, under load), handed out first, and
+# workers that run out of tests take them from a busy worker's queue (xdist's work stealing): a
+# long test that came last kept one worker busy alone while the others idled, and with plain
+# `load` scheduling a worker kept the long tests it was handed first (under two CPU-bound
+# processes: 591 s as collected, 724 s longest first, 529 s longest first with stealing).
 LONGEST_FIRST = (
     "test_busy_host.py::test_fuzz_finds_nothing",
     "test_cluster.py::test_replay_and_fuzz_on_a_local_cluster",
@@ -68,3 +70,11 @@ def pytest_collection_modifyitems(session, config, items):
         return next((i for i, first in enumerate(LONGEST_FIRST) if node.startswith(first)),
                     len(LONGEST_FIRST))
     items.sort(key=rank)   # (stable: the order within a rank is collection's)
+
+
+@pytest.hookimpl(optionalhook=True)   # (a hook of pytest-xdist's: -n N uses it)
+def pytest_xdist_make_scheduler(config, log):
+    if config.getoption("dist") == "load":   # -n N's default; an explicit --dist is kept
+        from xdist.scheduler import WorkStealingScheduling
+        return WorkStealingScheduling(config, log)
+    return None

@@ -7,7 +7,7 @@ import json
 import subprocess
 import sys
 
-from tetra_conformance.captures.replay import replay_file
+from tetra_conformance.captures.replay import RULES, replay_file
 from tetra_conformance.captures.writer import CaptureWriter
 from tetra_conformance.conformance.cases_serial import behavioural_cases
 from tetra_conformance.conformance.cases_tcp import tcp_cases
@@ -106,4 +106,6 @@ def test_replay_and_the_oracle_agree_on_a_request_paused_past_partial_request_ms
     of_module = {v.rule for v in report.violations if v.direction == "module_to_client"}
     assert in_oracle == of_module == set(), (in_oracle, report.by_rule)
     # the client's side: its first part was dropped by the module, as the rule says
-    assert report.by_rule["partial-dropped"] == 1
+    dropped = [v for v in report.violations if "closes it out with NAK" in v.detail]
+    assert len(dropped) == 1 and dropped[0].direction == "client_to_module"
+    assert {v.rule for v in report.violations} <= set(RULES)   # what JUnit lists

@@ -66,6 +66,7 @@ MATRIX = [(f.name, b) for f in FAULTS for b in f.boards
 # input after connecting is timed from its write, the sleep from the connect): the replay need
 # not show the same rule, nor any.
 TIMING_AMBIGUOUS = {"accept-sleep"}
+SHRINK_TRIES = 4   # that it shrinks, and that --shrink-tries holds, not how small it gets
 # A finding replayed on the reference with another fault (the option, not the fault, is what is
 # checked): once per board, on its first fault of the matrix (a process of 2-3 s each).
 REPLAYED_ELSEWHERE = {next(m for m in MATRIX if m[1] == b) for b in ("power", "drive", "tcp")}
@@ -77,14 +78,14 @@ def test_every_fault_gives_a_finding_that_replays_and_was_shrunk(fault, board, t
     # a smaller budget than the default: one finding is the point, and each costs shrinking (a
     # few tries show it shrinks; on a TCP link that drops answers each try waits out a second)
     r = cli_here("fuzz", board, "--fault", fault, "--cases", 400, "--max-findings", 1, "--findings", out,
-                 "--shrink-tries", 10)
+                 "--shrink-tries", SHRINK_TRIES)
     assert r.returncode == 1, f"{fault} on {board}: nothing found\n{r.stdout}{r.stderr}"
     files = sorted(out.glob("*.json"))
     assert files
     data = json.loads(files[0].read_text())
     assert data["length"] <= data["original_length"] and data["faults"] == [fault]
     # it was shrunk (an end check's finding has no input to shrink), and --shrink-tries holds
-    assert (data["input"]["kind"] == "end-check" or data["shrink_tries"] > 0) and data["shrink_tries"] <= 10
+    assert (data["input"]["kind"] == "end-check" or data["shrink_tries"] > 0) and data["shrink_tries"] <= SHRINK_TRIES
     assert data["expected"] is not None and data["input_hex"] is not None and data["seed"] == 0
     again = cli_here("fuzz", board, "--replay", files[0])
     if fault in TIMING_AMBIGUOUS:  # which timing rule a slow accept trips depends on the machine

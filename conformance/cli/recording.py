@@ -174,7 +174,7 @@ class Recording:
     def begin(self, meta, total=None, commit_every_s=0.0):
         if self.db is None or self.writer is not None:
             return
-        from tetra_conformance.conformance.reports import tool_version
+        from tetra_conformance.spec.tool_version import tool_version
         from tetra_conformance.conformance.resultsdb import DBError, RunWriter
         meta = dict(meta, tool_version=meta.get("tool_version") or tool_version())
         try:
