@@ -9,9 +9,8 @@ A round holds when `check drive`, `check power` and `check tcp` pass (exit 0), `
 seeded timing faults are still found (`late-answer` on the drive board, `accept-sleep` on the
 TCP module: exit 1, by `check` and by `fuzz`). Every command runs as a user runs it (a whole
 process, in a folder of its own: its results database and findings are there). `.ci/run` on a
-fresh clone is the round's last part; it is not started here (it takes 10 minutes): run it
-beside this script's load, or with --shared-load counting its burners.
-"""
+fresh clone is the round's last part; it is not started here (it takes about 8 minutes under
+that load): run it beside the same load (two `python3 -c 'while True: pass' tetra-burner`)."""
 from __future__ import annotations
 
 import argparse
@@ -57,7 +56,12 @@ def run_round(n: int, workdir: str) -> bool:
     for name, args, want in COMMANDS:
         before = os.getloadavg()[0]
         t0 = time.monotonic()
-        p = subprocess.run(tetra(args), cwd=workdir, capture_output=True, text=True, timeout=1800)
+        try:
+            p = subprocess.run(tetra(args), cwd=workdir, capture_output=True, text=True, timeout=1800)
+        except subprocess.TimeoutExpired as exc:   # a command that never ends is a round that did not hold
+            out = exc.stdout or ""
+            out = out.decode(errors="replace") if isinstance(out, bytes) else out
+            p = subprocess.CompletedProcess(exc.cmd, -1, out, "did not end within 1800 s")
         took = time.monotonic() - t0
         ok = p.returncode == want and "Traceback" not in p.stderr
         held &= ok

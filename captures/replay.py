@@ -398,7 +398,7 @@ class TcpReplay:
     def _response(self, d, t, direction, raw, pt, code, expect):
         if t - pt > self.timeout:
             self.ctx.violate(Rule.LATE_ANSWER, t, direction, raw,
-                             f"response to {code} {(t - pt) * 1e3:.1f} ms after it, the profile "
+                             f"response to {code or 'the request'} {(t - pt) * 1e3:.1f} ms after it, the profile "
                              f"allows {self.timeout * 1e3:.0f} ms")
         v = self.judge.judge_message(expect, raw)
         if v.ok:
@@ -421,7 +421,7 @@ class TcpReplay:
                 self.ctx.violate(Rule.MALFORMED, t, direction, rest[:64], "bytes without an end marker at the end")
         while self.pending:
             pt, code, raw, _ = self.pending.popleft()
-            self.ctx.violate(Rule.UNANSWERED, pt, "client_to_module", raw, f"{code} got no response")
+            self.ctx.violate(Rule.UNANSWERED, pt, "client_to_module", raw, f"{code or 'the request'} got no response")
             self.ctx.violations[-1].command = code
 
 

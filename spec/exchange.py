@@ -25,8 +25,7 @@ from .profile import Profile, default_profile
 from .rules import Error, Rule, rules_of
 from .stream import Frame, FramingError, capture_decoder
 from .tcp_module import KILL_TEXT, NAK, tcp_grammar
-from .tcp_stream import TcpFramer, TcpMessage
-from .tcp_stream import TcpFramer, TcpMessage
+from .tcp_stream import WHITESPACE, TcpFramer, TcpMessage
 
 # What the grammar says each kind of malformed request gets (the profile may name another).
 SYNTAX_ANSWER = Flag.PROTOCOL_ERROR      # bad field syntax, a frame that is not one (§3)
@@ -337,7 +336,7 @@ class TcpJudge:
     def closes_out(self, held: bytes, sent: float | None, t: float) -> bool:
         """Has the module closed out the unfinished request `held` (its last piece written at
         `sent` s) by `t`? (§8) The one place of the rule: the fuzz oracle and replay ask it."""
-        return sent is not None and t - sent >= self.partial_timeout and bool(held.strip())
+        return sent is not None and t - sent >= self.partial_timeout and bool(held.strip(WHITESPACE))
 
     def expected_answers(self, pieces) -> list[Expect]:
         """pieces: [(s when written, bytes)] of a client's stream, in order -> what each request

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from .rules import Rule
 from .tcp_module import END_MARKER, KILL_TEXT, NAK
 
-_WS = b" \r\n\t"
+WHITESPACE = _WS = b" \r\n\t"   # what the framer (and the module) skip between messages
 _KILL = KILL_TEXT.strip().encode()
 _KILL_FULL = KILL_TEXT.encode()
 _WAIT = -1

@@ -74,7 +74,7 @@ def pytest_collection_modifyitems(session, config, items):
 
 @pytest.hookimpl(optionalhook=True)   # (a hook of pytest-xdist's: -n N uses it)
 def pytest_xdist_make_scheduler(config, log):
-    if config.getoption("dist") == "load":   # -n N's default; an explicit --dist is kept
+    if config.getoption("dist") == "load":   # -n N's default (and --dist load); others are kept
         from xdist.scheduler import WorkStealingScheduling
         return WorkStealingScheduling(config, log)
     return None

@@ -84,8 +84,10 @@ def test_every_fault_gives_a_finding_that_replays_and_was_shrunk(fault, board, t
     assert files
     data = json.loads(files[0].read_text())
     assert data["length"] <= data["original_length"] and data["faults"] == [fault]
-    # it was shrunk (an end check's finding has no input to shrink), and --shrink-tries holds
-    assert (data["input"]["kind"] == "end-check" or data["shrink_tries"] > 0) and data["shrink_tries"] <= SHRINK_TRIES
+    # it was shrunk (an end check's finding, or the connection churn's, has no bytes to cut:
+    # a slow accept is found by either, whichever comes first), and --shrink-tries holds
+    assert (data["input"]["kind"] in ("end-check", "connections") or data["shrink_tries"] > 0) \
+        and data["shrink_tries"] <= SHRINK_TRIES
     assert data["expected"] is not None and data["input_hex"] is not None and data["seed"] == 0
     again = cli_here("fuzz", board, "--replay", files[0])
     if fault in TIMING_AMBIGUOUS:  # which timing rule a slow accept trips depends on the machine

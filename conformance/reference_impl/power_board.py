@@ -47,12 +47,9 @@ class PowerBoard(BoardModel):
     def advance(self, now):
         super().advance(now)
         # FIFOs fill on the clock: one current sample a second, one voltage sample every 500 ms.
-        while self._next_current <= now:
-            self._push(self.current_log, self.current)
-            self._next_current += 1.0
-        while self._next_voltage <= now:
-            self._push(self.voltage_log, self.battery_voltage)
-            self._next_voltage += 0.5
+        self._next_current = self._fill(self.current_log, self.current, self._next_current, 1.0, now)
+        self._next_voltage = self._fill(self.voltage_log, self.battery_voltage, self._next_voltage,
+                                        0.5, now)
         if self.sonar_on:
             self._sonar_at = now
 
@@ -63,6 +60,23 @@ class PowerBoard(BoardModel):
         if self.sonar_on and t is not None:
             self._sonar = [0] + [int(800 + 400 * math.sin(t * (1.3 + i * 0.7) + i)) for i in range(4)]
         return self._sonar
+
+    @classmethod
+    def _fill(cls, log, value, due, period, now):
+        """The samples due by `now` (the value held all along), each at its time; -> when the
+        next is due. Of a long gap only the last FIFO_LEN samples stay, so only those are
+        pushed: a board made at time 0 and first asked on a host's monotonic clock (days)
+        answered after a loop of one step per sample (0.3 s at 10 h up: a late first answer)."""
+        if due > now:
+            return due
+        n = int((now - due) // period) + 1
+        for _ in range(min(n, FIFO_LEN)):
+            cls._push(log, value)
+        if n > FIFO_LEN:
+            due += (n - 1) * period   # (a short gap is stepped as before: the same float sums)
+        while due <= now:
+            due += period
+        return due
 
     @staticmethod
     def _push(log, value):
