@@ -131,10 +131,16 @@ def local_pool(workers: int):
         started += [f.result() for f in first]
         yield pool
     except BaseException:
+        # (shutdown(wait=False) forgets the pool's manager thread, so the shutdown(wait=True)
+        # below no longer joins it: one still running at exit raced CPython's own wakeup of it,
+        # which then wrote to a pipe the thread had just closed and printed an OSError)
+        manager = getattr(pool, "_executor_manager_thread", None)
         pool.shutdown(wait=False, cancel_futures=True)
         for child in multiprocessing.active_children():   # the pool's workers: ours to end
             if child.pid in started or child.pid in _pool_pids(pool):
                 child.terminate()
+        if manager is not None:
+            manager.join(timeout=10)   # it ends once its workers are gone
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
