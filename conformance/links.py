@@ -12,7 +12,7 @@ from tetra_conformance.spec import FramingError, StreamDecoder
 from tetra_conformance.spec.tcp_stream import TcpFramer, TcpMessage
 from tetra_conformance.transport import (WRITE_ALONE, Babbling, SerialStream, TcpStream,
                                          TransportError, reattach, write_reading)
-from tetra_conformance.transport.stall import monitor, on_this_host, silence_deadline, through_a_tty
+from tetra_conformance.transport.stall import monitor, on_this_host, silence_deadline
 
 __all__ = ["Babbling", "Exchange", "Link", "LinkError", "SerialLink", "TcpLink"]
 
@@ -200,8 +200,6 @@ class SerialLink(Link):
             raise LinkError(str(exc)) from None
         self.url = url
         self.local = on_this_host(url)
-        if through_a_tty(url):
-            self.stalls.watch_tty()       # the kernel's tty layer, which carries its bytes
         if self.local:
             self.stalls.watch_peer(url)   # our board's process, when it serves this pty
 

@@ -18,8 +18,7 @@ from tetra_conformance.spec.tcp_module import END_MARKER
 from tetra_conformance.spec.tcp_stream import split_messages
 from tetra_conformance.transport import (WRITE_ALONE, Babbling, SerialStream, TcpStream,
                                          TransportError, reattach, write_reading)
-from tetra_conformance.transport.stall import (Stall, monitor, on_this_host, silence_deadline,
-                                               through_a_tty)
+from tetra_conformance.transport.stall import Stall, monitor, on_this_host, silence_deadline
 
 __all__ = ["Babbling", "ModelTarget", "SerialTarget", "SimClock", "TargetError", "TcpTarget"]
 
@@ -269,8 +268,6 @@ class SerialTarget(_RealTarget):
         self.reference = reference   # the in-process server when we started it
         self.bytes_out = self.bytes_in = 0
         self.local = on_this_host(url)
-        if through_a_tty(url):
-            monitor().watch_tty()   # the kernel's workers that carry its bytes
         if self.local and reference is None:
             monitor().watch_peer(url)   # our board's process (fuzz's reference serves it), if any
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from .rules import Rule
 from .tcp_module import END_MARKER, KILL_TEXT, NAK
 
-WHITESPACE = _WS = b" \r\n\t"   # what the framer (and the module) skip between messages
+WHITESPACE = b" \r\n\t"   # what the framer (and the module) skip between messages
 _KILL = KILL_TEXT.strip().encode()
 _KILL_FULL = KILL_TEXT.encode()
 _WAIT = -1
@@ -58,7 +58,7 @@ class TcpFramer:
         out, pos, n, base = [], 0, len(buf), self._base
         while True:
             head = pos
-            while head < n and buf[head] in _WS:
+            while head < n and buf[head] in WHITESPACE:
                 head += 1
             if head >= n:
                 break
@@ -70,7 +70,7 @@ class TcpFramer:
                 if end < 0:
                     break
                 cut = end + len(END_MARKER)
-            out.append(TcpMessage(buf[head:cut].strip(_WS), base + pos, base + cut))
+            out.append(TcpMessage(buf[head:cut].strip(WHITESPACE), base + pos, base + cut))
             pos = cut
         rest = buf[pos:]
         if len(rest) > self.max_len:

@@ -37,7 +37,7 @@ from .stream import capture_decoder
 from .tcp_module import COMMANDS as TCP_COMMANDS
 from .tcp_module import (END_MARKER, KILL_TEXT, MAX_DIGITS, NAK, PORT, SEPARATOR, START_MARKER,
                          tcp_grammar)
-from .tcp_stream import _WS as FRAMER_WHITESPACE, TcpFramer
+from .tcp_stream import WHITESPACE as FRAMER_WHITESPACE, TcpFramer
 
 # --- the serial link header of a pcapng export (captures/pcapng.py writes it) ------------------
 

@@ -164,7 +164,9 @@ class SerialStream(Stream):
         self._timeout = self.port.timeout
         from .stall import monitor, through_a_tty
         if through_a_tty(url):
-            monitor().watch_tty()   # its bytes go through this host's tty layer (transport/stall.py)
+            # its bytes go through this host's tty layer (transport/stall.py); every serial
+            # link, target and recorder opens one of these, so this is where it is watched
+            monitor().watch_tty()
 
     def _write(self, data):
         self.port.write(data)
@@ -337,7 +339,7 @@ def reattach(old: Stream, address: Address) -> tuple[Stream, bool]:
     already be dead), a stream to the new one opened, and the process serving it watched for
     its stalls when it is on this host. -> (the stream, on this host?); TransportError if the
     new one cannot be opened."""
-    from .stall import monitor, on_this_host, through_a_tty
+    from .stall import monitor, on_this_host
     try:
         old.close()
     except OSError:   # (serial.SerialException is one)
@@ -345,8 +347,6 @@ def reattach(old: Stream, address: Address) -> tuple[Stream, bool]:
     stream = open_stream(address)
     tcp = address.kind == "tcp"
     local = on_this_host(address.host if tcp else address.url)
-    if not tcp and through_a_tty(address.url):
-        monitor().watch_tty()   # the kernel's tty layer carries its bytes
     if local:
         monitor().watch_peer(*((address.host, address.port) if tcp else (address.url,)))
     return stream, local
